@@ -1,0 +1,45 @@
+"""The `ichain` command line: one typer app; each command parses, calls one library function, prints."""
+
+from __future__ import annotations
+
+import typer
+
+from ichain_cli import __version__
+from ichain_cli.cli import logs, pipeline, sim
+from ichain_cli.cli.common import state
+from ichain_cli.cli.record import record
+
+app = typer.Typer(
+    name="ichain",
+    help="Learn and control objects through other objects, from recorded demonstrations "
+         "(Zhou, Burchfiel & Konidaris: interaction chains and graphs of MDPs).\n\n"
+         "Start with: ichain record car_game --episodes 2 --out logs/car && ichain logs info logs/car",
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    context_settings={"help_option_names": ["-h", "--help"]},
+)
+
+
+def _version(value: bool) -> None:
+    if value:
+        print(f"ichain {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(
+    debug: bool = typer.Option(False, "--debug", help="Show the Python traceback of an error."),
+    version: bool = typer.Option(False, "--version", callback=_version, is_eager=True,
+                                 help="Print the version and exit."),
+) -> None:
+    state["debug"] = debug
+
+
+app.command(no_args_is_help=True)(record)
+app.add_typer(logs.app, name="logs")
+app.add_typer(sim.app, name="sim")
+app.add_typer(pipeline.app, name="pipeline")
+
+
+def main() -> None:
+    app()

@@ -1,0 +1,51 @@
+"""What every command shares: the --debug switch, error mapping, JSON output and the stderr console."""
+
+from __future__ import annotations
+
+import functools
+import json
+import sys
+from collections.abc import Callable
+from typing import Any, TypeVar
+
+import typer
+from rich.console import Console
+
+from ichain_cli.errors import IchainError
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+err_console = Console(stderr=True, highlight=False)
+out_console = Console(highlight=False, soft_wrap=True)
+state = {"debug": False}
+
+
+def handles_errors(fn: F) -> F:
+    """The one place IchainErrors become a one-line message and their exit code (2: bad input).
+
+    With --debug the traceback is printed too. Anything else is a bug and keeps its traceback.
+    """
+
+    @functools.wraps(fn)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        try:
+            return fn(*args, **kwargs)
+        except IchainError as err:
+            if state["debug"]:
+                err_console.print_exception()
+            print(f"error: {err}", file=sys.stderr)
+            raise typer.Exit(err.exit_code) from None
+        except KeyboardInterrupt:
+            print("interrupted", file=sys.stderr)
+            raise typer.Exit(130) from None
+
+    return wrapper  # type: ignore[return-value]
+
+
+def emit_json(payload: dict[str, Any]) -> None:
+    """The one JSON object a --json run prints on stdout."""
+    sys.stdout.write(json.dumps(payload, indent=2, default=str) + "\n")
+    sys.stdout.flush()
+
+
+JsonOption = typer.Option(False, "--json", help="Print one JSON object on stdout instead of human output.")

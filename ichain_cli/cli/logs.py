@@ -1,0 +1,123 @@
+"""`ichain logs`: what demonstration logs hold, and whether they follow ichain-log/1 and a pipeline."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import typer
+
+from ichain_cli.cli.common import JsonOption, emit_json, err_console, handles_errors, out_console
+from ichain_cli.errors import LogError
+from ichain_cli.logs.reader import check_log, episode_from_raw, expand_log_paths, read_raw
+from ichain_cli.logs.summary import summarize
+from ichain_cli.spec import load_pipeline
+
+app = typer.Typer(help="Inspect and validate demonstration logs (ichain-log/1 MCAP).", no_args_is_help=True)
+SHOWN_PROBLEMS = 10
+
+
+@app.command()
+@handles_errors
+def info(
+    logs: list[str] = typer.Argument(..., help="Log files or folders of *.mcap."),
+    json_out: bool = JsonOption,
+) -> None:
+    """Show each log's topics, message counts and rates, duration, the objects it covers, its labels
+    (how much of the log each edge is active) and its source. Needs no pipeline.
+
+    Example: ichain logs info sample_logs/car_game
+    """
+    summaries: list[dict[str, Any]] = []
+    failed = 0
+    for path in expand_log_paths(logs):
+        try:
+            summaries.append(summarize(read_raw(path)))
+        except LogError as err:
+            failed += 1
+            summaries.append({"path": str(path), "error": str(err)})
+    if json_out:
+        emit_json({"logs": summaries, "ok": failed == 0})
+    else:
+        for s in summaries:
+            _print_info(s)
+    if failed:
+        raise typer.Exit(2)
+
+
+def _print_info(s: dict[str, Any]) -> None:
+    if "error" in s:
+        err_console.print(f"error: {s['error']}")
+        return
+    p = out_console.print
+    p(f"[bold]{s['path']}[/]  {s['size_bytes'] / 1024:.1f} KiB, {s['messages']} messages, {s['duration_s']:.2f} s")
+    p(f"  pipeline {s['pipeline']}  source {s['source']}  format {s['format']}"
+      + (f"  seed {s['seed']}" if s["seed"] is not None else ""))
+    if s["description"]:
+        p(f"  {s['description']}")
+    p(f"  objects: {', '.join(s['objects']) or '(none)'}; command: {'yes' if s['has_command'] else 'no'}")
+    for t in s["topics"]:
+        rate = f"{t['rate_hz']:.2f} Hz" if t["rate_hz"] else "-"
+        p(f"    {t['topic']:<40} {t['messages']:>6} msgs  {rate:>10}  {t['schema']}")
+    for edge, lab in s["labels"].items():
+        p(f"  label {edge:<28} active {100 * lab['active_fraction']:5.1f} % of the log ({lab['messages']} labels)")
+    if s["decode_problems"]:
+        p(f"  [red]{s['decode_problems']} message(s) could not be decoded[/] (ichain logs validate shows them)")
+
+
+@app.command()
+@handles_errors
+def validate(
+    pipeline: str = typer.Argument(..., help="Pipeline spec (YAML path or built-in name)."),
+    logs: list[str] = typer.Argument(..., help="Log files or folders of *.mcap."),
+    json_out: bool = JsonOption,
+) -> None:
+    """Check every message of each log against its schema and the pipeline: metadata, topics, schema
+    names and encodings, fields and types, ranges, increasing times, labelled edges; and report gaps
+    longer than two control periods. Exit 2 if any log has a problem.
+
+    Example: ichain logs validate car_game sample_logs/car_game
+    """
+    spec = load_pipeline(pipeline)
+    results = []
+    for path in expand_log_paths(logs):
+        result: dict[str, Any] = {"path": str(path), "problems": [], "gaps": [], "transitions": None}
+        try:
+            raw = read_raw(path)
+            result["problems"] = [{"what": q.what, "where": q.where, "hint": q.hint, "fatal": q.fatal}
+                                  for q in check_log(raw, spec)]
+            if not any(q["fatal"] for q in result["problems"]):
+                ep = episode_from_raw(raw, spec)
+                result["transitions"] = ep.n_transitions
+                result["objects"] = list(ep.objects)
+                result["gaps"] = [{"topic": g.topic, "start_ns": g.start_ns, "end_ns": g.end_ns,
+                                   "seconds": g.seconds} for g in ep.gaps]
+        except LogError as err:
+            result["problems"].append({"what": err.what, "where": err.where, "hint": err.hint, "fatal": True})
+        result["ok"] = not result["problems"]
+        results.append(result)
+    ok = all(r["ok"] for r in results)
+    if json_out:
+        emit_json({"pipeline": spec.name, "logs": results, "ok": ok})
+    else:
+        for r in results:
+            _print_validation(r)
+        bad = sum(not r["ok"] for r in results)
+        err_console.print(f"{len(results) - bad} of {len(results)} logs valid for pipeline {spec.name}")
+    if not ok:
+        raise typer.Exit(2)
+
+
+def _print_validation(r: dict[str, Any]) -> None:
+    if r["ok"]:
+        objects = ", ".join(r.get("objects", []))
+        err_console.print(f"ok    {r['path']}  ({r['transitions']} transitions; {objects})")
+    else:
+        err_console.print(f"FAIL  {r['path']}  ({len(r['problems'])} problem{'s' * (len(r['problems']) > 1)})")
+        for q in r["problems"][:SHOWN_PROBLEMS]:
+            where = f"{q['where']}: " if q["where"] else ""
+            hint = f" (hint: {q['hint']})" if q["hint"] else ""
+            err_console.print(f"      {where}{q['what']}{hint}", markup=False)
+        if len(r["problems"]) > SHOWN_PROBLEMS:
+            err_console.print(f"      ... and {len(r['problems']) - SHOWN_PROBLEMS} more (--json lists all)")
+    for g in r["gaps"]:
+        err_console.print(f"      gap: {g['topic']} silent for {g['seconds']:.2f} s", markup=False)

@@ -1,0 +1,52 @@
+"""`ichain record`: labelled demonstration logs from a built-in or user simulator."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
+
+from ichain_cli.cli.common import JsonOption, emit_json, err_console, handles_errors
+from ichain_cli.cli.sim import resolve_simulator
+from ichain_cli.record import demonstrations_of, record_demonstrations
+
+
+@handles_errors
+def record(
+    sim: str = typer.Argument(..., help="car_game, water_dispenser, a registered id (ichain/CarGame-v0) "
+                                        "or package.module:Class of your own simulator."),
+    out: Path = typer.Option(..., "--out", "-o", help="Folder to write the logs to (created if missing)."),
+    episodes: int = typer.Option(5, "--episodes", "-n", min=1, help="Logs to write of EACH kind of demonstration."),
+    seed: int = typer.Option(0, "--seed", help="Seed: the same seed gives the same message data."),
+    kind: list[str] = typer.Option(None, "--kind", help="Only these kinds of demonstration (repeatable)."),
+    steps: int = typer.Option(None, "--steps", min=1, help="Control steps per episode (default: each kind's own)."),
+    pipeline: str = typer.Option(None, "--pipeline", help="Pipeline spec of a module:Class simulator "
+                                                          "(default: the built-in named by its `pipeline`)."),
+    json_out: bool = JsonOption,
+) -> None:
+    """Record labelled demonstrations (ichain-log/1 MCAP) with the simulator's scripted demonstrators.
+
+    car_game writes robot self-play logs (hand, joystick, command; no car) and human-driving logs
+    (joystick, car; no hand), as the paper's Sect. 5.1 learned each chain level from a different source.
+    water_dispenser writes short unordered skill demonstrations (Sect. 5.2), labelled from the
+    simulator's ground truth. A simulator without demonstrators of its own gets random babbling.
+
+    Example: ichain record car_game --episodes 5 --out logs/car --seed 1
+    """
+    env, spec = resolve_simulator(sim, pipeline)
+    demos = demonstrations_of(env, spec)
+    total = episodes * (len(kind) if kind else len(demos))
+    with Progress(TextColumn("[progress.description]{task.description}"), BarColumn(), MofNCompleteColumn(),
+                  console=err_console, disable=json_out, transient=True) as bar:
+        task = bar.add_task(f"recording {spec.name}", total=total)
+        logs = record_demonstrations(env, spec, out, episodes=episodes, seed=seed, kinds=kind or None,
+                                     steps=steps, progress=lambda log: bar.advance(task))
+    if json_out:
+        emit_json({"pipeline": spec.name, "out": str(out), "seed": seed,
+                   "logs": [{"path": str(l.path), "kind": l.kind, "source": l.source, "steps": l.steps}
+                            for l in logs]})
+        return
+    for log in logs:
+        err_console.print(f"wrote {log.path}  ({log.kind}, {log.source}, {log.steps} steps)")
+    err_console.print(f"{len(logs)} logs in {out}; see them with: ichain logs info {out}")

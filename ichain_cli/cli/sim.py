@@ -1,0 +1,67 @@
+"""`ichain sim`: list the registered simulators and check any simulator against the protocol."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import typer
+
+from ichain_cli.cli.common import JsonOption, emit_json, err_console, handles_errors, out_console
+from ichain_cli.errors import SimulatorError
+from ichain_cli.sim.protocol import check_simulator
+from ichain_cli.sim.registry import BUILTIN, BY_PIPELINE, make_simulator, simulator_pipeline
+from ichain_cli.spec import Pipeline, load_pipeline
+
+app = typer.Typer(help="Simulators: the built-in ones, and checking your own against DESIGN.md §5.",
+                  no_args_is_help=True)
+
+
+def resolve_simulator(name: str, pipeline: str | None) -> tuple[gym.Env, Pipeline]:
+    """The simulator and the pipeline spec it follows (its own `pipeline`, or --pipeline)."""
+    env = make_simulator(name)
+    declared = simulator_pipeline(env, name)
+    spec = load_pipeline(pipeline or declared)
+    if spec.name != declared:
+        raise SimulatorError(f"simulator is for pipeline '{declared}' but the spec is '{spec.name}'", file=name,
+                             where="--pipeline")
+    return env, spec
+
+
+@app.command("list")
+@handles_errors
+def list_(json_out: bool = JsonOption) -> None:
+    """List the built-in simulators and the kinds of demonstration each records."""
+    rows = []
+    for env_id, entry in BUILTIN.items():
+        env = make_simulator(env_id)
+        pipe = simulator_pipeline(env, env_id)
+        rows.append({"id": env_id, "entry_point": entry, "pipeline": pipe,
+                     "demonstrations": [d.kind for d in getattr(env.unwrapped, "demonstrations", ())]})
+    if json_out:
+        emit_json({"simulators": rows})
+        return
+    for r in rows:
+        out_console.print(f"{r['id']:<26} pipeline {r['pipeline']:<16} demonstrations: {', '.join(r['demonstrations'])}")
+    out_console.print(f"Short names: {', '.join(BY_PIPELINE)}; your own: package.module:Class")
+
+
+@app.command()
+@handles_errors
+def check(
+    sim: str = typer.Argument(..., help="A registered id, a pipeline name, or package.module:Class."),
+    pipeline: str = typer.Option(None, "--pipeline", help="The spec it follows, if not a built-in pipeline."),
+    steps: int = typer.Option(20, "--steps", min=1, help="Steps per rollout."),
+    seed: int = typer.Option(0, "--seed"),
+    json_out: bool = JsonOption,
+) -> None:
+    """Check a simulator against the protocol: dict observations with every object and variable,
+    info["interactions"] for every edge and info["time"], a `pipeline` attribute, and identical
+    rollouts after reset(seed=...). Exit 2 naming the first broken rule.
+
+    Example: ichain sim check mypackage.sims:MyCarGame --pipeline my_car.yaml
+    """
+    env, spec = resolve_simulator(sim, pipeline)
+    check_simulator(env, spec, steps=steps, seed=seed)
+    if json_out:
+        emit_json({"simulator": sim, "pipeline": spec.name, "ok": True, "steps": steps})
+    else:
+        err_console.print(f"{sim}: follows the simulator protocol for pipeline {spec.name} ({steps} steps, seed {seed})")

@@ -1,0 +1,52 @@
+"""The IchainError tree: every failure a user can cause, each with what, where and a hint."""
+
+from __future__ import annotations
+
+import difflib
+from collections.abc import Iterable
+
+
+class IchainError(Exception):
+    """Base of ichain's own errors; the CLI prints `str(err)` as one line and exits with `exit_code`."""
+
+    exit_code = 2
+
+    def __init__(self, what: str, *, file: str | None = None, where: str | None = None,
+                 hint: str | None = None) -> None:
+        self.what = what
+        self.file = file
+        self.where = where
+        self.hint = hint
+        super().__init__(self.message())
+
+    def message(self) -> str:
+        head = ": ".join(p for p in (self.file, self.where) if p)
+        text = f"{head}: {self.what}" if head else self.what
+        if self.hint:
+            text += f" (hint: {self.hint})"
+        return text
+
+
+class SpecError(IchainError):
+    """A pipeline spec (YAML) that does not parse or does not validate."""
+
+
+class LogError(IchainError):
+    """A demonstration log that cannot be read or breaks the ichain-log/1 contract."""
+
+
+class SimulatorError(IchainError):
+    """A simulator that cannot be found, constructed, or breaks the protocol of DESIGN.md §5."""
+
+
+class UsageError(IchainError):
+    """Command-line arguments that make no sense together."""
+
+
+def did_you_mean(name: str, choices: Iterable[str]) -> str:
+    """'(did you mean 'x'?)' for the closest of `choices`, else an 'available: ...' list."""
+    choices = sorted(set(choices))
+    close = difflib.get_close_matches(name, choices, n=1, cutoff=0.6)
+    if close:
+        return f"did you mean '{close[0]}'?"
+    return "available: " + (", ".join(choices) if choices else "none")

@@ -1,0 +1,401 @@
+"""Reading ichain-log/1 MCAP files into Episodes on the pipeline's control grid (DESIGN.md §3)."""
+
+from __future__ import annotations
+
+import json
+import math
+import struct
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+from mcap.exceptions import McapError
+from mcap.reader import make_reader
+
+from ichain_cli.errors import LogError, did_you_mean
+from ichain_cli.logs.schemas import (
+    COMMAND_SCHEMA, COMMAND_TOPIC, FORMAT, INTERACTION_PREFIX, INTERACTION_SCHEMA, METADATA_NAME, SOURCES,
+    STATE_PREFIX, state_schema_name,
+)
+from ichain_cli.spec import Pipeline, Variable
+
+
+@dataclass(frozen=True)
+class Problem:
+    """One thing wrong with a log. `fatal` problems stop reading; the others only fail validation."""
+
+    what: str
+    where: str | None = None
+    hint: str | None = None
+    fatal: bool = True
+
+    def error(self, path: str) -> LogError:
+        return LogError(self.what, file=path, where=self.where, hint=self.hint)
+
+
+@dataclass
+class Topic:
+    """Messages of one topic, decoded: log times (ns, in file order) and JSON objects."""
+
+    name: str
+    schema_name: str
+    schema_encoding: str
+    message_encoding: str
+    times_ns: list[int] = field(default_factory=list)
+    messages: list[Any] = field(default_factory=list)
+
+    @property
+    def count(self) -> int:
+        return len(self.times_ns)
+
+
+@dataclass
+class RawLog:
+    """Everything ichain reads from one MCAP file, before any pipeline is applied."""
+
+    path: Path
+    metadata: dict[str, str] | None
+    topics: dict[str, Topic]
+    problems: list[Problem]
+    library: str = ""
+
+    @property
+    def state_topics(self) -> dict[str, Topic]:
+        """State topics by object name."""
+        return {t[len(STATE_PREFIX):]: topic for t, topic in self.topics.items() if t.startswith(STATE_PREFIX)}
+
+    @property
+    def label_topics(self) -> dict[str, Topic]:
+        """Label topics by edge name `<from>/<to>`."""
+        return {t[len(INTERACTION_PREFIX):]: topic for t, topic in self.topics.items()
+                if t.startswith(INTERACTION_PREFIX)}
+
+    @property
+    def command_topic(self) -> Topic | None:
+        return self.topics.get(COMMAND_TOPIC)
+
+    def span_ns(self) -> tuple[int, int] | None:
+        times = [t for topic in self.topics.values() for t in (topic.times_ns[:1] + topic.times_ns[-1:])]
+        return (min(times), max(times)) if times else None
+
+
+@dataclass(frozen=True)
+class Gap:
+    """A topic silent for more than two control periods, from `start_ns` to `end_ns`."""
+
+    topic: str
+    start_ns: int
+    end_ns: int
+
+    @property
+    def seconds(self) -> float:
+        return (self.end_ns - self.start_ns) / 1e9
+
+
+@dataclass(frozen=True)
+class Episode:
+    """One demonstration on the control grid.
+
+    `frame` is indexed by grid time `time_ns` (log time, nanoseconds) and has columns
+    `<object>.<variable>` for every covered object, `command.<variable>` when the robot command was
+    logged, and a boolean column `<from>/<to>` per labelled edge (sample-and-hold; inactive before
+    its first label). Row t and row t+1 are one transition; by the paper's timing convention the
+    label in row t+1 says whether the edge drove it, and the command in row t drove it.
+    """
+
+    path: Path | None
+    pipeline: str
+    source: str
+    metadata: dict[str, str]
+    frame: pd.DataFrame
+    objects: tuple[str, ...]
+    edges: tuple[str, ...]
+    has_command: bool
+    period_ns: int
+    gaps: tuple[Gap, ...] = ()
+
+    @property
+    def times_s(self) -> np.ndarray:
+        """Grid times in seconds from the episode's first row."""
+        t = self.frame.index.to_numpy(dtype=np.int64)
+        return (t - t[0]) / 1e9 if len(t) else np.zeros(0)
+
+    @property
+    def n_transitions(self) -> int:
+        return max(len(self.frame) - 1, 0)
+
+    def state(self, obj: str) -> pd.DataFrame:
+        """The columns of one object, named by variable."""
+        cols = [c for c in self.frame.columns if c.startswith(obj + ".")]
+        return self.frame[cols].rename(columns=lambda c: c.split(".", 1)[1])
+
+
+# -- reading the file ----------------------------------------------------------------------
+
+def read_raw(path: str | Path) -> RawLog:
+    """Decode every ichain topic of an MCAP file, with CRC validation; raise LogError if it cannot be read."""
+    path = Path(path)
+    shown = str(path)
+    try:
+        f = open(path, "rb")
+    except OSError as err:
+        raise LogError(f"cannot open: {err.strerror}", file=shown) from err
+    if f.seek(0, 2) == 0:
+        f.close()
+        raise LogError("empty file, not an MCAP log", file=shown)
+    f.seek(0)
+    topics: dict[str, Topic] = {}
+    problems: list[Problem] = []
+    metadata: dict[str, str] | None = None
+    library = ""
+    with f:
+        try:
+            reader = make_reader(f, validate_crcs=True)
+            header = reader.get_header()
+            library = header.library
+            for record in reader.iter_metadata():
+                if record.name == METADATA_NAME:
+                    metadata = dict(record.metadata)
+            for schema, channel, message in reader.iter_messages(log_time_order=False):
+                topic = topics.get(channel.topic)
+                if topic is None:
+                    topic = topics[channel.topic] = Topic(
+                        channel.topic, schema.name if schema else "", schema.encoding if schema else "",
+                        channel.message_encoding)
+                if not channel.topic.startswith("/ichain/"):
+                    topic.times_ns.append(message.log_time)
+                    topic.messages.append(None)
+                    continue
+                try:
+                    decoded = json.loads(message.data)
+                except (UnicodeDecodeError, json.JSONDecodeError) as err:
+                    problems.append(Problem(f"message is not JSON ({err})",
+                                            where=f"{channel.topic} at {message.log_time} ns"))
+                    continue
+                topic.times_ns.append(message.log_time)
+                topic.messages.append(decoded)
+        except (McapError, ValueError, RuntimeError, EOFError, struct.error, OSError) as err:
+            raise _translate(err, shown) from err
+    return RawLog(path, metadata, topics, problems, library)
+
+
+def _translate(err: Exception, shown: str) -> LogError:
+    name = type(err).__name__
+    if name == "InvalidMagic":
+        return LogError("not an MCAP file (bad magic bytes)", file=shown, hint="ichain reads MCAP logs (.mcap)")
+    if name == "EndOfFile":
+        return LogError("file ends early: empty or truncated", file=shown)
+    if name == "RecordLengthLimitExceeded":
+        return LogError("truncated or unfinished MCAP file (no valid footer)", file=shown,
+                        hint="was the recorder stopped before it finished the file?")
+    if name == "CRCValidationError":
+        return LogError(f"damaged data: {err}", file=shown, hint="a chunk's checksum does not match")
+    return LogError(f"cannot read MCAP: {name}: {err}", file=shown)
+
+
+# -- checking against a pipeline -----------------------------------------------------------
+
+def check_log(raw: RawLog, p: Pipeline) -> list[Problem]:
+    """Every problem of a log against ichain-log/1 and pipeline `p`: metadata, schemas, messages, times."""
+    problems = list(raw.problems)
+    md = raw.metadata
+    if md is None:
+        problems.append(Problem(f"no '{METADATA_NAME}' metadata record",
+                                hint=f"write metadata {METADATA_NAME} with format={FORMAT}, pipeline, source"))
+    else:
+        if md.get("format") != FORMAT:
+            problems.append(Problem(f"metadata format is {md.get('format')!r}, expected {FORMAT!r}",
+                                    where=METADATA_NAME))
+        if md.get("pipeline") != p.name:
+            problems.append(Problem(f"log is for pipeline {md.get('pipeline')!r}, not {p.name!r}",
+                                    where=METADATA_NAME, hint="pass the pipeline the log was recorded for"))
+        if md.get("source") not in SOURCES:
+            problems.append(Problem(f"metadata source is {md.get('source')!r}, expected one of "
+                                    f"{', '.join(SOURCES)}", where=METADATA_NAME))
+
+    ichain_topics = {n: t for n, t in raw.topics.items() if n.startswith("/ichain/")}
+    if not raw.state_topics:
+        problems.append(Problem("no state topics (/ichain/state/<object>)", hint="is this an ichain-log/1 file?"))
+    for name, topic in ichain_topics.items():
+        if name.startswith(STATE_PREFIX):
+            obj = name[len(STATE_PREFIX):]
+            if obj not in p.objects:
+                problems.append(Problem(f"unknown object '{obj}' ({did_you_mean(obj, p.objects)})", where=name))
+                continue
+            problems += _check_topic(topic, state_schema_name(obj), p.objects[obj].variables)
+        elif name == COMMAND_TOPIC:
+            problems += _check_topic(topic, COMMAND_SCHEMA, p.command)
+        elif name.startswith(INTERACTION_PREFIX):
+            edge = name[len(INTERACTION_PREFIX):]
+            if edge not in p.edges:
+                problems.append(Problem(f"label for unknown edge '{edge}' ({did_you_mean(edge, p.edges)})",
+                                        where=name))
+                continue
+            if p.edges[edge].always_active:
+                problems.append(Problem(f"label on always-active edge '{edge}'", where=name,
+                                        hint="always-active (chain) edges take no labels"))
+                continue
+            problems += _check_topic(topic, INTERACTION_SCHEMA, {"active": Variable(type="bool")})
+        else:
+            problems.append(Problem("unknown ichain topic", where=name,
+                                    hint="ichain topics are /ichain/state/<object>, /ichain/command, "
+                                         "/ichain/interaction/<from>/<to>"))
+    return problems
+
+
+def _check_topic(topic: Topic, schema_name: str, variables: dict[str, Variable]) -> list[Problem]:
+    problems: list[Problem] = []
+    if topic.schema_name != schema_name:
+        problems.append(Problem(f"schema is {topic.schema_name!r}, expected {schema_name!r}", where=topic.name))
+    if topic.schema_encoding != "jsonschema" or topic.message_encoding != "json":
+        problems.append(Problem(f"encoding is {topic.message_encoding!r} with {topic.schema_encoding!r} schema, "
+                                "expected json with jsonschema", where=topic.name))
+        return problems
+    times = np.asarray(topic.times_ns, dtype=np.int64)
+    bad = np.flatnonzero(np.diff(times) <= 0)
+    if bad.size:
+        problems.append(Problem(f"log_time does not increase ({bad.size} time(s)), first at {times[bad[0] + 1]} ns",
+                                where=topic.name, hint="log_time must increase within a topic"))
+    for t, msg in zip(topic.times_ns, topic.messages):
+        where = f"{topic.name} at {t} ns"
+        if not isinstance(msg, dict):
+            problems.append(Problem("message is not a JSON object", where=where))
+            continue
+        missing = [v for v in variables if v not in msg]
+        if missing:
+            problems.append(Problem(f"missing field(s) {missing}", where=where))
+        for key in msg:
+            if key not in variables:
+                problems.append(Problem(f"unknown field '{key}' ({did_you_mean(key, variables)})", where=where))
+        for name, var in variables.items():
+            if name in msg:
+                problem = _check_value(msg[name], var, name)
+                if problem:
+                    problems.append(Problem(problem[0], where=where, fatal=problem[1]))
+    return problems
+
+
+def _check_value(value: Any, var: Variable, name: str) -> tuple[str, bool] | None:
+    """(problem, fatal) for a field value, or None when it is fine."""
+    if var.type == "bool":
+        return None if isinstance(value, bool) else (f"{name} = {value!r} is not a boolean", True)
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return f"{name} = {value!r} is not a number", True
+    if not math.isfinite(value):
+        return f"{name} = {value} is not finite", True
+    if var.type == "int" and value != int(value):
+        return f"{name} = {value!r} is not an integer", True
+    if var.range is not None and not var.range[0] <= value <= var.range[1]:
+        return f"{name} = {value!r} is outside its range [{var.range[0]:g}, {var.range[1]:g}]", False
+    return None
+
+
+# -- resampling ----------------------------------------------------------------------------
+
+def episode_from_raw(raw: RawLog, p: Pipeline) -> Episode:
+    """Resample a checked log onto the control grid; raise LogError on the first fatal problem."""
+    shown = str(raw.path)
+    fatal = [q for q in check_log(raw, p) if q.fatal]
+    if fatal:
+        first = fatal[0]
+        err = first.error(shown)
+        if len(fatal) > 1:
+            err = LogError(first.what + f" (and {len(fatal) - 1} more problem{'s' * (len(fatal) > 2)}; "
+                           "ichain logs validate lists them)", file=shown, where=first.where, hint=first.hint)
+        raise err
+    states = {o: t for o, t in raw.state_topics.items() if t.count}
+    if not states:
+        raise LogError("no state messages", file=shown)
+    command = raw.command_topic if raw.command_topic and raw.command_topic.count else None
+    period, tol = p.period_ns, round(p.resample.tolerance_s * 1e9)
+    sampled = list(states.values()) + ([command] if command else [])
+
+    origin = min(t.times_ns[0] for t in sampled)
+    start = max(t.times_ns[0] for t in sampled)   # first grid time at which every topic has a value
+    end = min(t.times_ns[-1] for t in states.values())
+    # Grid times are origin + k / rate_hz, rounded to the nanosecond so long logs do not drift.
+    step = 1e9 / p.rate_hz
+    first_k = max(0, math.ceil((start - tol - origin) / step))
+    last_k = math.floor((end + tol - origin) / step)
+    grid = origin + np.round(np.arange(first_k, max(last_k, first_k - 1) + 1) * step).astype(np.int64)
+    if grid.size == 0:
+        raise LogError("log is shorter than one control period on its common span", file=shown,
+                       hint=f"topics overlap from {start} to {end} ns")
+
+    columns: dict[str, np.ndarray] = {}
+    objects = tuple(o for o in p.objects if o in states)
+    for obj in objects:
+        columns.update(_resample(states[obj], p.objects[obj].variables, obj, grid, tol))
+    if command:
+        columns.update(_resample(command, p.command, "command", grid, tol))
+    labels = raw.label_topics
+    edges = tuple(e for e in p.labelled_edges
+                  if e in labels or all(o in objects for o in e.split("/")))
+    for edge in edges:
+        topic = labels.get(edge)
+        if topic is None or not topic.count:
+            columns[edge] = np.zeros(grid.size, dtype=bool)
+            continue
+        idx = np.searchsorted(np.asarray(topic.times_ns, dtype=np.int64), grid + tol, side="right") - 1
+        active = np.array([bool(m["active"]) for m in topic.messages])
+        columns[edge] = np.where(idx >= 0, active[np.maximum(idx, 0)], False)
+
+    frame = pd.DataFrame(columns, index=pd.Index(grid, name="time_ns"))
+    gaps = tuple(_gaps(sampled, period, origin, max(t.times_ns[-1] for t in states.values())))
+    md = raw.metadata or {}
+    return Episode(raw.path, p.name, md.get("source", ""), md, frame, objects, edges, command is not None,
+                   period, gaps)
+
+
+def _resample(topic: Topic, variables: dict[str, Variable], prefix: str, grid: np.ndarray,
+              tol: int) -> dict[str, np.ndarray]:
+    """Last value at or before each grid time (a sample up to `tol` late still counts)."""
+    idx = np.searchsorted(np.asarray(topic.times_ns, dtype=np.int64), grid + tol, side="right") - 1
+    out = {}
+    for name, var in variables.items():
+        dtype = {"float": np.float64, "int": np.int64, "bool": bool}[var.type]
+        values = np.array([m[name] for m in topic.messages], dtype=dtype)
+        out[f"{prefix}.{name}"] = values[idx]
+    return out
+
+
+def _gaps(topics: list[Topic], period: int, first: int, last: int) -> Iterator[Gap]:
+    """Silences longer than two control periods within each topic, and at either end of the log's span."""
+    limit = 2 * period
+    for topic in topics:
+        times = np.asarray(topic.times_ns, dtype=np.int64)
+        times = np.concatenate(([min(first, times[0])], times, [max(last, times[-1])]))
+        for i in np.flatnonzero(np.diff(times) > limit):
+            yield Gap(topic.name, int(times[i]), int(times[i + 1]))
+
+
+# -- convenience ---------------------------------------------------------------------------
+
+def read_episode(path: str | Path, p: Pipeline) -> Episode:
+    """Read one ichain-log/1 file as an Episode of pipeline `p`."""
+    return episode_from_raw(read_raw(path), p)
+
+
+def expand_log_paths(args: Iterable[str | Path]) -> list[Path]:
+    """Files as given; folders become their *.mcap files, sorted. Missing paths are a LogError."""
+    out: list[Path] = []
+    for arg in args:
+        path = Path(arg)
+        if path.is_dir():
+            found = sorted(path.glob("*.mcap"))
+            if not found:
+                raise LogError("folder holds no .mcap logs", file=str(path))
+            out += found
+        elif path.is_file():
+            out.append(path)
+        else:
+            raise LogError("no such file or folder", file=str(path))
+    return out
+
+
+def iter_episodes(paths: Iterable[str | Path], p: Pipeline) -> Iterator[Episode]:
+    for path in expand_log_paths(paths):
+        yield read_episode(path, p)

@@ -1,0 +1,156 @@
+"""The car game of the paper's Sect. 5.1: a robot hand on a joystick drives a car in a 30 Hz game."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator
+from typing import Any, ClassVar
+
+import gymnasium as gym
+import numpy as np
+
+from ichain_cli.sim.base import InteractionEnv
+from ichain_cli.sim.demos import Demonstration, Step, rollout
+
+SCREEN = (800.0, 600.0)
+CAR_START = (400.0, 300.0)
+HAND_LIMIT = 5.0
+
+
+class CarGame(InteractionEnv):
+    """Chain hand -> joystick -> car (paper Sect. 5.1, DESIGN.md §4).
+
+    The hand is position-controlled: each control step it moves toward the commanded target by at
+    most `max_step_cm`, with Gaussian noise. Each joystick axis is a non-linear, saturating function
+    of the hand's offset along it, with a dead zone (`joystick_axis`), read with noise. The game runs
+    `ticks` frames per control step (30 Hz under 3 Hz control): the car's velocity is the joystick
+    deflection times `max_speed` px per frame (holonomic; forward is up the screen), with position
+    noise per control step, clipped to the screen. The joystick holds its new position for the whole
+    step, so the car's step is driven by the joystick state at t+1 (the paper's timing convention).
+    """
+
+    pipeline: ClassVar[str] = "car_game"
+
+    def __init__(self, *, max_step_cm: float = 2.0, hand_noise_cm: float = 0.02,
+                 joystick_noise: float = 0.01, dead_zone_cm: float = 0.3, gain: float = 0.6,
+                 saturation_cm: float = 4.0, max_speed_px: float = 3.0, ticks: int = 10,
+                 car_noise_px: float = 0.5) -> None:
+        super().__init__()
+        self.max_step_cm = max_step_cm
+        self.hand_noise_cm = hand_noise_cm
+        self.joystick_noise = joystick_noise
+        self.dead_zone_cm = dead_zone_cm
+        self.gain = gain
+        self.saturation_cm = saturation_cm
+        self.max_speed_px = max_speed_px
+        self.ticks = ticks
+        self.car_noise_px = car_noise_px
+        self.hand = np.zeros(2)
+        self.stick = np.zeros(2)
+        self.car = np.array(CAR_START)
+        self.stick_reading = np.zeros(2)
+
+    def joystick_axis(self, offset_cm: float) -> float:
+        """Deflection in [-1, 1] for a hand offset: 0 in the dead zone, tanh-shaped, saturating."""
+        excess = abs(offset_cm) - self.dead_zone_cm
+        if excess <= 0:
+            return 0.0
+        full = math.tanh(self.gain * (self.saturation_cm - self.dead_zone_cm))
+        return math.copysign(min(1.0, math.tanh(self.gain * excess) / full), offset_cm)
+
+    # -- InteractionEnv ----------------------------------------------------------------------
+    def _reset_state(self, overrides: dict[str, dict[str, Any]]) -> None:
+        hand = overrides.get("hand", {})
+        car = overrides.get("car", {})
+        self.hand = np.array([hand.get("x", 0.0), hand.get("y", 0.0)], dtype=float)
+        self.car = np.array([car.get("x", CAR_START[0]), car.get("y", CAR_START[1])], dtype=float)
+        self._set_stick(np.array([self.joystick_axis(v) for v in self.hand]))
+        if "joystick" in overrides:
+            js = overrides["joystick"]
+            self._set_stick(np.array([js.get("lr", self.stick[0]), js.get("fb", self.stick[1])]))
+
+    def _step(self, command: dict[str, Any]) -> None:
+        target = np.array([command["x"], command["y"]])
+        move = target - self.hand
+        dist = float(np.hypot(*move))
+        if dist > self.max_step_cm:
+            move *= self.max_step_cm / dist
+        noise = self.np_random.normal(0.0, self.hand_noise_cm, 2)
+        self.hand = np.clip(self.hand + move + noise, -HAND_LIMIT, HAND_LIMIT)
+        self._set_stick(np.array([self.joystick_axis(v) for v in self.hand]))
+        self._run_game()
+
+    def _observe(self) -> dict[str, dict[str, Any]]:
+        return {
+            "hand": {"x": float(self.hand[0]), "y": float(self.hand[1])},
+            "joystick": {"lr": float(self.stick_reading[0]), "fb": float(self.stick_reading[1])},
+            "car": {"x": float(self.car[0]), "y": float(self.car[1])},
+        }
+
+    def _interactions(self) -> dict[str, bool]:
+        return {"hand/joystick": True, "joystick/car": True}
+
+    # -- the person at the joystick (human-driving demonstrations) ----------------------------
+    def drive_joystick(self, lr: float, fb: float):
+        """A person moves the joystick directly to (lr, fb) for one control step; the robot hand is not used."""
+        self._set_stick(np.clip([lr, fb], -1.0, 1.0))
+        self._run_game()
+        self.n_steps += 1
+        return self._observe(), 0.0, False, False, self._info()
+
+    def _set_stick(self, stick: np.ndarray) -> None:
+        self.stick = np.asarray(stick, dtype=float)
+        noise = self.np_random.normal(0.0, self.joystick_noise, 2)
+        self.stick_reading = np.clip(self.stick + noise, -1.0, 1.0)
+
+    def _run_game(self) -> None:
+        # The game integrates at its own frame rate; y grows downward, so forward (fb > 0) is -y.
+        velocity = self.max_speed_px * np.array([self.stick[0], -self.stick[1]])
+        noise = self.np_random.normal(0.0, self.car_noise_px, 2)
+        self.car = np.clip(self.car + self.ticks * velocity + noise, (0.0, 0.0), SCREEN)
+
+
+def _self_play(env: gym.Env, rng: np.random.Generator, steps: int) -> Iterator[Step]:
+    """The robot tries random hand positions, holding each target until reached or for a few steps."""
+    state = {"target": None, "held": 0}
+
+    def policy(obs: dict, info: dict) -> dict[str, float]:
+        hand = np.array([obs["hand"]["x"], obs["hand"]["y"]])
+        target = state["target"]
+        if target is None or state["held"] >= 4 or np.hypot(*(hand - target)) < 0.1:
+            target = state["target"] = rng.uniform(-HAND_LIMIT, HAND_LIMIT, 2)
+            state["held"] = 0
+        state["held"] += 1
+        return {"x": float(target[0]), "y": float(target[1])}
+
+    yield from rollout(env, policy, seed=int(rng.integers(2**31)), steps=steps)
+
+
+def _human_drive(env: gym.Env, rng: np.random.Generator, steps: int) -> Iterator[Step]:
+    """A person drives toward random screen spots with varying stick deflections and a shaky hand."""
+    game: CarGame = env.unwrapped  # type: ignore[assignment]
+    start = {"car": {"x": float(rng.uniform(150, 650)), "y": float(rng.uniform(120, 480))}}
+    obs, info = env.reset(seed=int(rng.integers(2**31)), options={"state": start})
+    stick = np.zeros(2)
+    goal = rng.uniform((60, 60), (740, 540))
+    strength = rng.uniform(0.1, 1.0)
+    for _ in range(steps):
+        yield Step(float(info["time"]), obs, dict(info["interactions"]), None)
+        car = np.array([obs["car"]["x"], obs["car"]["y"]])
+        error = goal - car
+        if np.hypot(*error) < 30 or rng.random() < 0.05:
+            goal = rng.uniform((60, 60), (740, 540))
+            strength = rng.uniform(0.1, 1.0)
+        # Screen y points down and forward is up: the stick's fb axis is -error_y.
+        wanted = strength * np.clip(np.array([error[0], -error[1]]) / 60.0, -1.0, 1.0)
+        stick = np.clip(0.5 * stick + 0.5 * wanted + rng.normal(0.0, 0.05, 2), -1.0, 1.0)
+        obs, _, _, _, info = game.drive_joystick(float(stick[0]), float(stick[1]))
+    yield Step(float(info["time"]), obs, dict(info["interactions"]), None)
+
+
+CarGame.demonstrations = (
+    Demonstration("self_play", "robot", "the robot plays with the joystick: random hand positions",
+                  _self_play, objects=("hand", "joystick"), log_command=True, steps=100),
+    Demonstration("human_drive", "human", "a person drives the car with the joystick, the robot watches",
+                  _human_drive, objects=("joystick", "car"), log_command=False, steps=100),
+)

@@ -1,0 +1,71 @@
+"""Scripted demonstrators: how `ichain record` turns a simulator into labelled demonstration logs."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import gymnasium as gym
+import numpy as np
+
+from ichain_cli.sim.protocol import sample_command
+from ichain_cli.spec import Pipeline
+
+Command = dict[str, Any]
+Policy = Callable[[dict[str, dict[str, Any]], dict[str, Any]], "Command | None"]
+
+
+@dataclass(frozen=True)
+class Step:
+    """One control step of a demonstration: the state at `time_s`, its labels, and the command issued then."""
+
+    time_s: float
+    obs: dict[str, dict[str, Any]]
+    interactions: dict[str, bool]
+    command: Command | None
+
+
+@dataclass(frozen=True)
+class Demonstration:
+    """A kind of demonstration a domain offers, like the paper's data sources (Sect. 5).
+
+    `run(env, rng, steps)` yields the episode's Steps; `objects` are the objects its logs cover (None:
+    all), `log_command` whether the robot command is logged, `steps` the default episode length.
+    """
+
+    kind: str
+    source: Literal["robot", "human", "sim"]
+    description: str
+    run: Callable[[gym.Env, np.random.Generator, int], Iterator[Step]]
+    objects: tuple[str, ...] | None = None
+    log_command: bool = True
+    steps: int = 100
+
+
+def rollout(env: gym.Env, policy: Policy, *, seed: int, steps: int,
+            options: dict[str, Any] | None = None) -> Iterator[Step]:
+    """Reset with `seed` and `options`, then follow `policy(obs, info)` until it returns None or `steps` pass.
+
+    Every state is yielded, the last one with no command.
+    """
+    obs, info = env.reset(seed=seed, options=options)
+    for _ in range(steps):
+        command = policy(obs, info)
+        if command is None:
+            break
+        yield Step(float(info["time"]), obs, dict(info["interactions"]), command)
+        obs, _, terminated, truncated, info = env.step(command)
+        if terminated or truncated:
+            break
+    yield Step(float(info["time"]), obs, dict(info["interactions"]), None)
+
+
+def babbling(p: Pipeline) -> Demonstration:
+    """For simulators without demonstrators of their own: random commands, everything logged."""
+
+    def run(env: gym.Env, rng: np.random.Generator, steps: int) -> Iterator[Step]:
+        seed = int(rng.integers(2**31))
+        yield from rollout(env, lambda obs, info: sample_command(p, rng), seed=seed, steps=steps)
+
+    return Demonstration("babbling", "sim", "random robot commands within the spec's ranges", run)

@@ -1,0 +1,134 @@
+"""The simulator protocol of DESIGN.md §5: spaces from a pipeline spec, and check_simulator."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from ichain_cli.errors import SimulatorError
+from ichain_cli.spec import Pipeline, Variable
+
+
+def variable_space(var: Variable) -> spaces.Space:
+    """float -> Box with shape (), int -> Discrete over its range, bool -> Discrete(2)."""
+    if var.type == "bool":
+        return spaces.Discrete(2)
+    low, high = var.range  # type: ignore[misc]
+    if var.type == "int":
+        return spaces.Discrete(int(high) - int(low) + 1, start=int(low))
+    return spaces.Box(low=low, high=high, shape=(), dtype=np.float64)
+
+
+def observation_space(p: Pipeline) -> spaces.Dict:
+    return spaces.Dict({o: spaces.Dict({v: variable_space(var) for v, var in spec.variables.items()})
+                        for o, spec in p.objects.items()})
+
+
+def action_space(p: Pipeline) -> spaces.Dict:
+    return spaces.Dict({v: variable_space(var) for v, var in p.command.items()})
+
+
+def coerce(value: Any, var: Variable) -> float | int | bool:
+    """A value in its variable's Python type (numpy scalars and 0/1 become float, int, bool)."""
+    if var.type == "bool":
+        return bool(value)
+    if var.type == "int":
+        return int(round(float(value)))
+    return float(value)
+
+
+def sample_command(p: Pipeline, rng: np.random.Generator) -> dict[str, float | int | bool]:
+    """A uniformly random robot command within the spec's ranges."""
+    out: dict[str, float | int | bool] = {}
+    for name, var in p.command.items():
+        if var.type == "bool":
+            out[name] = bool(rng.integers(2))
+        elif var.type == "int":
+            out[name] = int(rng.integers(int(var.range[0]), int(var.range[1]) + 1))  # type: ignore[index]
+        else:
+            out[name] = float(rng.uniform(*var.range))  # type: ignore[misc]
+    return out
+
+
+def check_observation(p: Pipeline, obs: Any, where: str) -> None:
+    """Raise SimulatorError unless `obs` is {object: {variable: value}} with every object and variable of `p`."""
+    if not isinstance(obs, dict):
+        raise SimulatorError(f"observation is {type(obs).__name__}, not a dict of objects", where=where)
+    missing = set(p.objects) - set(obs)
+    if missing:
+        raise SimulatorError(f"observation lacks object(s) {sorted(missing)}", where=where)
+    for obj, spec in p.objects.items():
+        state = obs[obj]
+        if not isinstance(state, dict):
+            raise SimulatorError(f"observation['{obj}'] is not a dict of variables", where=where)
+        for name, var in spec.variables.items():
+            if name not in state:
+                raise SimulatorError(f"observation['{obj}'] lacks variable '{name}'", where=where)
+            _check_value(state[name], var, f"observation['{obj}']['{name}']", where)
+
+
+def _check_value(value: Any, var: Variable, what: str, where: str) -> None:
+    if var.type == "bool":
+        if not isinstance(value, (bool, np.bool_)):
+            raise SimulatorError(f"{what} = {value!r} is not a bool", where=where)
+        return
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise SimulatorError(f"{what} = {value!r} is not a number", where=where)
+    if not math.isfinite(float(value)):
+        raise SimulatorError(f"{what} = {value!r} is not finite", where=where)
+    if var.type == "int" and float(value) != int(value):
+        raise SimulatorError(f"{what} = {value!r} is not an integer", where=where)
+
+
+def check_info(p: Pipeline, info: Any, where: str) -> None:
+    """Raise SimulatorError unless `info` has `interactions` for every edge and a float `time`."""
+    if not isinstance(info, dict):
+        raise SimulatorError("info is not a dict", where=where)
+    inter = info.get("interactions")
+    if not isinstance(inter, dict):
+        raise SimulatorError('info lacks "interactions": {"<from>/<to>": bool}', where=where)
+    missing = set(p.edges) - set(inter)
+    if missing:
+        raise SimulatorError(f'info["interactions"] lacks edge(s) {sorted(missing)}', where=where)
+    for name, active in inter.items():
+        if not isinstance(active, (bool, np.bool_)):
+            raise SimulatorError(f'info["interactions"]["{name}"] = {active!r} is not a bool', where=where)
+    t = info.get("time")
+    if isinstance(t, bool) or not isinstance(t, (int, float, np.floating)) or not math.isfinite(float(t)):
+        raise SimulatorError(f'info["time"] = {t!r} is not a number of seconds', where=where)
+
+
+def check_simulator(env: gym.Env, p: Pipeline, *, steps: int = 5, seed: int = 0) -> None:
+    """Check `env` against DESIGN.md §5: dict observations and info, `pipeline`, seeded determinism.
+
+    Raises SimulatorError naming the first broken rule. Runs two seeded rollouts of `steps` steps.
+    """
+    name = getattr(env.unwrapped, "pipeline", None)
+    if name != p.name:
+        raise SimulatorError(f"env.pipeline is {name!r}, expected {p.name!r}",
+                             hint="give the simulator class an attribute pipeline = '<name>'")
+    rollouts = []
+    for _ in range(2):
+        rng = np.random.default_rng(seed)
+        obs, info = env.reset(seed=seed)
+        check_observation(p, obs, "reset")
+        check_info(p, info, "reset")
+        trace = [(obs, info["interactions"], float(info["time"]))]
+        for k in range(steps):
+            obs, reward, terminated, truncated, info = env.step(sample_command(p, rng))
+            where = f"step {k + 1}"
+            check_observation(p, obs, where)
+            check_info(p, info, where)
+            if float(info["time"]) <= trace[-1][2]:
+                raise SimulatorError('info["time"] does not increase', where=where)
+            trace.append((obs, info["interactions"], float(info["time"])))
+            if terminated or truncated:
+                break
+        rollouts.append(trace)
+    if rollouts[0] != rollouts[1]:
+        raise SimulatorError(f"two rollouts after reset(seed={seed}) with the same actions differ",
+                             hint="draw all randomness from self.np_random, seeded by reset(seed=...)")

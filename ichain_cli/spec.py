@@ -1,0 +1,388 @@
+"""Pipeline specs: pydantic models of a domain's objects, interactions and tasks, and load_pipeline(path)."""
+
+from __future__ import annotations
+
+import re
+import typing
+from functools import cached_property
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, ValidationError
+
+from ichain_cli.errors import SpecError, did_you_mean
+from ichain_cli.resources import builtin_pipelines
+
+NAME = r"^[a-z][a-z0-9_]*$"
+RESERVED_OBJECTS = frozenset({"command", "interaction"})
+ESTIMATORS = ("polynomial", "knn", "gradient_boosting", "gaussian_process", "decision_tree")
+CLASSIFIERS = ("logistic", "knn", "gradient_boosting", "gaussian_process", "decision_tree")
+_CONDITION = re.compile(r"^\s*([a-z][a-z0-9_]*)\.([a-z][a-z0-9_]*)\s*(<=|>=|==|!=|<|>)\s*(\S+)\s*$")
+
+Name = Annotated[str, Field(pattern=NAME)]
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", populate_by_name=True, frozen=True)
+
+
+class Variable(_Strict):
+    """One state or command variable: its type, physical range and unit."""
+
+    type: Literal["float", "int", "bool"] = "float"
+    range: tuple[float, float] | None = Field(
+        default=None, description="[low, high], required for float and int variables")
+    unit: str | None = None
+    description: str | None = None
+
+
+class ObjectSpec(_Strict):
+    """An object of the interaction graph: a collection of state variables (paper Sect. 4)."""
+
+    description: str | None = None
+    frame: str | None = Field(default=None, description="reference frame of its pose variables, if any")
+    variables: dict[Name, Variable] = Field(min_length=1)
+
+
+class EstimatorChoice(_Strict):
+    """Which estimator learns each model of an edge (DESIGN.md §7); `params` are passed to it."""
+
+    forward: Literal[ESTIMATORS] = "polynomial"  # type: ignore[valid-type]
+    inverse: Literal[ESTIMATORS] = "polynomial"  # type: ignore[valid-type]
+    inverse_method: Literal["learned", "numeric"] = Field(
+        default="learned", description="learn the inverse directly (the paper's way) or invert the forward model")
+    activation: Literal[CLASSIFIERS] = "logistic"  # type: ignore[valid-type]
+    deactivation: Literal[CLASSIFIERS] = "logistic"  # type: ignore[valid-type]
+    params: dict[str, dict[str, Any]] = Field(
+        default_factory=dict, description="hyper-parameters per model: forward, inverse, activation, deactivation")
+
+
+class Interaction(_Strict):
+    """A directed edge from -> to: the state of `from` acts on `to` (paper Eq. 2 and Sect. 4)."""
+
+    from_: Name = Field(alias="from")
+    to: Name
+    always_active: bool = Field(default=False, description="a chain edge: always active, needs no labels")
+    description: str | None = None
+    estimator: EstimatorChoice = Field(default_factory=EstimatorChoice)
+
+    @property
+    def name(self) -> str:
+        return f"{self.from_}/{self.to}"
+
+
+class Resample(_Strict):
+    """How logs are put on the control grid."""
+
+    tolerance_s: float = Field(
+        default=0.01, ge=0,
+        description="a sample stamped up to this late still counts for a grid time (clock jitter)")
+
+
+class Task(_Strict):
+    """A task: a car track to follow, or a goal predicate on object states (paper Sect. 4.2.2)."""
+
+    description: str | None = None
+    track: str | None = Field(default=None, description="CSV of waypoints (header x,y), relative to the spec file")
+    initial: dict[Name, dict[Name, float | bool]] | None = Field(
+        default=None, description="reset state, as reset(options={'state': ...})")
+    goal: list[str] = Field(default_factory=list, description="conditions such as 'cup.temp >= 0.9'")
+    return_to_start: list[str] = Field(
+        default_factory=list, description="variables (object.variable) that must end where they started")
+    tolerance: float = Field(default=0.03, gt=0, description="how close return_to_start variables must be")
+    max_steps: int | None = Field(default=None, gt=0)
+
+
+class Condition(typing.NamedTuple):
+    """A parsed goal condition `object.variable OP value`."""
+
+    object: str
+    variable: str
+    op: str
+    value: float | bool
+
+
+class Pipeline(_Strict):
+    """A domain: objects, robot, interaction edges, control rate, sample logs, estimators and tasks."""
+
+    name: Name
+    description: str | None = None
+    rate_hz: float = Field(gt=0, description="control rate: one transition per 1/rate_hz seconds")
+    robot: Name = Field(description="the object the robot is; its state is level 1 of every chain")
+    objects: dict[Name, ObjectSpec] = Field(min_length=1)
+    command: dict[Name, Variable] = Field(min_length=1, description="the robot's motor command (level-1 action)")
+    interactions: list[Interaction] = Field(default_factory=list)
+    simulator: str | None = Field(default=None, description="default simulator: registered id or module:Class")
+    sample_logs: list[str] = Field(default_factory=list, description="default logs: files or folders, relative to the spec file")
+    resample: Resample = Field(default_factory=Resample)
+    tasks: dict[Name, Task] = Field(default_factory=dict)
+
+    _source: Path | None = PrivateAttr(default=None)
+
+    @property
+    def source(self) -> Path | None:
+        """The YAML file this spec was loaded from, if any."""
+        return self._source
+
+    @property
+    def period_ns(self) -> int:
+        return round(1e9 / self.rate_hz)
+
+    @property
+    def edges(self) -> dict[str, Interaction]:
+        return {e.name: e for e in self.interactions}
+
+    @property
+    def labelled_edges(self) -> list[str]:
+        """Edges that need labels: every edge not marked always-active."""
+        return [e.name for e in self.interactions if not e.always_active]
+
+    def columns(self, obj: str) -> list[str]:
+        """Frame columns `<object>.<variable>` of one object, in spec order."""
+        return [f"{obj}.{v}" for v in self.objects[obj].variables]
+
+    @cached_property
+    def variables(self) -> dict[str, Variable]:
+        """Every variable by its frame column: `<object>.<variable>` and `command.<variable>`."""
+        out = {f"{o}.{v}": var for o, spec in self.objects.items() for v, var in spec.variables.items()}
+        out.update({f"command.{v}": var for v, var in self.command.items()})
+        return out
+
+    def conditions(self, task: str) -> list[Condition]:
+        return [parse_condition(c) for c in self.tasks[task].goal]
+
+    def resolve(self, relative: str) -> Path:
+        """A path from the spec (sample logs, tracks) made absolute against the spec's folder."""
+        base = self._source.parent if self._source else Path.cwd()
+        return (base / relative).resolve()
+
+
+def parse_condition(text: str) -> Condition:
+    m = _CONDITION.match(text)
+    if not m:
+        raise ValueError(f"cannot parse condition {text!r}: expected 'object.variable OP value' "
+                         "with OP one of < <= == != >= >")
+    raw = m.group(4)
+    value: float | bool
+    if raw in ("true", "false"):
+        value = raw == "true"
+    else:
+        try:
+            value = float(raw)
+        except ValueError:
+            raise ValueError(f"condition {text!r}: {raw!r} is not a number, true or false") from None
+    return Condition(m.group(1), m.group(2), m.group(3), value)
+
+
+def _check_references(p: Pipeline) -> list[tuple[str, str]]:
+    """Cross-field checks pydantic cannot express, as (key path, problem) pairs."""
+    problems: list[tuple[str, str]] = []
+    objects = list(p.objects)
+
+    def known(path: str, obj: str) -> bool:
+        if obj not in p.objects:
+            problems.append((path, f"unknown object '{obj}' ({did_you_mean(obj, objects)})"))
+            return False
+        return True
+
+    def known_variable(path: str, qualified: str) -> None:
+        obj, _, var = qualified.partition(".")
+        if known(path, obj) and var not in p.objects[obj].variables:
+            problems.append((path, f"object '{obj}' has no variable '{var}' "
+                                   f"({did_you_mean(var, p.objects[obj].variables)})"))
+
+    for name in objects:
+        if name in RESERVED_OBJECTS:
+            problems.append((f"objects.{name}", f"'{name}' is reserved for frame columns; rename the object"))
+        for vname, var in p.objects[name].variables.items():
+            problems += _check_variable(f"objects.{name}.variables.{vname}", var)
+    for vname, var in p.command.items():
+        problems += _check_variable(f"command.{vname}", var)
+    known("robot", p.robot)
+
+    seen: set[str] = set()
+    for i, edge in enumerate(p.interactions):
+        known(f"interactions[{i}].from", edge.from_)
+        known(f"interactions[{i}].to", edge.to)
+        if edge.to == p.robot:
+            problems.append((f"interactions[{i}].to", f"the robot '{p.robot}' cannot be acted on by another object"))
+        if edge.from_ == edge.to:
+            problems.append((f"interactions[{i}]", f"edge from '{edge.from_}' to itself"))
+        if edge.name in seen:
+            problems.append((f"interactions[{i}]", f"duplicate edge {edge.name}"))
+        seen.add(edge.name)
+    cycle = _always_active_cycle(p)
+    if cycle:
+        problems.append(("interactions", "always-active edges form a cycle " + " -> ".join(cycle)
+                         + ", which the timing convention cannot order; mark one edge not always_active"))
+
+    for tname, task in p.tasks.items():
+        where = f"tasks.{tname}"
+        if task.track is None and not task.goal:
+            problems.append((where, "a task needs a track or a goal"))
+        for j, text in enumerate(task.goal):
+            try:
+                cond = parse_condition(text)
+            except ValueError as err:
+                problems.append((f"{where}.goal[{j}]", str(err)))
+                continue
+            known_variable(f"{where}.goal[{j}]", f"{cond.object}.{cond.variable}")
+        for j, qualified in enumerate(task.return_to_start):
+            known_variable(f"{where}.return_to_start[{j}]", qualified)
+        for obj, values in (task.initial or {}).items():
+            if known(f"{where}.initial.{obj}", obj):
+                for var in values:
+                    known_variable(f"{where}.initial.{obj}.{var}", f"{obj}.{var}")
+        if task.track is not None and not p.resolve(task.track).is_file():
+            problems.append((f"{where}.track", f"no such file {task.track} (relative to the spec's folder)"))
+    return problems
+
+
+def _check_variable(path: str, var: Variable) -> list[tuple[str, str]]:
+    if var.type == "bool":
+        return [(f"{path}.range", "a bool variable has no range")] if var.range is not None else []
+    if var.range is None:
+        return [(f"{path}.range", f"a {var.type} variable needs a range [low, high]")]
+    low, high = var.range
+    if not low < high:
+        return [(f"{path}.range", f"low {low} must be below high {high}")]
+    return []
+
+
+def _always_active_cycle(p: Pipeline) -> list[str] | None:
+    graph: dict[str, list[str]] = {}
+    for e in p.interactions:
+        if e.always_active:
+            graph.setdefault(e.from_, []).append(e.to)
+    state: dict[str, int] = {}
+    stack: list[str] = []
+
+    def visit(node: str) -> list[str] | None:
+        state[node] = 1
+        stack.append(node)
+        for nxt in graph.get(node, []):
+            if state.get(nxt) == 1:
+                return stack[stack.index(nxt):] + [nxt]
+            if nxt not in state and (found := visit(nxt)):
+                return found
+        stack.pop()
+        state[node] = 2
+        return None
+
+    for node in list(graph):
+        if node not in state and (found := visit(node)):
+            return found
+    return None
+
+
+def _key_path(loc: tuple[int | str, ...]) -> str:
+    out = ""
+    for part in loc:
+        if isinstance(part, int):
+            out += f"[{part}]"
+        else:
+            out += ("." if out else "") + str(part)
+    return out or "(top level)"
+
+
+def _known_keys(loc: tuple[int | str, ...]) -> list[str]:
+    """Field names valid at `loc`, walking the Pipeline model, for 'did you mean' on unknown keys."""
+    model: Any = Pipeline
+    for part in loc:
+        if isinstance(model, type) and issubclass(model, BaseModel):
+            field = next((f for n, f in model.model_fields.items() if (f.alias or n) == part), None)
+            if field is None:
+                return []
+            model = field.annotation
+        else:
+            args = typing.get_args(model)
+            origin = typing.get_origin(model)
+            if origin is dict:
+                model = args[1]
+            elif origin is list:
+                model = args[0]
+            else:
+                model = next((a for a in args if isinstance(a, type) and issubclass(a, BaseModel)), None)
+                if model is None:
+                    return []
+                if isinstance(part, str):
+                    field = next((f for n, f in model.model_fields.items() if (f.alias or n) == part), None)
+                    model = field.annotation if field else None
+        while typing.get_origin(model) is Annotated:
+            model = typing.get_args(model)[0]
+    if isinstance(model, type) and issubclass(model, BaseModel):
+        return [f.alias or n for n, f in model.model_fields.items()]
+    return []
+
+
+def _describe(err: Any) -> tuple[str, str]:
+    loc = tuple(err["loc"])
+    if err["type"] == "extra_forbidden":
+        parent, key = loc[:-1], str(loc[-1])
+        return _key_path(parent), f"unknown key '{key}' ({did_you_mean(key, _known_keys(parent))})"
+    if err["type"] == "missing":
+        return _key_path(loc), "required key is missing"
+    return _key_path(loc), err["msg"]
+
+
+def pipeline_from_dict(data: Any, *, source: Path | None = None) -> Pipeline:
+    """Validate a parsed spec; raise SpecError naming the file, the key path and the problem."""
+    fname = source.name if source else "<pipeline>"
+    if not isinstance(data, dict):
+        raise SpecError("a pipeline spec must be a mapping of keys", file=fname)
+    try:
+        p = Pipeline.model_validate(data)
+    except ValidationError as err:
+        first = err.errors()[0]
+        where, what = _describe(first)
+        more = len(err.errors()) - 1
+        raise SpecError(what + (f" (and {more} more problem{'s' * (more > 1)})" if more else ""),
+                        file=fname, where=where) from err
+    p._source = source.resolve() if source else None
+    problems = _check_references(p)
+    if problems:
+        where, what = problems[0]
+        if len(problems) > 1:
+            what += f" (and {len(problems) - 1} more problem{'s' * (len(problems) > 2)})"
+        raise SpecError(what, file=fname, where=where)
+    return p
+
+
+def resolve_pipeline_path(arg: str | Path) -> Path:
+    """A PIPELINE argument: a YAML path, or the name of a built-in pipeline (`car_game`)."""
+    path = Path(arg)
+    if path.is_file():
+        return path
+    builtins = builtin_pipelines()
+    name = path.stem if path.suffix in (".yaml", ".yml") else str(arg)
+    if name in builtins and (path.parent == Path(".") or path.parent.name == "pipelines"):
+        return builtins[name]
+    raise SpecError("no such pipeline file or built-in pipeline", file=str(arg),
+                    hint=did_you_mean(name, builtins) + "; or give the path of a YAML spec")
+
+
+def load_pipeline(arg: str | Path) -> Pipeline:
+    """Load and validate a pipeline spec from a YAML file or a built-in name."""
+    path = resolve_pipeline_path(arg)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as err:
+        raise SpecError(f"cannot read: {err.strerror}", file=str(path)) from err
+    try:
+        data = yaml.safe_load(text)
+    except yaml.MarkedYAMLError as err:
+        mark = err.problem_mark or err.context_mark
+        where = f"line {mark.line + 1}, column {mark.column + 1}" if mark else None
+        raise SpecError(f"YAML syntax error: {err.problem or err.context}", file=path.name, where=where) from err
+    except yaml.YAMLError as err:
+        raise SpecError(f"YAML error: {err}", file=path.name) from err
+    return pipeline_from_dict(data, source=path)
+
+
+def pipeline_json_schema() -> dict[str, Any]:
+    """The JSON Schema of pipeline specs, as exported to schemas/pipeline.schema.json."""
+    schema = Pipeline.model_json_schema(by_alias=True)
+    schema["$schema"] = "https://json-schema.org/draft/2020-12/schema"
+    schema["$id"] = "ichain.pipeline"
+    return schema

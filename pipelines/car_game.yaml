@@ -1,0 +1,49 @@
+# The car game of the paper's Sect. 5.1: an interaction chain hand -> joystick -> car.
+# The robot learns hand -> joystick by playing with the joystick (self-play logs: hand, joystick,
+# command) and joystick -> car by watching a person drive (human logs: joystick, car).
+name: car_game
+description: A robot hand on a joystick drives a car in a 30 Hz video game, controlled at 3 Hz.
+rate_hz: 3
+robot: hand
+objects:
+  hand:
+    description: robot hand (gripper on the joystick), position-controlled
+    frame: robot
+    variables:
+      x: {type: float, range: [-5, 5], unit: cm}
+      y: {type: float, range: [-5, 5], unit: cm}
+  joystick:
+    description: joystick axis readings; non-linear, saturating, with a small dead zone
+    variables:
+      lr: {type: float, range: [-1, 1], description: left (-1) / right (+1)}
+      fb: {type: float, range: [-1, 1], description: back (-1) / forward (+1)}
+  car:
+    description: the car on the 800x600 game screen (y down)
+    frame: screen
+    variables:
+      x: {type: float, range: [0, 800], unit: px}
+      y: {type: float, range: [0, 600], unit: px}
+command:
+  x: {type: float, range: [-5, 5], unit: cm, description: target hand x}
+  y: {type: float, range: [-5, 5], unit: cm, description: target hand y}
+interactions:
+  - from: hand
+    to: joystick
+    always_active: true
+    description: the hand holds the joystick; learned from robot self-play
+  - from: joystick
+    to: car
+    always_active: true
+    description: the game moves the car by the joystick; learned by watching a person drive
+simulator: ichain/CarGame-v0
+sample_logs: [../sample_logs/car_game]
+tasks:
+  circle:
+    description: a loop of radius 120 px above the start
+    track: tracks/circle.csv
+  square:
+    description: a 250 px square with four sharp corners
+    track: tracks/square.csv
+  figure_eight:
+    description: a self-crossing figure eight
+    track: tracks/figure_eight.csv
