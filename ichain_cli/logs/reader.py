@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
+import zstandard
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
 
@@ -177,7 +178,7 @@ def read_raw(path: str | Path) -> RawLog:
                     continue
                 topic.times_ns.append(message.log_time)
                 topic.messages.append(decoded)
-        except (McapError, ValueError, RuntimeError, EOFError, struct.error, OSError) as err:
+        except (McapError, zstandard.ZstdError, ValueError, RuntimeError, EOFError, struct.error, OSError) as err:
             raise _translate(err, shown) from err
     return RawLog(path, metadata, topics, problems, library)
 
@@ -191,8 +192,8 @@ def _translate(err: Exception, shown: str) -> LogError:
     if name == "RecordLengthLimitExceeded":
         return LogError("truncated or unfinished MCAP file (no valid footer)", file=shown,
                         hint="was the recorder stopped before it finished the file?")
-    if name == "CRCValidationError":
-        return LogError(f"damaged data: {err}", file=shown, hint="a chunk's checksum does not match")
+    if name in ("CRCValidationError", "ZstdError"):
+        return LogError(f"damaged chunk: {err}", file=shown, hint="part of the file is corrupt")
     return LogError(f"cannot read MCAP: {name}: {err}", file=shown)
 
 

@@ -1,0 +1,129 @@
+"""The command line: help everywhere, --json on stdout, one-line errors with exit 2, --debug tracebacks."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from typer.testing import CliRunner
+
+from conftest import FIXTURES, foreign_log
+from ichain_cli.cli import app
+
+runner = CliRunner()
+COMMANDS = [["record"], ["logs", "info"], ["logs", "validate"], ["sim", "list"], ["sim", "check"],
+            ["pipeline", "list"], ["pipeline", "check"]]
+
+
+def run(*args: str):
+    return runner.invoke(app, [str(a) for a in args])
+
+
+@pytest.mark.parametrize("command", [[]] + COMMANDS, ids=lambda c: " ".join(c) or "ichain")
+def test_help_explains_each_command(command):
+    result = run(*command, "--help")
+    assert result.exit_code == 0
+    assert "Usage: " in result.stdout
+    assert "not implemented" not in result.stdout.lower()
+    if command in (["record"], ["logs", "info"], ["logs", "validate"], ["pipeline", "check"]):
+        assert "Example: ichain" in result.stdout
+
+
+def test_record_then_info_and_validate_json(tmp_path):
+    result = run("record", "car_game", "--episodes", "1", "--steps", "12", "--out", tmp_path, "--json")
+    assert result.exit_code == 0, result.stderr
+    made = json.loads(result.stdout)
+    assert [l["kind"] for l in made["logs"]] == ["self_play", "human_drive"]
+
+    info = json.loads(run("logs", "info", tmp_path, "--json").stdout)
+    assert info["ok"] and len(info["logs"]) == 2
+    human = next(l for l in info["logs"] if l["source"] == "human")
+    assert human["objects"] == ["car", "joystick"] and not human["has_command"]
+    assert human["duration_s"] == pytest.approx(4.0)
+    assert {t["topic"]: t["messages"] for t in human["topics"]} == {"/ichain/state/car": 13,
+                                                                   "/ichain/state/joystick": 13}
+    assert all(t["rate_hz"] == pytest.approx(3.0) for t in human["topics"])
+
+    valid = run("logs", "validate", "car_game", tmp_path, "--json")
+    assert valid.exit_code == 0
+    report = json.loads(valid.stdout)
+    assert report["ok"] and [l["transitions"] for l in report["logs"]] == [12, 12]
+
+
+def test_info_reports_label_coverage(tmp_path):
+    sec = 10**9
+    msgs = [("/ichain/state/tank", k * sec, {"water": 0.5, "temp": 0.0, "dwater": 0.0}) for k in range(11)]
+    msgs += [("/ichain/interaction/power_button/tank", 2 * sec, {"active": True}),
+             ("/ichain/interaction/power_button/tank", 7 * sec, {"active": False})]
+    foreign_log(tmp_path / "l.mcap", msgs, pipeline="water_dispenser", source="robot")
+    info = json.loads(run("logs", "info", tmp_path / "l.mcap", "--json").stdout)["logs"][0]
+    assert info["labels"] == {"power_button/tank": {"messages": 2, "active_fraction": 0.5}}
+    human = run("logs", "info", tmp_path / "l.mcap")
+    assert "power_button/tank" in human.stdout and "50.0 %" in human.stdout
+
+
+def test_validate_lists_problems_and_exits_2(tmp_path):
+    foreign_log(tmp_path / "bad.mcap", [("/ichain/state/joystick", 0, {"lr": 2.0, "fb": "x"}),
+                                        ("/ichain/state/carr", 0, {"x": 1.0, "y": 2.0})])
+    (tmp_path / "junk.mcap").write_text("not a log")
+    result = run("logs", "validate", "car_game", tmp_path, "--json")
+    assert result.exit_code == 2
+    report = json.loads(result.stdout)
+    bad, junk = report["logs"]
+    whats = [q["what"] for q in bad["problems"]]
+    assert any("unknown object 'carr' (did you mean 'car'?)" in w for w in whats)
+    assert any("fb = 'x' is not a number" in w for w in whats)
+    assert any("lr = 2.0 is outside its range" in w for w in whats)
+    assert "not an MCAP file" in junk["problems"][0]["what"]
+    human = run("logs", "validate", "car_game", tmp_path)
+    assert human.exit_code == 2 and "FAIL" in human.stderr and "0 of 2 logs valid" in human.stderr
+
+
+@pytest.mark.parametrize("args, message", [
+    (["logs", "info", "nowhere.mcap"], "error: nowhere.mcap: no such file or folder"),
+    (["logs", "validate", "car_gme", "x.mcap"], "error: car_gme: no such pipeline file or built-in pipeline "
+                                                "(hint: did you mean 'car_game'?"),
+    (["record", "car_gam", "--out", "o"], "error: car_gam: unknown simulator (hint: did you mean 'car_game'?"),
+    (["record", "car_game", "--out", "o", "--kind", "selfplay"],
+     "error: --kind: no demonstration kind 'selfplay' (did you mean 'self_play'?)"),
+])
+def test_bad_input_is_one_line_and_exit_2(args, message):
+    result = run(*args)
+    assert result.exit_code == 2
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(message), result.stderr
+    assert "Traceback" not in result.stderr + result.stdout
+
+
+def test_bad_log_is_one_line(tmp_path):
+    (tmp_path / "e.mcap").write_bytes(b"")
+    result = run("logs", "info", tmp_path / "e.mcap")
+    assert result.exit_code == 2
+    assert result.stderr.strip() == f"error: {tmp_path / 'e.mcap'}: empty file, not an MCAP log"
+
+
+def test_debug_shows_the_traceback():
+    result = run("--debug", "logs", "info", "nowhere.mcap")
+    assert result.exit_code == 2 and "Traceback" in result.stderr
+
+
+def test_pipeline_check(tmp_path):
+    result = run("pipeline", "check", "water_dispenser")
+    assert result.exit_code == 0 and "edge tank/cup" in result.stdout
+    bad = tmp_path / "car.yaml"
+    bad.write_text((FIXTURES / "slider.yaml").read_text().replace("to: block", "to: blok"))
+    result = run("pipeline", "check", bad)
+    assert result.exit_code == 2
+    assert result.stderr.strip() == "error: car.yaml: interactions[0].to: unknown object 'blok' (did you mean 'block'?)"
+
+
+def test_sim_check_and_record_a_user_simulator(tmp_path, monkeypatch):
+    monkeypatch.syspath_prepend(str(FIXTURES))
+    spec = str(FIXTURES / "slider.yaml")
+    assert run("sim", "check", "usersim:Slider", "--pipeline", spec).exit_code == 0
+    result = run("sim", "check", "usersim:NoisyUnseeded", "--pipeline", spec)
+    assert result.exit_code == 2 and "differ" in result.stderr
+    result = run("record", "usersim:Slider", "--pipeline", spec, "-n", "2", "--out", tmp_path, "--json")
+    assert result.exit_code == 0 and len(json.loads(result.stdout)["logs"]) == 2
+    listing = json.loads(run("sim", "list", "--json").stdout)["simulators"]
+    assert {s["id"] for s in listing} == {"ichain/CarGame-v0", "ichain/WaterDispenser-v0"}

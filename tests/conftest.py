@@ -1,0 +1,58 @@
+"""Shared fixtures: the built-in specs, and a writer of ichain-log/1 files that bypasses ichain's own writer."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Any
+
+import pytest
+from mcap.writer import CompressionType, Writer
+
+from ichain_cli.spec import Pipeline, load_pipeline
+
+FIXTURES = Path(__file__).parent / "fixtures"
+SEC = 1_000_000_000
+
+
+@pytest.fixture(scope="session")
+def car() -> Pipeline:
+    return load_pipeline("car_game")
+
+
+@pytest.fixture(scope="session")
+def water() -> Pipeline:
+    return load_pipeline("water_dispenser")
+
+
+def foreign_log(path: Path, messages: Iterable[tuple[str, int, dict[str, Any]]], *, pipeline: str = "car_game",
+                source: str = "human", metadata: dict[str, str] | None = None, chunk_size: int = 1024,
+                schema_names: dict[str, str] | None = None,
+                compression: CompressionType = CompressionType.ZSTD) -> Path:
+    """An MCAP log written with the mcap library alone, in the order given, as another program would.
+
+    `messages` are (topic, log_time_ns, json_object). Schema names follow DESIGN.md §3 unless
+    `schema_names` overrides them; the schema text is a minimal JSON Schema of the writer's own.
+    """
+    with open(path, "wb") as f:
+        w = Writer(f, chunk_size=chunk_size, compression=compression)
+        w.start(profile="", library="a-foreign-recorder 0.1")
+        w.add_metadata("ichain.episode", metadata if metadata is not None
+                       else {"format": "ichain-log/1", "pipeline": pipeline, "source": source})
+        channels: dict[str, int] = {}
+        for topic, t, msg in messages:
+            if topic not in channels:
+                if schema_names and topic in schema_names:
+                    name = schema_names[topic]
+                elif topic.startswith("/ichain/state/"):
+                    name = "ichain.state." + topic.rsplit("/", 1)[1]
+                elif topic == "/ichain/command":
+                    name = "ichain.command"
+                else:
+                    name = "ichain.interaction"
+                sid = w.register_schema(name, "jsonschema", json.dumps({"type": "object"}).encode())
+                channels[topic] = w.register_channel(topic, "json", sid)
+            w.add_message(channels[topic], log_time=t, publish_time=t, data=json.dumps(msg).encode())
+        w.finish()
+    return path

@@ -1,0 +1,243 @@
+"""Reading ichain-log/1: round trips, logs from other programs, resampling, labels, gaps and bad logs."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from conftest import SEC, foreign_log
+from ichain_cli.errors import LogError
+from ichain_cli.logs.reader import check_log, read_episode, read_raw
+from ichain_cli.logs.writer import EPOCH_NS, LogWriter, write_steps
+from ichain_cli.resources import data_dir
+from ichain_cli.sim.registry import make_simulator
+
+P = SEC // 3  # about one car_game control period
+
+
+def grid(k: int) -> int:
+    """The k-th car_game grid time from a log starting at 0."""
+    return round(k * SEC / 3)
+
+
+def test_round_trip_of_a_recorded_episode(tmp_path, car):
+    env = make_simulator("car_game")
+    demo = env.demonstrations[0]
+    steps = list(demo.run(env, np.random.default_rng(5), 30))
+    write_steps(tmp_path / "a.mcap", car, steps, source="robot", objects=demo.objects)
+    ep = read_episode(tmp_path / "a.mcap", car)
+    assert ep.objects == ("hand", "joystick") and ep.has_command and ep.source == "robot"
+    assert len(ep.frame) == 31 and ep.n_transitions == 30
+    assert list(ep.frame.columns) == ["hand.x", "hand.y", "joystick.lr", "joystick.fb", "command.x", "command.y"]
+    for row, step in zip(ep.frame.itertuples(index=False), steps):
+        assert row[0] == step.obs["hand"]["x"] and row[3] == step.obs["joystick"]["fb"]
+    for k, step in enumerate(steps[:-1]):
+        assert ep.frame["command.x"].iloc[k] == step.command["x"]
+    assert ep.frame.index[0] == EPOCH_NS
+    np.testing.assert_allclose(np.diff(ep.times_s), 1 / 3, atol=1e-9)
+
+
+def test_schemas_in_the_file_are_the_shipped_ones(tmp_path, water):
+    with LogWriter(tmp_path / "w.mcap", water, source="sim") as log:
+        log.write_state("tank", {"water": 0.5, "temp": 0.1, "dwater": 0.0}, 10)
+        log.write_label("tank/cup", True, 10)
+    with open(tmp_path / "w.mcap", "rb") as f:
+        schemas = {s.name: s.data for s in make_reader(f).get_summary().schemas.values()}
+    folder = data_dir("schemas") / "messages"
+    assert schemas["ichain.state.tank"] == (folder / "water_dispenser" / "ichain.state.tank.json").read_bytes()
+    assert schemas["ichain.interaction"] == (folder / "ichain.interaction.json").read_bytes()
+
+
+def test_types_follow_the_spec(tmp_path, water):
+    msgs = [("/ichain/state/power_button", k * SEC, {"depression": k}) for k in range(5)]
+    msgs += [("/ichain/state/hand", k * SEC, {"x": 0.4, "y": 0.0, "z": 0.3, "theta": 0.0, "closed": k > 2})
+             for k in range(5)]
+    ep = read_episode(foreign_log(tmp_path / "t.mcap", msgs, pipeline="water_dispenser"), water)
+    assert ep.frame["power_button.depression"].dtype == np.int64
+    assert ep.frame["hand.closed"].dtype == bool
+    assert ep.frame["hand/power_button"].dtype == bool  # labelled edge, no labels: inactive
+    assert list(ep.frame["hand.closed"]) == [False, False, False, True, True]
+    assert not ep.frame["hand/power_button"].any()
+    assert "hand/cup" not in ep.frame  # the cup is not covered, and no label was logged
+
+
+def test_higher_rate_log_resamples_last_value_at_or_before(tmp_path, car):
+    # The game's own recorder: car at 30 Hz, joystick at 3 Hz, starting at 0.
+    msgs = [("/ichain/state/car", round(i * SEC / 30), {"x": float(i), "y": 300.0}) for i in range(301)]
+    msgs += [("/ichain/state/joystick", grid(k), {"lr": k / 100, "fb": 0.0}) for k in range(31)]
+    ep = read_episode(foreign_log(tmp_path / "hi.mcap", msgs), car)
+    assert ep.objects == ("joystick", "car") and not ep.has_command
+    assert len(ep.frame) == 31
+    # every 10th car sample is the one at a grid time
+    assert list(ep.frame["car.x"]) == [float(10 * k) for k in range(31)]
+    assert list(ep.frame["joystick.lr"]) == [k / 100 for k in range(31)]
+
+
+def test_jitter_within_tolerance_keeps_samples_on_their_step(tmp_path, car):
+    rng = np.random.default_rng(0)
+    msgs = []
+    for k in range(40):
+        for topic, msg in (("/ichain/state/joystick", {"lr": float(k), "fb": 0.0}),
+                           ("/ichain/state/car", {"x": float(k), "y": 1.0})):
+            msgs.append((topic, 5 * SEC + grid(k) + int(rng.integers(-3_000_000, 3_000_000)), msg))
+    ep = read_episode(foreign_log(tmp_path / "j.mcap", sorted(msgs, key=lambda m: m[1])), car)
+    assert list(ep.frame["joystick.lr"]) == list(ep.frame["car.x"])
+    assert list(ep.frame["car.x"])[:3] == [0.0, 1.0, 2.0]
+    assert len(ep.frame) in (39, 40)
+    assert np.all(np.diff(ep.frame["car.x"]) == 1.0)
+
+
+def test_topics_in_any_order(tmp_path, car):
+    car_msgs = [("/ichain/state/car", grid(k), {"x": 10.0 * k, "y": 5.0}) for k in range(20)]
+    stick_msgs = [("/ichain/state/joystick", grid(k), {"lr": 0.1, "fb": -0.01 * k}) for k in range(20)]
+    by_topic = read_episode(foreign_log(tmp_path / "a.mcap", stick_msgs + car_msgs), car)
+    reversed_topics = read_episode(foreign_log(tmp_path / "b.mcap", car_msgs + stick_msgs), car)
+    interleaved = read_episode(
+        foreign_log(tmp_path / "c.mcap", sorted(car_msgs + stick_msgs, key=lambda m: m[1])), car)
+    assert by_topic.frame.equals(reversed_topics.frame) and by_topic.frame.equals(interleaved.frame)
+    assert list(by_topic.frame["car.x"]) == [10.0 * k for k in range(20)]
+
+
+def test_episode_covers_only_the_common_span(tmp_path, car):
+    # The car starts later and the joystick ends earlier: the grid runs where both have values.
+    msgs = [("/ichain/state/joystick", grid(k), {"lr": float(k), "fb": 0.0}) for k in range(0, 20)]
+    msgs += [("/ichain/state/car", grid(k), {"x": float(k), "y": 0.0}) for k in range(3, 25)]
+    ep = read_episode(foreign_log(tmp_path / "s.mcap", msgs), car)
+    assert list(ep.frame["car.x"]) == [float(k) for k in range(3, 20)]
+    assert list(ep.frame["joystick.lr"]) == [float(k) for k in range(3, 20)]
+    # the car's late start and the joystick's early end are both silences of more than two periods
+    assert [(g.topic, g.start_ns, g.end_ns) for g in ep.gaps] == [
+        ("/ichain/state/joystick", grid(19), grid(24)), ("/ichain/state/car", 0, grid(3))]
+
+
+def test_gaps_longer_than_two_periods_are_reported(tmp_path, car):
+    missing = {5, 6, 7}  # a silence of 4 periods between samples 4 and 8
+    msgs = [("/ichain/state/joystick", grid(k), {"lr": float(k), "fb": 0.0}) for k in range(12) if k not in missing]
+    msgs += [("/ichain/state/car", grid(k), {"x": float(k), "y": 0.0}) for k in range(12) if k != 9]
+    ep = read_episode(foreign_log(tmp_path / "g.mcap", msgs), car)
+    assert [(g.topic, g.start_ns, g.end_ns) for g in ep.gaps] == [("/ichain/state/joystick", grid(4), grid(8))]
+    assert ep.gaps[0].seconds == pytest.approx(4 / 3)
+    # sample-and-hold across the gap; a single missing sample (2 periods) is not a gap
+    assert list(ep.frame["joystick.lr"])[4:9] == [4.0, 4.0, 4.0, 4.0, 8.0]
+    assert list(ep.frame["car.x"])[8:11] == [8.0, 8.0, 10.0]
+
+
+def _water_state_msgs(n: int) -> list:
+    msgs = []
+    for k in range(n):
+        msgs.append(("/ichain/state/hand", k * SEC, {"x": 0.4, "y": 0.0, "z": 0.3, "theta": 0.0, "closed": False}))
+        msgs.append(("/ichain/state/cup", k * SEC, {"x": 0.1, "y": 0.1, "z": 0.2, "theta": 0.0, "water": 1.0,
+                                                    "temp": 0.0, "dwater": 0.0}))
+    return msgs
+
+
+def test_labels_sample_and_hold_with_the_timing_convention(tmp_path, water):
+    labels = [("/ichain/interaction/hand/cup", 2 * SEC, {"active": True}),
+              ("/ichain/interaction/hand/cup", 5 * SEC + SEC // 2, {"active": False}),  # between grid times
+              ("/ichain/interaction/hand/cup", 8 * SEC, {"active": True})]
+    ep = read_episode(foreign_log(tmp_path / "l.mcap", _water_state_msgs(10) + labels,
+                                  pipeline="water_dispenser", source="robot"), water)
+    # inactive before the first label; a label holds until the next one; one between grid times
+    # counts from the next grid time on.
+    assert list(ep.frame["hand/cup"]) == [False, False, True, True, True, True, False, False, True, True]
+    assert ep.edges == ("hand/cup",)
+    # timing convention: row t+1's label says whether the edge drove the transition t -> t+1
+    transitions_driven = [k for k in range(ep.n_transitions) if ep.frame["hand/cup"].iloc[k + 1]]
+    assert transitions_driven == [1, 2, 3, 4, 7, 8]
+
+
+def test_commands_hold_until_the_next(tmp_path, car):
+    msgs = [("/ichain/state/hand", grid(k), {"x": 0.0, "y": 0.0}) for k in range(6)]
+    msgs += [("/ichain/command", grid(k), {"x": float(k), "y": 0.0}) for k in (0, 1, 4)]
+    ep = read_episode(foreign_log(tmp_path / "c.mcap", msgs, source="robot"), car)
+    assert list(ep.frame["command.x"]) == [0.0, 1.0, 1.0, 1.0, 4.0, 4.0]
+
+
+# -- bad logs ------------------------------------------------------------------------------
+
+def _error(path, p) -> str:
+    with pytest.raises(LogError) as info:
+        read_episode(path, p)
+    message = str(info.value)
+    assert "\n" not in message and str(path) in message
+    return message
+
+
+def _stick(n: int = 5, t0: int = 0) -> list:
+    return [("/ichain/state/joystick", t0 + grid(k), {"lr": 0.0, "fb": 0.0}) for k in range(n)]
+
+
+def test_wrong_pipeline(tmp_path, water):
+    msg = _error(foreign_log(tmp_path / "x.mcap", _stick()), water)
+    assert "log is for pipeline 'car_game', not 'water_dispenser'" in msg
+
+
+def test_unknown_object_suggests(tmp_path, car):
+    path = foreign_log(tmp_path / "x.mcap", _stick() + [("/ichain/state/carr", 0, {"x": 1.0, "y": 1.0})])
+    assert "/ichain/state/carr: unknown object 'carr' (did you mean 'car'?)" in _error(path, car)
+
+
+def test_label_on_always_active_edge(tmp_path, car):
+    path = foreign_log(tmp_path / "x.mcap", _stick() + [("/ichain/interaction/hand/joystick", 0, {"active": True})])
+    assert "label on always-active edge 'hand/joystick'" in _error(path, car)
+
+
+def test_missing_and_unknown_fields(tmp_path, car):
+    path = foreign_log(tmp_path / "x.mcap", [("/ichain/state/joystick", 0, {"lr": 0.0})])
+    assert "/ichain/state/joystick at 0 ns: missing field(s) ['fb']" in _error(path, car)
+    path = foreign_log(tmp_path / "y.mcap", [("/ichain/state/joystick", 0, {"lr": 0.0, "fb": 0.0, "fbb": 1})])
+    assert "unknown field 'fbb' (did you mean 'fb'?)" in _error(path, car)
+
+
+def test_wrong_types_and_non_finite(tmp_path, car, water):
+    path = foreign_log(tmp_path / "x.mcap", [("/ichain/state/joystick", 0, {"lr": "left", "fb": 0.0})])
+    assert "lr = 'left' is not a number" in _error(path, car)
+    path = foreign_log(tmp_path / "n.mcap", [("/ichain/state/joystick", 0, {"lr": float("nan"), "fb": 0.0})])
+    assert "lr = nan is not finite" in _error(path, car)
+    path = foreign_log(tmp_path / "b.mcap", [("/ichain/state/power_button", 0, {"depression": 2.5})],
+                       pipeline="water_dispenser")
+    assert "depression = 2.5 is not an integer" in _error(path, water)
+
+
+def test_out_of_range_is_a_validation_problem_only(tmp_path, car):
+    path = foreign_log(tmp_path / "r.mcap", [("/ichain/state/joystick", grid(k), {"lr": 1.5, "fb": 0.0})
+                                             for k in range(3)])
+    problems = check_log(read_raw(path), car)
+    assert problems and all(not q.fatal for q in problems)
+    assert "lr = 1.5 is outside its range [-1, 1]" in problems[0].what
+    assert read_episode(path, car).frame["joystick.lr"].iloc[0] == 1.5
+
+
+def test_times_must_increase_within_a_topic(tmp_path, car):
+    msgs = [("/ichain/state/joystick", t, {"lr": 0.0, "fb": 0.0}) for t in (0, P, P, 3 * P)]
+    assert "log_time does not increase" in _error(foreign_log(tmp_path / "x.mcap", msgs), car)
+
+
+def test_wrong_schema_name_and_missing_metadata(tmp_path, car):
+    path = foreign_log(tmp_path / "x.mcap", _stick(), schema_names={"/ichain/state/joystick": "Joystick"})
+    assert "schema is 'Joystick', expected 'ichain.state.joystick'" in _error(path, car)
+    path = foreign_log(tmp_path / "m.mcap", _stick(), metadata={})
+    assert "metadata format is None" in _error(path, car)
+
+
+def test_not_an_mcap_and_empty(tmp_path, car):
+    (tmp_path / "empty.mcap").write_bytes(b"")
+    assert "empty file" in _error(tmp_path / "empty.mcap", car)
+    (tmp_path / "text.mcap").write_text("hello, this is not a log at all")
+    assert "not an MCAP file" in _error(tmp_path / "text.mcap", car)
+    assert "no such file" in str(pytest.raises(LogError, read_raw, tmp_path / "none.mcap").value) \
+        or "cannot open" in str(pytest.raises(LogError, read_raw, tmp_path / "none.mcap").value)
+
+
+def test_truncated_and_damaged(tmp_path, car):
+    good = foreign_log(tmp_path / "good.mcap", _stick(400), chunk_size=2048)
+    data = good.read_bytes()
+    (tmp_path / "trunc.mcap").write_bytes(data[: len(data) // 2])
+    assert "truncated or unfinished" in _error(tmp_path / "trunc.mcap", car)
+    # flip a byte inside the first chunk's compressed records: the CRC check must catch it
+    damaged = bytearray(data)
+    damaged[200] ^= 0xFF
+    (tmp_path / "dmg.mcap").write_bytes(bytes(damaged))
+    msg = _error(tmp_path / "dmg.mcap", car)
+    assert "damaged chunk" in msg

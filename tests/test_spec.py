@@ -1,0 +1,124 @@
+"""Pipeline specs: the built-ins load, bad specs give one line naming file, key path and problem."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+import yaml
+
+from ichain_cli.errors import SpecError
+from ichain_cli.logs.schemas import schema_files
+from ichain_cli.resources import builtin_pipelines, data_dir
+from ichain_cli.spec import load_pipeline, parse_condition
+
+CAR_YAML = builtin_pipelines()["car_game"]
+
+
+def test_builtins_load(car, water):
+    assert car.robot == "hand" and car.rate_hz == 3 and car.period_ns == 333_333_333
+    assert [e.name for e in car.interactions] == ["hand/joystick", "joystick/car"]
+    assert car.labelled_edges == []
+    assert len(water.labelled_edges) == 7
+    assert water.objects["power_button"].variables["depression"].type == "int"
+    assert water.conditions("hot_water")[0] == ("cup", "temp", ">=", 0.9)
+    assert car.resolve(car.tasks["circle"].track).is_file()
+
+
+def test_pipeline_by_name_or_path():
+    assert load_pipeline("car_game").source == load_pipeline(CAR_YAML).source
+    assert load_pipeline("pipelines/car_game.yaml").name == "car_game"
+    with pytest.raises(SpecError, match="did you mean 'car_game'"):
+        load_pipeline("car_gam")
+
+
+def _broken(tmp_path: Path, edit) -> str:
+    data = yaml.safe_load(CAR_YAML.read_text())
+    edit(data)
+    path = tmp_path / "car_game.yaml"
+    (tmp_path / "tracks").mkdir(exist_ok=True)
+    for track in (CAR_YAML.parent / "tracks").iterdir():
+        (tmp_path / "tracks" / track.name).write_text(track.read_text())
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    with pytest.raises(SpecError) as info:
+        load_pipeline(path)
+    message = str(info.value)
+    assert "\n" not in message
+    return message
+
+
+def test_unknown_object_in_edge(tmp_path):
+    msg = _broken(tmp_path, lambda d: d["interactions"][1].update(to="carr"))
+    assert msg == "car_game.yaml: interactions[1].to: unknown object 'carr' (did you mean 'car'?)"
+
+
+def test_unknown_key_suggests(tmp_path):
+    msg = _broken(tmp_path, lambda d: d["interactions"][0].update(alwys_active=True))
+    assert msg == ("car_game.yaml: interactions[0]: unknown key 'alwys_active' (did you mean 'always_active'?)")
+    msg = _broken(tmp_path, lambda d: d.update(rate=3))
+    assert msg.startswith("car_game.yaml: (top level): unknown key 'rate' (did you mean 'rate_hz'?)")
+
+
+def test_structural_errors_name_the_key(tmp_path):
+    assert _broken(tmp_path, lambda d: d.update(rate_hz=-1)).startswith("car_game.yaml: rate_hz: ")
+    assert _broken(tmp_path, lambda d: d["objects"]["car"]["variables"]["x"].update(type="double")) \
+        .startswith("car_game.yaml: objects.car.variables.x.type: ")
+    msg = _broken(tmp_path, lambda d: d["objects"]["car"]["variables"]["x"].pop("range"))
+    assert msg == "car_game.yaml: objects.car.variables.x.range: a float variable needs a range [low, high]"
+    msg = _broken(tmp_path, lambda d: d["objects"]["car"]["variables"]["y"].update(range=[600, 0]))
+    assert "objects.car.variables.y.range: low 600.0 must be below high 0.0" in msg
+    assert _broken(tmp_path, lambda d: d.pop("robot")) == "car_game.yaml: robot: required key is missing"
+
+
+def test_graph_errors(tmp_path):
+    msg = _broken(tmp_path, lambda d: d["interactions"].append({"from": "car", "to": "hand"}))
+    assert "interactions[2].to: the robot 'hand' cannot be acted on" in msg
+    msg = _broken(tmp_path, lambda d: d["interactions"].append(
+        {"from": "car", "to": "joystick", "always_active": True}))
+    assert "always-active edges form a cycle joystick -> car -> joystick" in msg
+    msg = _broken(tmp_path, lambda d: d["interactions"].append(dict(d["interactions"][0])))
+    assert "interactions[2]: duplicate edge hand/joystick" in msg
+    msg = _broken(tmp_path, lambda d: d["objects"].update(command={"variables": {"a": {"type": "bool"}}}))
+    assert "objects.command: 'command' is reserved" in msg
+
+
+def test_task_errors(tmp_path):
+    msg = _broken(tmp_path, lambda d: d["tasks"].update(bad={"goal": ["car.z >= 3"]}))
+    assert msg == "car_game.yaml: tasks.bad.goal[0]: object 'car' has no variable 'z' (available: x, y)"
+    msg = _broken(tmp_path, lambda d: d["tasks"].update(bad={"goal": ["car.x is big"]}))
+    assert "tasks.bad.goal[0]: cannot parse condition" in msg
+    msg = _broken(tmp_path, lambda d: d["tasks"]["circle"].update(track="tracks/nope.csv"))
+    assert "tasks.circle.track: no such file tracks/nope.csv" in msg
+
+
+def test_yaml_syntax_error_has_line(tmp_path):
+    path = tmp_path / "bad.yaml"
+    path.write_text("name: x\nrate_hz: 3\nobjects: {hand: [\n")
+    with pytest.raises(SpecError, match=r"^bad.yaml: line \d+, column \d+: YAML syntax error"):
+        load_pipeline(path)
+
+
+def test_not_a_mapping(tmp_path):
+    path = tmp_path / "list.yaml"
+    path.write_text("- 1\n- 2\n")
+    with pytest.raises(SpecError, match="list.yaml: a pipeline spec must be a mapping"):
+        load_pipeline(path)
+
+
+def test_parse_condition():
+    assert parse_condition("hand.closed == false") == ("hand", "closed", "==", False)
+    assert parse_condition(" tank.water<0.5 ") == ("tank", "water", "<", 0.5)
+    with pytest.raises(ValueError):
+        parse_condition("tank.water ~ 1")
+
+
+def test_schemas_folder_matches_the_code():
+    """schemas/ is generated from the pydantic models and specs: regenerate with python -m ichain_cli.logs.schemas."""
+    expected = schema_files([load_pipeline(p) for p in builtin_pipelines().values()])
+    folder = data_dir("schemas")
+    on_disk = {str(p.relative_to(folder)): p.read_bytes() for p in folder.rglob("*.json")}
+    assert sorted(on_disk) == sorted(expected)
+    for rel, data in expected.items():
+        assert on_disk[rel] == data, f"schemas/{rel} drifted: run python -m ichain_cli.logs.schemas"
+    assert json.loads(on_disk["pipeline.schema.json"])["title"] == "Pipeline"
