@@ -50,3 +50,7 @@ def did_you_mean(name: str, choices: Iterable[str]) -> str:
     if close:
         return f"did you mean '{close[0]}'?"
     return "available: " + (", ".join(choices) if choices else "none")
+
+
+class StoreError(IchainError):
+    """A model store that is missing, damaged, edited by hand, or holds types ichain does not write."""

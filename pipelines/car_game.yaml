@@ -31,6 +31,9 @@ interactions:
     to: joystick
     always_active: true
     description: the hand holds the joystick; learned from robot self-play
+    # the dead zone and the saturation are kinks a polynomial smooths over (cross-validated RMSE
+    # 0.048 against 0.015 for boosted trees on the sample logs); the inverse stays the paper's
+    estimator: {forward: gradient_boosting}
   - from: joystick
     to: car
     always_active: true

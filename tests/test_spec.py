@@ -114,11 +114,11 @@ def test_parse_condition():
 
 
 def test_schemas_folder_matches_the_code():
-    """schemas/ is generated from the pydantic models and specs: regenerate with python -m ichain_cli.logs.schemas."""
+    """schemas/ is generated from the pydantic models and specs: regenerate with python -m ichain_cli.export_schemas."""
     expected = schema_files([load_pipeline(p) for p in builtin_pipelines().values()])
     folder = data_dir("schemas")
     on_disk = {str(p.relative_to(folder)): p.read_bytes() for p in folder.rglob("*.json")}
     assert sorted(on_disk) == sorted(expected)
     for rel, data in expected.items():
-        assert on_disk[rel] == data, f"schemas/{rel} drifted: run python -m ichain_cli.logs.schemas"
+        assert on_disk[rel] == data, f"schemas/{rel} drifted: run python -m ichain_cli.export_schemas"
     assert json.loads(on_disk["pipeline.schema.json"])["title"] == "Pipeline"

@@ -1,4 +1,4 @@
-"""JSON Schemas of ichain-log/1 messages, generated from a pipeline spec and shipped in schemas/."""
+"""JSON Schemas shipped in schemas/: ichain-log/1 messages (from pipeline specs), specs and store manifests."""
 
 from __future__ import annotations
 
@@ -99,7 +99,10 @@ def message_schemas(p: Pipeline) -> dict[str, dict[str, Any]]:
 
 def schema_files(pipelines: list[Pipeline]) -> dict[str, bytes]:
     """The contents of schemas/, by path relative to it."""
+    from ichain_cli.store.manifest import store_json_schema
+
     files = {"pipeline.schema.json": schema_bytes(pipeline_json_schema()),
+             "store.schema.json": schema_bytes(store_json_schema()),
              f"messages/{INTERACTION_SCHEMA}.json": schema_bytes(interaction_schema())}
     for p in pipelines:
         for name, schema in message_schemas(p).items():
@@ -120,12 +123,3 @@ def export_schemas(dest: Path) -> list[Path]:
         path.write_bytes(data)
         written.append(path)
     return written
-
-
-if __name__ == "__main__":  # python -m ichain_cli.logs.schemas [DEST]: regenerate schemas/
-    import sys
-
-    from ichain_cli.resources import data_dir
-
-    for path in export_schemas(Path(sys.argv[1]) if len(sys.argv) > 1 else data_dir("schemas")):
-        print(path)

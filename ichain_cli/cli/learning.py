@@ -1,0 +1,197 @@
+"""`ichain learn`, `ichain evaluate` and `ichain store show`: fit, score and list the per-edge models."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import typer
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
+from rich.console import Console
+from rich.table import Table
+
+from ichain_cli.cli.common import JsonOption, emit_json, err_console, handles_errors, out_console
+from ichain_cli.errors import StoreError, UsageError
+from ichain_cli.learn.evaluate import evaluate as evaluate_models
+from ichain_cli.learn.fit import learn as fit_models
+from ichain_cli.learn.segment import Segments, segment
+from ichain_cli.logs.reader import expand_log_paths, read_episode
+from ichain_cli.spec import Pipeline, load_pipeline
+from ichain_cli.store.manifest import EdgeEntry, ModelEntry
+from ichain_cli.store.store import library_versions, open_store, save_store
+
+store_app = typer.Typer(help="Model stores: what a store holds.", no_args_is_help=True)
+
+
+def _progress(quiet: bool) -> Progress:
+    return Progress(TextColumn("[progress.description]{task.description}"), BarColumn(), MofNCompleteColumn(),
+                    console=err_console, disable=quiet, transient=True)
+
+
+def read_segments(spec: Pipeline, logs: list[str] | None, quiet: bool) -> tuple[Segments, list[Path]]:
+    """Read the logs (default: the pipeline's sample logs) with a progress bar, and segment them."""
+    if not logs:
+        if not spec.sample_logs:
+            raise UsageError(f"pipeline {spec.name} names no sample_logs; give LOGS")
+        logs = [str(spec.resolve(s)) for s in spec.sample_logs]
+    paths = expand_log_paths(logs)
+    episodes = []
+    with _progress(quiet) as bar:
+        task = bar.add_task("reading logs", total=len(paths))
+        for path in paths:
+            episodes.append(read_episode(path, spec))
+            bar.advance(task)
+    return segment(spec, episodes), paths
+
+
+def _summary(entry: ModelEntry | None) -> dict[str, Any] | None:
+    if entry is None:
+        return None
+    return {"estimator": entry.estimator, "params": entry.params, "n_samples": entry.n_samples,
+            "metrics": entry.metrics, "file": entry.file}
+
+
+def _mean(d: dict[str, Any] | None) -> float | None:
+    values = [v for v in (d or {}).values() if v is not None]
+    return sum(values) / len(values) if values else None
+
+
+def _fmt(x: float | None, spec: str = ".3g") -> str:
+    return "-" if x is None else format(x, spec)
+
+
+def _edge_row(name: str, e: EdgeEntry) -> list[str]:
+    fwd, inv = e.models.get("forward"), e.models.get("inverse")
+    act, deact = e.models.get("activation"), e.models.get("deactivation")
+    ba = [m.metrics.get("balanced_accuracy") for m in (act, deact) if m is not None]
+    return [name, str(fwd.n_samples if fwd else 0),
+            _fmt(_mean(fwd.metrics.get("rmse")) if fwd else None), _fmt(_mean(fwd.metrics.get("r2")) if fwd else None),
+            _fmt(_mean(inv.metrics.get("rmse")) if inv else None), _fmt(_mean(inv.metrics.get("r2")) if inv else None),
+            " / ".join(_fmt(b, ".3f") for b in ba) or "-",
+            "reused" if e.reused else ("fitted" if e.models else "missing: " + "; ".join(e.missing.values()))]
+
+
+@handles_errors
+def learn(
+    pipeline: str = typer.Argument(..., help="Pipeline spec: a YAML path or a built-in name."),
+    logs: list[str] = typer.Argument(None, help="Logs or folders (default: the pipeline's sample logs)."),
+    store: Path = typer.Option(..., "--store", "-s", help="Model store folder (created or updated)."),
+    refit: bool = typer.Option(False, "--refit", help="Refit every model, even those whose data is unchanged."),
+    json_out: bool = JsonOption,
+) -> None:
+    """Segment the logs by interaction and fit every edge's models into a model store.
+
+    Per edge i->j: forward (s_j(t), s_i(t+1)) -> s_j(t+1) with a noise model, inverse
+    (s_j(t), s_j(t+1)) -> s_i(t+1), and for labelled edges activation and deactivation classifiers;
+    per object its passive dynamics (paper Sect. 3.1, 4.1). Logs may be unordered and each may cover
+    only part of the graph. Models whose data and estimator are unchanged are reused, not refit —
+    the paper's transfer: swap the game's logs and only joystick->car is relearned.
+
+    Example: ichain learn car_game --store stores/car
+    """
+    spec = load_pipeline(pipeline)
+    previous = None
+    if (store / "manifest.json").exists() and not refit:
+        previous = open_store(store)
+        if previous.manifest.pipeline != spec.name:
+            raise StoreError(f"store holds pipeline '{previous.manifest.pipeline}', not '{spec.name}'",
+                             file=str(store), hint="use another --store, or --refit to replace it")
+    seg, paths = read_segments(spec, logs, json_out)
+    total = sum(1 + 1 + (e.activation is not None) * 2 for e in seg.edges.values()) + len(seg.passive) + len(seg.joint)
+    with _progress(json_out) as bar:
+        task = bar.add_task("fitting", total=total)
+        result = fit_models(spec, seg, previous=previous.manifest if previous else None, refit=refit,
+                            exists=(lambda e: (store / e.file).is_file()) if previous else (lambda e: False),
+                            load=previous.model if previous else None, logs=[str(p) for p in paths],
+                            progress=lambda label: bar.update(task, advance=1, description=f"fitting {label}"))
+    saved = save_store(store, result.manifest, result.blobs)
+    m = saved.manifest
+    if json_out:
+        emit_json({"store": str(store), "pipeline": spec.name, "logs": len(paths),
+                   "edges": [{"from": e.from_, "to": e.to, "n_samples": e.models["forward"].n_samples
+                              if "forward" in e.models else 0,
+                              **{role: _summary(e.models.get(role)) for role in
+                                 ("forward", "inverse", "activation", "deactivation")},
+                              "missing": e.missing, "reused": e.reused} for e in m.edges.values()],
+                   "passive": {o: _summary(x) for o, x in m.passive.items()},
+                   "joint": {k: _summary(x) for k, x in m.joint.items()},
+                   "fitted": len(result.fitted), "reused": len(result.reused)})
+        return
+    table = Table(title=f"{spec.name}: {len(paths)} logs -> {store}", show_lines=False)
+    for col in ("edge", "samples", "fwd RMSE", "fwd R²", "inv RMSE", "inv R²", "act / deact bal. acc.", ""):
+        table.add_column(col)
+    for name, e in m.edges.items():
+        table.add_row(*_edge_row(name, e))
+    Console(highlight=False, width=max(out_console.width, 120)).print(table)
+    reused = [n for n, e in m.edges.items() if e.reused]
+    out_console.print(f"fitted {len(result.fitted)} models, reused {len(result.reused)}"
+                      + (f" (edges reused: {', '.join(reused)})" if reused else "")
+                      + "; RMSE is the mean over outputs, in their units, cross-validated")
+
+
+@handles_errors
+def evaluate(
+    pipeline: str = typer.Argument(..., help="Pipeline spec: a YAML path or a built-in name."),
+    logs: list[str] = typer.Argument(..., help="Held-out logs or folders."),
+    store: Path = typer.Option(..., "--store", "-s", help="Model store to score."),
+    json_out: bool = JsonOption,
+) -> None:
+    """Score the stored models on held-out logs: forward and inverse RMSE (in the variables' units)
+    and R², the inverse's effect error through the forward model, classifiers' balanced accuracy.
+
+    Example: ichain evaluate car_game heldout/ --store stores/car --json
+    """
+    spec = load_pipeline(pipeline)
+    st = open_store(store)
+    if st.manifest.pipeline != spec.name:
+        raise StoreError(f"store holds pipeline '{st.manifest.pipeline}', not '{spec.name}'", file=str(store))
+    seg, paths = read_segments(spec, logs, json_out)
+    report = evaluate_models(st.manifest, seg, st.model)
+    if json_out:
+        emit_json({"store": str(store), "pipeline": spec.name, "logs": len(paths), **report})
+        return
+    table = Table(title=f"{spec.name}: stored models on {len(paths)} held-out logs")
+    for col in ("edge", "samples", "fwd RMSE", "fwd R²", "inv RMSE", "inv R²", "effect RMSE", "act / deact bal. acc."):
+        table.add_column(col)
+    for row in report["edges"]:
+        fwd, inv = row.get("forward", {}), row.get("inverse", {})
+        ba = [row[r].get("balanced_accuracy") for r in ("activation", "deactivation") if r in row]
+        table.add_row(f"{row['from']}/{row['to']}", str(row["n_samples"]), _fmt(_mean(fwd.get("rmse"))),
+                      _fmt(_mean(fwd.get("r2"))), _fmt(_mean(inv.get("rmse"))), _fmt(_mean(inv.get("r2"))),
+                      _fmt(_mean(inv.get("effect_rmse"))), " / ".join(_fmt(b, ".3f") for b in ba) or "-")
+    Console(highlight=False, width=max(out_console.width, 120)).print(table)
+
+
+@store_app.command()
+@handles_errors
+def show(
+    store: Path = typer.Argument(..., help="Model store folder."),
+    verify: bool = typer.Option(False, "--verify", help="Load every model file, checking its sha256 and types."),
+    json_out: bool = JsonOption,
+) -> None:
+    """List what a model store holds: per edge its models, estimators, samples and metrics; passive
+    and joint models; the library versions it was fitted with (and any drift from those installed).
+
+    Example: ichain store show stores/car --verify
+    """
+    st = open_store(store)
+    if verify:
+        st.verify()
+    m = st.manifest
+    drift = {k: (v, library_versions().get(k)) for k, v in m.versions.items() if library_versions().get(k) != v}
+    if json_out:
+        emit_json({"store": str(store), "verified": verify, "drift": drift,
+                   **m.model_dump(mode="json", by_alias=True)})
+        return
+    out_console.print(f"{store}: pipeline {m.pipeline}, {len(m.logs)} logs, "
+                      f"{sum(1 for _ in m.entries())} models" + (" (all verified)" if verify else ""))
+    for name, e in m.edges.items():
+        roles = ", ".join(f"{r} {x.estimator}({x.n_samples})" for r, x in e.models.items())
+        missing = "; ".join(f"{r}: {why}" for r, why in e.missing.items())
+        out_console.print(f"  edge {name:<24} {roles}" + (f"  [missing {missing}]" if missing else ""))
+    for obj, x in m.passive.items():
+        out_console.print(f"  passive {obj:<21} {x.estimator}({x.n_samples})")
+    for key, x in m.joint.items():
+        out_console.print(f"  joint {key:<23} {x.estimator}({x.n_samples})")
+    for lib, (was, now) in drift.items():
+        out_console.print(f"  [yellow]fitted with {lib} {was}, installed {now}[/]")

@@ -1,0 +1,208 @@
+"""Estimators: regressors and classifiers chosen per edge, hyper-parameters by cross-validation (paper Sect. 3.1).
+
+The default is the paper's polynomial regression (degree chosen by cross-validation); the pipeline
+may choose k-nearest neighbours, gradient boosting, a Gaussian process or a decision tree per
+model. Classifiers are class-weighted, since activations are rare events.
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from sklearn.base import BaseEstimator
+from sklearn.compose import TransformedTargetRegressor
+from sklearn.dummy import DummyClassifier
+from sklearn.ensemble import HistGradientBoostingClassifier, HistGradientBoostingRegressor
+from sklearn.exceptions import ConvergenceWarning
+from sklearn.gaussian_process import GaussianProcessClassifier, GaussianProcessRegressor
+from sklearn.gaussian_process.kernels import RBF, ConstantKernel, WhiteKernel
+from sklearn.linear_model import LogisticRegression, Ridge
+from sklearn.metrics import balanced_accuracy_score
+from sklearn.model_selection import GridSearchCV, KFold, StratifiedKFold, cross_val_predict
+from sklearn.multioutput import MultiOutputRegressor
+from sklearn.neighbors import KNeighborsClassifier, KNeighborsRegressor
+from sklearn.pipeline import Pipeline
+from sklearn.preprocessing import PolynomialFeatures, StandardScaler
+from sklearn.tree import DecisionTreeClassifier, DecisionTreeRegressor
+
+from ichain_cli.spec import Variable
+
+SEED = 0
+MIN_SAMPLES = 8
+
+
+def _degrees(n_features: int, n_samples: int) -> list[int]:
+    top = 5 if n_features <= 4 else 3 if n_features <= 8 else 2
+    # keep the feature count below the sample count so the fit stays determined
+    return [d for d in range(1, top + 1)
+            if d == 1 or _n_poly(n_features, d) < max(n_samples * 0.8, 2)]
+
+
+def _n_poly(n: int, d: int) -> int:
+    from math import comb
+    return comb(n + d, d)
+
+
+def regressor(name: str, params: dict[str, Any], n_features: int, n_samples: int
+              ) -> tuple[BaseEstimator, dict[str, list[Any]]]:
+    """An unfitted regressor (targets standardised) and its cross-validation grid."""
+    params = dict(params)
+    if name == "polynomial":
+        grid = {"regressor__poly__degree": params.pop("degree", None) or _degrees(n_features, n_samples),
+                "regressor__ridge__alpha": params.pop("alpha", None) or [1e-6, 1e-3, 1e-1]}
+        model = Pipeline([("scale", StandardScaler()), ("poly", PolynomialFeatures(include_bias=False)),
+                          ("ridge", Ridge(**params))])
+    elif name == "knn":
+        grid = {"regressor__knn__n_neighbors": params.pop("n_neighbors", None) or [3, 5, 10]}
+        model = Pipeline([("scale", StandardScaler()), ("knn", KNeighborsRegressor(weights="distance", **params))])
+    elif name == "gradient_boosting":
+        grid = {"regressor__estimator__max_iter": params.pop("max_iter", None) or [100, 300]}
+        model = MultiOutputRegressor(HistGradientBoostingRegressor(random_state=SEED, **params))
+    elif name == "gaussian_process":
+        grid = {}
+        kernel = ConstantKernel() * RBF(length_scale=np.ones(n_features)) + WhiteKernel()
+        model = Pipeline([("scale", StandardScaler()),
+                          ("gp", GaussianProcessRegressor(kernel=kernel, random_state=SEED, **params))])
+    elif name == "decision_tree":
+        grid = {"regressor__max_depth": params.pop("max_depth", None) or [4, 8, 16]}
+        model = DecisionTreeRegressor(random_state=SEED, **params)
+    else:
+        raise ValueError(f"unknown estimator {name!r}")
+    return TransformedTargetRegressor(regressor=model, transformer=StandardScaler()), _as_lists(grid)
+
+
+def classifier(name: str, params: dict[str, Any], n_features: int, n_samples: int
+               ) -> tuple[BaseEstimator, dict[str, list[Any]]]:
+    """An unfitted, class-balanced classifier and its cross-validation grid."""
+    params = dict(params)
+    if name == "logistic":
+        grid = {"poly__degree": params.pop("degree", None) or [d for d in _degrees(n_features, n_samples) if d <= 3],
+                "logistic__C": params.pop("C", None) or [1.0, 100.0]}
+        model = Pipeline([("scale", StandardScaler()), ("poly", PolynomialFeatures(include_bias=False)),
+                          ("post", StandardScaler()),
+                          ("logistic", LogisticRegression(class_weight="balanced", max_iter=5000, **params))])
+    elif name == "knn":
+        grid = {"knn__n_neighbors": params.pop("n_neighbors", None) or [1, 3, 5]}
+        model = Pipeline([("scale", StandardScaler()), ("knn", KNeighborsClassifier(weights="distance", **params))])
+    elif name == "gradient_boosting":
+        grid = {"max_iter": params.pop("max_iter", None) or [100, 300]}
+        model = HistGradientBoostingClassifier(class_weight="balanced", random_state=SEED, **params)
+    elif name == "gaussian_process":
+        grid = {}
+        model = Pipeline([("scale", StandardScaler()),
+                          ("gp", GaussianProcessClassifier(random_state=SEED, **params))])
+    elif name == "decision_tree":
+        grid = {"max_depth": params.pop("max_depth", None) or [2, 4, 8]}
+        model = DecisionTreeClassifier(class_weight="balanced", random_state=SEED, **params)
+    else:
+        raise ValueError(f"unknown classifier {name!r}")
+    return model, _as_lists(grid)
+
+
+def _as_lists(grid: dict[str, Any]) -> dict[str, list[Any]]:
+    return {k: v if isinstance(v, list) else [v] for k, v in grid.items()}
+
+
+def postprocess(Y: np.ndarray, types: list[Variable]) -> np.ndarray:
+    """Predictions in their variables' own type and range: clipped, integers rounded, booleans 0/1."""
+    Y = np.array(Y, dtype=np.float64, copy=True).reshape(len(Y), len(types))
+    for k, var in enumerate(types):
+        if var.type == "bool":
+            Y[:, k] = Y[:, k] > 0.5
+        else:
+            if var.range is not None:
+                Y[:, k] = np.clip(Y[:, k], *var.range)
+            if var.type == "int":
+                Y[:, k] = np.rint(Y[:, k])
+    return Y
+
+
+@dataclass
+class FittedRegressor:
+    model: BaseEstimator
+    params: dict[str, Any]
+    oof: np.ndarray             # out-of-fold predictions (post-processed), for honest metrics and noise
+    covariance: np.ndarray      # residual covariance of the out-of-fold predictions: the noise model
+
+
+@dataclass
+class FittedClassifier:
+    model: BaseEstimator
+    params: dict[str, Any]
+    oof: np.ndarray | None      # out-of-fold predictions; None where too few samples of a class
+
+
+@contextmanager
+def _quiet() -> Iterator[None]:
+    """Cross-validation tries poor hyper-parameters on purpose; their convergence warnings are noise."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        yield
+
+
+def fit_regressor(name: str, params: dict[str, Any], X: np.ndarray, Y: np.ndarray,
+                  types: list[Variable]) -> FittedRegressor:
+    """Fit with hyper-parameters by K-fold cross-validation; noise from out-of-fold residuals."""
+    model, grid = regressor(name, params, X.shape[1], len(X))
+    folds = KFold(n_splits=min(5, len(X)), shuffle=True, random_state=SEED)
+    with _quiet():
+        if grid and sum(len(v) for v in grid.values()) > len(grid):
+            search = GridSearchCV(model, grid, cv=folds, scoring="neg_mean_squared_error", refit=False)
+            search.fit(X, Y)
+            best = search.best_params_
+        else:
+            best = {k: v[0] for k, v in grid.items()}
+        model.set_params(**best)
+        oof = postprocess(cross_val_predict(model, X, Y, cv=folds), types)
+        model.fit(X, Y)
+    residual = Y - oof
+    cov = np.atleast_2d(np.cov(residual, rowvar=False)) if len(X) > 1 else np.zeros((Y.shape[1], Y.shape[1]))
+    return FittedRegressor(model, {k.split("__")[-1]: v for k, v in best.items()}, oof, cov)
+
+
+def fit_classifier(name: str, params: dict[str, Any], X: np.ndarray, y: np.ndarray) -> FittedClassifier:
+    """Fit a class-balanced classifier; with a single class seen, a constant one (and say so)."""
+    y = y.astype(bool).ravel()
+    counts = np.bincount(y.astype(int), minlength=2)
+    if counts.min() == 0:
+        model = DummyClassifier(strategy="constant", constant=bool(y[0])).fit(X, y)
+        return FittedClassifier(model, {"constant": bool(y[0])}, None)
+    model, grid = classifier(name, params, X.shape[1], len(X))
+    oof = None
+    best = {k: v[0] for k, v in grid.items()}
+    with _quiet():
+        if counts.min() >= 2:
+            folds = StratifiedKFold(n_splits=int(min(5, counts.min())), shuffle=True, random_state=SEED)
+            if grid and sum(len(v) for v in grid.values()) > len(grid):
+                search = GridSearchCV(model, grid, cv=folds, scoring="balanced_accuracy", refit=False)
+                search.fit(X, y)
+                best = search.best_params_
+            model.set_params(**best)
+            oof = cross_val_predict(model, X, y, cv=folds).astype(bool)
+        else:
+            model.set_params(**best)
+        model.fit(X, y)
+    return FittedClassifier(model, {k.split("__")[-1]: v for k, v in best.items()}, oof)
+
+
+def balanced_accuracy(y_true: np.ndarray, y_pred: np.ndarray) -> float | None:
+    y_true, y_pred = np.asarray(y_true, dtype=bool).ravel(), np.asarray(y_pred, dtype=bool).ravel()
+    if len(y_true) == 0:
+        return None
+    if y_true.all() or not y_true.any():
+        return float(np.mean(y_true == y_pred))
+    return float(balanced_accuracy_score(y_true, y_pred))
+
+
+def regression_metrics(Y: np.ndarray, pred: np.ndarray, names: list[str]) -> dict[str, Any]:
+    """RMSE per output in its own units, and R² per output (None for a constant output)."""
+    err = Y - pred
+    rmse = np.sqrt(np.mean(err**2, axis=0))
+    var = np.var(Y, axis=0)
+    r2 = [float(1 - np.mean(err[:, k] ** 2) / var[k]) if var[k] > 1e-12 else None for k in range(Y.shape[1])]
+    return {"rmse": {n: float(v) for n, v in zip(names, rmse)}, "r2": dict(zip(names, r2))}

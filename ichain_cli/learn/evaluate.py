@@ -1,0 +1,48 @@
+"""Scoring stored models on held-out episodes: the same metrics as learning, on data they never saw."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from ichain_cli.learn.estimators import balanced_accuracy, regression_metrics
+from ichain_cli.learn.fit import CLASSIFIER_ROLES, predict
+from ichain_cli.learn.segment import Segments, TrainingSet
+from ichain_cli.store.manifest import Manifest, ModelEntry
+
+
+def _score(load: Callable[[ModelEntry], Any], entry: ModelEntry, ts: TrainingSet,
+           forward: ModelEntry | None = None) -> dict[str, Any]:
+    if ts.n == 0:
+        return {"n_samples": 0}
+    if ts.inputs != entry.inputs or ts.outputs != entry.outputs:
+        return {"n_samples": ts.n, "error": "held-out columns differ from the stored model's"}
+    X, Y = ts.x, ts.y
+    pred = predict(load(entry), entry, X)
+    if entry.role in CLASSIFIER_ROLES:
+        return {"n_samples": ts.n, "balanced_accuracy": balanced_accuracy(Y, pred),
+                "positives": int(Y.sum()), "negatives": int(len(Y) - Y.sum())}
+    out: dict[str, Any] = {"n_samples": ts.n, **regression_metrics(Y, pred, ts.outputs)}
+    if entry.role == "inverse" and forward is not None:
+        half = X.shape[1] // 2
+        reached = predict(load(forward), forward, np.hstack([X[:, :half], pred]))
+        rmse = np.sqrt(np.mean((reached - X[:, half:]) ** 2, axis=0))
+        out["effect_rmse"] = {n: float(v) for n, v in zip(forward.outputs, rmse)}
+    return out
+
+
+def evaluate(manifest: Manifest, seg: Segments, load: Callable[[ModelEntry], Any]) -> dict[str, Any]:
+    """Per edge and role, the stored model's metrics on the held-out segments `seg`."""
+    edges = []
+    for name, entry in manifest.edges.items():
+        data = seg.edges.get(name)
+        row: dict[str, Any] = {"from": entry.from_, "to": entry.to, "n_samples": data.forward.n if data else 0}
+        for role, model in entry.models.items():
+            ts = getattr(data, role, None) if data else None
+            row[role] = _score(load, model, ts, entry.models.get("forward")) if ts is not None else {"n_samples": 0}
+        edges.append(row)
+    passive = {obj: _score(load, model, seg.passive[obj]) for obj, model in manifest.passive.items()
+               if obj in seg.passive}
+    return {"edges": edges, "passive": passive}

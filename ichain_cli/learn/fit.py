@@ -1,0 +1,225 @@
+"""Fitting every model of a pipeline from its segments, reusing what is unchanged (paper Sect. 3.1, 4.1, 5.1)."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from scipy.optimize import minimize
+
+from ichain_cli.learn.estimators import (
+    MIN_SAMPLES, balanced_accuracy, fit_classifier, fit_regressor, postprocess, regression_metrics,
+)
+from ichain_cli.learn.segment import COMMAND, Segments, TrainingSet, robot_edge
+from ichain_cli.logs.schemas import command_schema, schema_fingerprint, state_schema
+from ichain_cli.spec import EstimatorChoice, Pipeline, Variable
+from ichain_cli.store.manifest import EdgeEntry, Manifest, ModelEntry, OutputType
+from ichain_cli.store.store import dump_model, library_versions
+
+REGRESSION_ROLES = ("forward", "inverse")
+CLASSIFIER_ROLES = ("activation", "deactivation")
+
+
+@dataclass
+class LearnResult:
+    manifest: Manifest
+    blobs: dict[str, bytes] = field(default_factory=dict)  # sha256 -> skops bytes of newly fitted models
+    fitted: list[str] = field(default_factory=list)
+    reused: list[str] = field(default_factory=list)
+
+
+def _sha(obj: Any) -> str:
+    return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()
+
+
+def fingerprint(p: Pipeline, obj: str) -> str:
+    return schema_fingerprint(command_schema(p) if obj == COMMAND else state_schema(p, obj))
+
+
+def _types(ts: TrainingSet) -> list[OutputType]:
+    return [OutputType(type=v.type, range=v.range) for v in ts.output_types]
+
+
+def predict(model: Any, entry: ModelEntry, X: np.ndarray) -> np.ndarray:
+    """A stored model's predictions in its outputs' own types; classifiers give booleans.
+
+    A numeric inverse (`method == "numeric"`) inverts its forward model sample by sample.
+    """
+    X = np.asarray(X, dtype=np.float64)
+    if entry.role in CLASSIFIER_ROLES:
+        return np.asarray(model.predict(X), dtype=bool)
+    types = [Variable(type=t.type, range=t.range) for t in entry.output_types]
+    if entry.method == "numeric":
+        return numeric_inverse(model, X, types)
+    return postprocess(model.predict(X), types)
+
+
+def numeric_inverse(forward: Any, X: np.ndarray, action_types: list[Variable], *, candidates: int = 256,
+                    seed: int = 0) -> np.ndarray:
+    """Invert a forward model (s_j(t), a) -> s_j(t+1): for each (s_j(t), s_j(t+1)) the action a, within
+    its variables' ranges, whose predicted next state is nearest (paper Sect. 3.1: "numerically inverting").
+
+    A coarse search over random actions picks a start; bounded L-BFGS refines the continuous ones.
+    """
+    rng = np.random.default_rng(seed)
+    lows = np.array([v.range[0] if v.range else 0.0 for v in action_types])
+    highs = np.array([v.range[1] if v.range else 1.0 for v in action_types])
+    grid = rng.uniform(lows, highs, size=(candidates, len(action_types)))
+    half = X.shape[1] // 2
+    out = np.zeros((len(X), len(action_types)))
+    for k, row in enumerate(X):
+        s_t, s_goal = row[:half], row[half:]
+        scale = np.maximum(np.abs(s_goal - s_t), 1e-6).mean()
+
+        def cost(a: np.ndarray) -> float:
+            pred = forward.predict(np.hstack([s_t, a])[None, :])[0]
+            return float(np.sum(((pred - s_goal) / scale) ** 2))
+
+        preds = forward.predict(np.hstack([np.repeat(s_t[None, :], candidates, 0), grid]))
+        start = grid[np.argmin(np.sum((preds - s_goal) ** 2, axis=1))]
+        res = minimize(cost, start, method="L-BFGS-B", bounds=list(zip(lows, highs)), options={"maxiter": 50})
+        out[k] = res.x
+    return postprocess(out, action_types)
+
+
+def _config(choice: EstimatorChoice, role: str, fingerprints: dict[str, str]) -> tuple[str, dict[str, Any], str]:
+    estimator = {"forward": choice.forward, "inverse": choice.inverse, "activation": choice.activation,
+                 "deactivation": choice.deactivation, "passive": choice.forward, "joint": choice.forward}[role]
+    params = dict(choice.params.get(role, {}))
+    method = choice.inverse_method if role == "inverse" else "learned"
+    versions = library_versions()
+    key = _sha({"role": role, "estimator": estimator, "params": params, "method": method, "schemas": fingerprints,
+                "sklearn": versions["scikit-learn"], "numpy": versions["numpy"]})
+    return estimator, params, key
+
+
+class _Fitter:
+    def __init__(self, p: Pipeline, previous: Manifest | None, refit: bool, exists: Callable[[ModelEntry], bool],
+                 load: Callable[[ModelEntry], Any] | None, progress: Callable[[str], None] | None) -> None:
+        self.p, self.previous, self.refit, self.progress = p, previous, refit, progress
+        self.exists, self.load = exists, load
+        self.result = LearnResult(Manifest(pipeline=p.name, versions=library_versions()))
+
+    def _previous(self, table: str, key: str, role: str) -> ModelEntry | None:
+        if self.previous is None or self.refit:
+            return None
+        if table == "edges":
+            edge = self.previous.edges.get(key)
+            return edge.models.get(role) if edge else None
+        return getattr(self.previous, table).get(key)
+
+    def model(self, table: str, key: str, role: str, ts: TrainingSet, choice: EstimatorChoice,
+              fingerprints: dict[str, str], forward: tuple[Any, ModelEntry] | None = None
+              ) -> tuple[ModelEntry | None, Any, str | None]:
+        """(entry, fitted model or None when reused, reason it is missing)."""
+        label = f"{key} {role}"
+        if self.progress:
+            self.progress(label)
+        if ts.n < MIN_SAMPLES:
+            return None, None, f"{ts.n} samples, need at least {MIN_SAMPLES}"
+        estimator, params, config_hash = _config(choice, role, fingerprints)
+        data_hash = ts.digest()
+        old = self._previous(table, key, role)
+        if old and old.data_hash == data_hash and old.config_hash == config_hash and self.exists(old):
+            self.result.reused.append(label)
+            return old, None, None
+        X, Y = ts.x, ts.y
+        common = dict(role=role, inputs=ts.inputs, outputs=ts.outputs, output_types=_types(ts), n_samples=ts.n,
+                      data_hash=data_hash, config_hash=config_hash)
+        if role in CLASSIFIER_ROLES:
+            fitted = fit_classifier(estimator, params, X, Y)
+            metrics = {"balanced_accuracy": balanced_accuracy(Y, fitted.oof) if fitted.oof is not None else None,
+                       "positives": int(Y.sum()), "negatives": int(len(Y) - Y.sum())}
+            if "constant" in fitted.params:
+                metrics["note"] = "only one class seen: a constant classifier"
+            model, entry_params, noise = fitted.model, fitted.params, None
+        elif role == "inverse" and choice.inverse_method == "numeric" and forward is not None:
+            fwd_model, fwd_entry = forward
+            sample = np.random.default_rng(0).permutation(len(X))[:100]
+            types = list(ts.output_types)
+            pred = numeric_inverse(fwd_model, X[sample], types)
+            metrics = regression_metrics(Y[sample], pred, ts.outputs)
+            metrics["effect_rmse"] = _effect_rmse(fwd_model, fwd_entry, X[sample], pred)
+            entry = ModelEntry(file=fwd_entry.file, sha256=fwd_entry.sha256, estimator="numeric", method="numeric",
+                               metrics=metrics, **common)
+            self.result.fitted.append(label)
+            return entry, fwd_model, None
+        else:
+            fitted = fit_regressor(estimator, params, X, Y, list(ts.output_types))
+            metrics = regression_metrics(Y, fitted.oof, ts.outputs)
+            if role == "inverse" and forward is not None:
+                metrics["effect_rmse"] = _effect_rmse(*forward, X, fitted.oof)
+            model, entry_params, noise = fitted.model, fitted.params, fitted.covariance.tolist()
+        blob = dump_model(model)
+        digest = hashlib.sha256(blob).hexdigest()
+        self.result.blobs[digest] = blob
+        self.result.fitted.append(label)
+        entry = ModelEntry(file=f"models/{digest}.skops", sha256=digest, estimator=estimator, params=entry_params,
+                           noise_covariance=noise, metrics=metrics, **common)
+        return entry, model, None
+
+
+def _effect_rmse(forward: Any, forward_entry: ModelEntry, X_inverse: np.ndarray, actions: np.ndarray
+                 ) -> dict[str, float]:
+    """How close the inverse's actions bring the successor to the wanted next state, through the forward
+    model, in the successor's units: the error that matters for control (Algorithm 1)."""
+    half = X_inverse.shape[1] // 2
+    s_t, s_goal = X_inverse[:, :half], X_inverse[:, half:]
+    reached = predict(forward, forward_entry, np.hstack([s_t, actions]))
+    rmse = np.sqrt(np.mean((reached - s_goal) ** 2, axis=0))
+    return {name: float(v) for name, v in zip(forward_entry.outputs, rmse)}
+
+
+def learn(p: Pipeline, seg: Segments, *, previous: Manifest | None = None, refit: bool = False,
+          exists: Callable[[ModelEntry], bool] = lambda e: False, load: Callable[[ModelEntry], Any] | None = None,
+          logs: list[str] | None = None, progress: Callable[[str], None] | None = None) -> LearnResult:
+    """Fit (or reuse) every model: per edge forward, inverse, activation, deactivation; passive; joint.
+
+    A model is reused when its training data, estimator choice, object schemas and library versions
+    are unchanged and its file is still in the store (`exists`; `load` reads a reused model back):
+    swap one game and only the edges that touch it are refit — the paper's transfer.
+    """
+    f = _Fitter(p, previous, refit, exists if load else (lambda e: False), load, progress)
+    manifest = f.result.manifest
+    manifest.logs = list(logs or [])
+    for name, data in seg.edges.items():
+        choice = p.edges[name].estimator if name in p.edges else EstimatorChoice()
+        fps = {data.source: fingerprint(p, data.source), data.target: fingerprint(p, data.target)}
+        entry = EdgeEntry(**{"from": data.source}, to=data.target, schema_fingerprints=fps)
+        fwd_entry, fwd_model, why = f.model("edges", name, "forward", data.forward, choice, fps)
+        for role, ts in (("forward", data.forward), ("inverse", data.inverse),
+                         ("activation", data.activation), ("deactivation", data.deactivation)):
+            if ts is None:
+                continue
+            if role == "forward":
+                model_entry = fwd_entry
+            else:
+                forward = None
+                if fwd_entry is not None:
+                    forward = (fwd_model if fwd_model is not None else f.load(fwd_entry), fwd_entry)  # type: ignore[misc]
+                model_entry, _, why = f.model("edges", name, role, ts, choice, fps, forward=forward)
+            if model_entry is None:
+                entry.missing[role] = why or "not fitted"
+            else:
+                entry.models[role] = model_entry
+        entry.reused = bool(entry.models) and all(f"{name} {r}" in f.result.reused for r in entry.models)
+        manifest.edges[name] = entry
+    for obj, ts in seg.passive.items():
+        fps = {obj: fingerprint(p, obj)}
+        model_entry, _, _ = f.model("passive", obj, "passive", ts, EstimatorChoice(), fps)
+        if model_entry is not None:
+            manifest.passive[obj] = model_entry
+    for key, ts in seg.joint.items():
+        parents, target = key.split("/")
+        fps = {o: fingerprint(p, o) for o in parents.split("+") + [target]}
+        model_entry, _, _ = f.model("joint", key, "joint", ts, EstimatorChoice(), fps)
+        if model_entry is not None:
+            manifest.joint[key] = model_entry
+    return f.result
+
+
+__all__ = ["LearnResult", "learn", "numeric_inverse", "predict", "robot_edge"]

@@ -1,0 +1,148 @@
+"""The model store: a folder with a JSON manifest and content-addressed skops model files (DESIGN.md §7).
+
+The only module that serialises models. Model files are skops archives loaded with an explicit
+allow-list of the types ichain writes, never pickle, so loading a file cannot run its code. Every
+file's sha256 is in the manifest and checked on load; the manifest carries its own checksum.
+Writes are atomic: model files first (each renamed into place), then the manifest, renamed over
+the old one; a crash leaves the old store or the new one, plus at worst unreferenced files that
+the next save removes.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import platform
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import skops
+import skops.io as sio
+import sklearn
+from pydantic import ValidationError
+
+from ichain_cli import __version__
+from ichain_cli.errors import StoreError
+from ichain_cli.store.allowlist import ALLOWED_TYPES
+from ichain_cli.store.manifest import FORMAT, Manifest, ModelEntry
+
+MANIFEST = "manifest.json"
+MODELS = "models"
+
+
+def library_versions() -> dict[str, str]:
+    return {"ichain": __version__, "scikit-learn": sklearn.__version__, "numpy": np.__version__,
+            "skops": skops.__version__, "python": platform.python_version()}
+
+
+def _sha256(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
+def _atomic_write(path: Path, data: bytes) -> None:
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    with open(tmp, "wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def manifest_checksum(payload: dict[str, Any]) -> str:
+    body = {k: v for k, v in payload.items() if k != "checksum"}
+    return _sha256(json.dumps(body, sort_keys=True, separators=(",", ":")).encode())
+
+
+def dump_model(model: Any) -> bytes:
+    """A fitted estimator as skops bytes; refuses types outside the allow-list (they could not be loaded)."""
+    data = sio.dumps(model)
+    foreign = set(sio.get_untrusted_types(data=data)) - ALLOWED_TYPES
+    if foreign:
+        raise StoreError(f"estimator holds types outside ichain's allow-list: {sorted(foreign)}")
+    return data
+
+
+def load_model(data: bytes, shown: str) -> Any:
+    """Load skops bytes trusting only the allow-list: any other type is refused, naming the file."""
+    try:
+        untrusted = set(sio.get_untrusted_types(data=data))
+    except Exception as err:  # a damaged archive fails in zipfile or json
+        raise StoreError(f"not a readable model file ({type(err).__name__}: {err})", file=shown) from err
+    foreign = untrusted - ALLOWED_TYPES
+    if foreign:
+        raise StoreError(f"model file holds types ichain does not write: {sorted(foreign)[:3]}", file=shown,
+                         hint="refusing to load it; relearn the store with ichain learn")
+    try:
+        return sio.loads(data, trusted=sorted(untrusted))
+    except Exception as err:
+        raise StoreError(f"cannot load model ({type(err).__name__}: {err})", file=shown) from err
+
+
+class Store:
+    """An opened model store: the manifest, and models loaded (and verified) on first use."""
+
+    def __init__(self, root: Path, manifest: Manifest) -> None:
+        self.root = root
+        self.manifest = manifest
+        self._models: dict[str, Any] = {}
+
+    def model(self, entry: ModelEntry) -> Any:
+        if entry.file not in self._models:
+            path = self.root / entry.file
+            try:
+                data = path.read_bytes()
+            except OSError as err:
+                raise StoreError(f"model file missing or unreadable: {err.strerror}", file=str(path)) from err
+            if _sha256(data) != entry.sha256:
+                raise StoreError("model file was changed since it was written (sha256 mismatch)", file=str(path),
+                                 hint="the store is damaged or edited; relearn with ichain learn --refit")
+            self._models[entry.file] = load_model(data, str(path))
+        return self._models[entry.file]
+
+    def verify(self) -> None:
+        """Load every model: raises StoreError on the first damaged or untrusted file."""
+        for entry in self.manifest.entries():
+            self.model(entry)
+
+
+def open_store(root: str | Path) -> Store:
+    """Open a store, checking the manifest's format and checksum; models are checked as they load."""
+    root = Path(root)
+    path = root / MANIFEST
+    if not path.is_file():
+        raise StoreError("no model store here (no manifest.json)", file=str(root),
+                         hint="create one with: ichain learn PIPELINE --store DIR")
+    try:
+        payload = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise StoreError(f"manifest is not readable JSON ({err})", file=str(path)) from err
+    if not isinstance(payload, dict) or payload.get("format") != FORMAT:
+        raise StoreError(f"not an {FORMAT} manifest", file=str(path))
+    if payload.get("checksum") != manifest_checksum(payload):
+        raise StoreError("manifest was changed since it was written (checksum mismatch)", file=str(path),
+                         hint="the store is damaged or edited; relearn with ichain learn --refit")
+    try:
+        manifest = Manifest.model_validate(payload)
+    except ValidationError as err:
+        raise StoreError(f"manifest does not match the store schema: {err.errors()[0]['msg']}", file=str(path)) from err
+    return Store(root, manifest)
+
+
+def save_store(root: str | Path, manifest: Manifest, blobs: dict[str, bytes]) -> Store:
+    """Write model files (`blobs`: sha256 -> skops bytes) then the manifest, atomically; drop unreferenced files."""
+    root = Path(root)
+    (root / MODELS).mkdir(parents=True, exist_ok=True)
+    for digest, data in blobs.items():
+        target = root / MODELS / f"{digest}.skops"
+        if not target.exists() or _sha256(target.read_bytes()) != digest:
+            _atomic_write(target, data)
+    payload = manifest.model_dump(mode="json", by_alias=True)
+    payload["checksum"] = manifest_checksum(payload)
+    _atomic_write(root / MANIFEST, (json.dumps(payload, indent=2) + "\n").encode())
+    referenced = {Path(e.file).name for e in manifest.entries()}
+    for stale in (root / MODELS).iterdir():
+        if stale.name not in referenced:
+            stale.unlink(missing_ok=True)
+    return Store(root, Manifest.model_validate(payload))
