@@ -139,8 +139,9 @@ def segment(p: Pipeline, episodes: Iterable[Episode]) -> Segments:
     t+1 (always-active edges are active). None active: a passive sample of j. One edge i -> j: an
     active sample of that edge, (s_j(t), s_i(t+1)) -> s_j(t+1), and its inverse. Several: a joint
     sample whose action is the Cartesian product of the parents' states (Eq. 4). A transition is
-    used only when every object involved is covered and every incoming edge's status is known, and
-    not across a gap. Activation samples are (s_i(t), s_j(t)) of steps inactive at t, labelled by the
+    used only when every object involved is covered, not across a gap, and not when an always-active
+    parent is missing from the log (its effect would be unaccounted for); a labelled edge with no
+    labels in the log is inactive, as DESIGN.md §3 says of the time before a first label. Activation samples are (s_i(t), s_j(t)) of steps inactive at t, labelled by the
     status at t+1; deactivation samples likewise for active steps.
     """
     seg = empty_segments(p)
@@ -188,7 +189,8 @@ def segment(p: Pipeline, episodes: Iterable[Episode]) -> Segments:
                 elif name in frame:
                     status[k] = frame[name].to_numpy(dtype=bool)[1:]
                 else:
-                    known &= False
+                    # No label topic and the parent not covered: inactive, as before a first label (§3).
+                    status[k] = False
             usable = known & fresh([j] + [p.edges[nm].from_ for nm in names if p.edges[nm].from_ in covered])
             seg.skipped[j] = seg.skipped.get(j, 0) + int((~known).sum())
             s_t, s_n = block(j, now), block(j, nxt)

@@ -1,0 +1,158 @@
+"""The model store: round trips, reuse (the paper's transfer), integrity, and no code on load."""
+
+from __future__ import annotations
+
+import json
+import os
+import zipfile
+
+import numpy as np
+import pytest
+import skops.io as sio
+
+from conftest import FIXTURES
+from ichain_cli.errors import StoreError
+from ichain_cli.learn.estimators import classifier, regressor
+from ichain_cli.learn.fit import learn, predict
+from ichain_cli.learn.segment import segment
+from ichain_cli.logs.reader import iter_episodes
+from ichain_cli.record import record_demonstrations
+from ichain_cli.sim.registry import make_simulator
+from ichain_cli.spec import load_pipeline
+from ichain_cli.store.allowlist import ALLOWED_TYPES
+from ichain_cli.store.store import MANIFEST, manifest_checksum, open_store, save_store
+
+
+@pytest.fixture(scope="module")
+def slider_store(tmp_path_factory):
+    """A store learned from babbling logs of the user slider simulator (hand -> block, block += 0.1 hand)."""
+    import sys
+    sys.path.insert(0, str(FIXTURES))
+    root = tmp_path_factory.mktemp("slider")
+    p = load_pipeline(FIXTURES / "slider.yaml")
+    record_demonstrations(make_simulator("usersim:Slider"), p, root / "logs", episodes=3, seed=0, steps=60)
+    seg = segment(p, iter_episodes([root / "logs"], p))
+    result = learn(p, seg)
+    store = save_store(root / "store", result.manifest, result.blobs)
+    return p, seg, store
+
+
+def test_round_trip_predicts_what_was_fitted(slider_store):
+    p, seg, store = slider_store
+    reopened = open_store(store.root)
+    entry = reopened.manifest.edges["hand/block"].models["forward"]
+    ts = seg.edges["hand/block"].forward
+    pred = predict(reopened.model(entry), entry, ts.x)
+    # block(t+1) = block(t) + 0.1 * hand(t+1) + noise 0.01: learned from data, not from the equation
+    assert np.sqrt(np.mean((pred - ts.y) ** 2)) == pytest.approx(0.01, rel=0.35)
+    assert entry.noise_covariance[0][0] == pytest.approx(1e-4, rel=0.5)
+    assert entry.metrics["r2"]["block.x[t+1]"] > 0.99
+    inverse = reopened.manifest.edges["hand/block"].models["inverse"]
+    assert inverse.metrics["effect_rmse"]["block.x[t+1]"] < 0.02
+
+
+def test_no_model_file_is_a_pickle(slider_store):
+    _, _, store = slider_store
+    files = list((store.root / "models").iterdir())
+    assert files
+    for f in files:
+        assert zipfile.is_zipfile(f) and f.suffix == ".skops"
+        assert not f.read_bytes().startswith(b"\x80")  # pickle protocol header
+
+
+def test_relearning_the_same_data_reuses_everything(slider_store, tmp_path):
+    p, seg, store = slider_store
+    again = learn(p, seg, previous=store.manifest, exists=lambda e: (store.root / e.file).is_file(), load=store.model)
+    assert again.fitted == [] and not again.blobs
+    assert all(e.reused for e in again.manifest.edges.values())
+    refit = learn(p, seg, previous=store.manifest, refit=True)
+    assert refit.reused == [] and refit.fitted
+
+
+def test_a_changed_estimator_is_refit(slider_store):
+    p, seg, store = slider_store
+    data = p.model_dump(by_alias=True)
+    data["interactions"][0]["estimator"] = {"forward": "knn"}
+    from ichain_cli.spec import pipeline_from_dict
+    changed = pipeline_from_dict(data, source=FIXTURES / "slider.yaml")
+    result = learn(changed, seg, previous=store.manifest, exists=lambda e: True, load=store.model)
+    assert "hand/block forward" in result.fitted and "hand/block inverse" in result.reused
+    assert result.manifest.edges["hand/block"].models["forward"].estimator == "knn"
+
+
+def _copy(store, dest):
+    import shutil
+    shutil.copytree(store.root, dest)
+    return dest
+
+
+def test_a_changed_byte_in_a_model_file_is_refused(slider_store, tmp_path):
+    root = _copy(slider_store[2], tmp_path / "s")
+    store = open_store(root)
+    entry = store.manifest.edges["hand/block"].models["forward"]
+    path = root / entry.file
+    data = bytearray(path.read_bytes())
+    data[len(data) // 2] ^= 0x01
+    path.write_bytes(bytes(data))
+    with pytest.raises(StoreError) as info:
+        open_store(root).verify()
+    assert str(path) in str(info.value) and "sha256 mismatch" in str(info.value)
+
+
+def test_an_edited_manifest_is_refused(slider_store, tmp_path):
+    root = _copy(slider_store[2], tmp_path / "s")
+    payload = json.loads((root / MANIFEST).read_text())
+    payload["edges"]["hand/block"]["models"]["forward"]["n_samples"] = 1
+    (root / MANIFEST).write_text(json.dumps(payload))
+    with pytest.raises(StoreError, match="manifest.json: manifest was changed since it was written"):
+        open_store(root)
+    (root / MANIFEST).write_text("{not json")
+    with pytest.raises(StoreError, match="not readable JSON"):
+        open_store(root)
+    with pytest.raises(StoreError, match="no model store here"):
+        open_store(tmp_path / "empty")
+
+
+def test_a_planted_malicious_model_file_is_refused(slider_store, tmp_path):
+    """An attacker who rewrites a model file and fixes up every checksum still cannot make it run code."""
+    root = _copy(slider_store[2], tmp_path / "s")
+    evil = sio.dumps({"model": os.system})   # a skops file that would hand back os.system
+    payload = json.loads((root / MANIFEST).read_text())
+    entry = payload["edges"]["hand/block"]["models"]["forward"]
+    import hashlib
+    digest = hashlib.sha256(evil).hexdigest()
+    (root / "models" / f"{digest}.skops").write_bytes(evil)
+    entry["file"], entry["sha256"] = f"models/{digest}.skops", digest
+    payload["checksum"] = manifest_checksum(payload)
+    (root / MANIFEST).write_text(json.dumps(payload))
+    store = open_store(root)
+    with pytest.raises(StoreError, match="holds types ichain does not write: \\['posix.system'\\]"):
+        store.model(store.manifest.edges["hand/block"].models["forward"])
+
+
+@pytest.mark.parametrize("name", ["polynomial", "knn", "gradient_boosting", "gaussian_process", "decision_tree"])
+def test_every_estimator_round_trips_within_the_allow_list(name):
+    rng = np.random.default_rng(0)
+    X = rng.normal(size=(40, 3))
+    Y = np.c_[X[:, 0] + X[:, 1] ** 2, X[:, 2]]
+    for make, target in ((regressor, Y), (classifier, X[:, 0] > 0.2)):
+        if make is classifier and name == "polynomial":
+            continue
+        model = make(name if make is regressor else ("logistic" if name == "polynomial" else name), {}, 3, 40)[0]
+        model.fit(X, target)
+        data = sio.dumps(model)
+        assert set(sio.get_untrusted_types(data=data)) <= ALLOWED_TYPES
+        loaded = sio.loads(data, trusted=sorted(set(sio.get_untrusted_types(data=data))))
+        np.testing.assert_allclose(loaded.predict(X), model.predict(X))
+
+
+def test_saving_drops_files_no_longer_referenced(slider_store, tmp_path):
+    p, seg, _ = slider_store
+    root = tmp_path / "s"
+    first = learn(p, seg)
+    save_store(root, first.manifest, first.blobs)
+    stray = root / "models" / "leftover.skops"
+    stray.write_bytes(b"from a crashed run")
+    store = save_store(root, first.manifest, {})
+    assert not stray.exists()
+    store.verify()
