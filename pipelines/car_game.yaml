@@ -31,9 +31,10 @@ interactions:
     to: joystick
     always_active: true
     description: the hand holds the joystick; learned from robot self-play
-    # the dead zone and the saturation are kinks a polynomial smooths over (cross-validated RMSE
-    # 0.048 against 0.015 for boosted trees on the sample logs); the inverse stays the paper's
-    estimator: {forward: gradient_boosting}
+    # The dead zone and the saturation are kinks a polynomial smooths over: on the sample logs the
+    # forward RMSE is 0.048 for a polynomial and 0.015 for boosted trees, and the inverse's hand
+    # positions move the real joystick within 0.034 of the wanted reading against 0.014.
+    estimator: {forward: gradient_boosting, inverse: gradient_boosting}
   - from: joystick
     to: car
     always_active: true
