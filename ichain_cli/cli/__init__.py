@@ -11,6 +11,7 @@ from ichain_cli.cli.record import record
 
 app = typer.Typer(
     name="ichain",
+    rich_markup_mode="markdown",
     help="Learn and control objects through other objects, from recorded demonstrations "
          "(Zhou, Burchfiel & Konidaris: interaction chains and graphs of MDPs).\n\n"
          "Start with: ichain record car_game --episodes 2 --out logs/car && ichain logs info logs/car",

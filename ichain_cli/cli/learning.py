@@ -20,7 +20,7 @@ from ichain_cli.spec import Pipeline, load_pipeline
 from ichain_cli.store.manifest import EdgeEntry, ModelEntry
 from ichain_cli.store.store import library_versions, open_store, save_store
 
-store_app = typer.Typer(help="Model stores: what a store holds.", no_args_is_help=True)
+store_app = typer.Typer(rich_markup_mode="markdown", help="Model stores: what a store holds.", no_args_is_help=True)
 
 
 def _progress(quiet: bool) -> Progress:

@@ -12,7 +12,7 @@ from ichain_cli.logs.reader import check_log, episode_from_raw, expand_log_paths
 from ichain_cli.logs.summary import summarize
 from ichain_cli.spec import load_pipeline
 
-app = typer.Typer(help="Inspect and validate demonstration logs (ichain-log/1 MCAP).", no_args_is_help=True)
+app = typer.Typer(rich_markup_mode="markdown", help="Inspect and validate demonstration logs (ichain-log/1 MCAP).", no_args_is_help=True)
 SHOWN_PROBLEMS = 10
 
 

@@ -10,7 +10,7 @@ from ichain_cli.cli.common import JsonOption, emit_json, handles_errors, out_con
 from ichain_cli.resources import builtin_pipelines
 from ichain_cli.spec import Pipeline, load_pipeline
 
-app = typer.Typer(help="Pipeline specs: the objects, interactions, estimators and tasks of a domain.",
+app = typer.Typer(rich_markup_mode="markdown", help="Pipeline specs: the objects, interactions, estimators and tasks of a domain.",
                   no_args_is_help=True)
 
 

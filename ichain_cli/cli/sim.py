@@ -11,7 +11,7 @@ from ichain_cli.sim.protocol import check_simulator
 from ichain_cli.sim.registry import BUILTIN, BY_PIPELINE, make_simulator, simulator_pipeline
 from ichain_cli.spec import Pipeline, load_pipeline
 
-app = typer.Typer(help="Simulators: the built-in ones, and checking your own against DESIGN.md §5.",
+app = typer.Typer(rich_markup_mode="markdown", help="Simulators: the built-in ones, and checking your own against DESIGN.md §5.",
                   no_args_is_help=True)
 
 

@@ -61,7 +61,7 @@ def regressor(name: str, params: dict[str, Any], n_features: int, n_samples: int
         grid = {"regressor__knn__n_neighbors": params.pop("n_neighbors", None) or [3, 5, 10]}
         model = Pipeline([("scale", StandardScaler()), ("knn", KNeighborsRegressor(weights="distance", **params))])
     elif name == "gradient_boosting":
-        grid = {"regressor__estimator__max_iter": params.pop("max_iter", None) or [100, 300]}
+        grid = {"regressor__estimator__max_iter": params.pop("max_iter", None) or [200]}
         model = MultiOutputRegressor(HistGradientBoostingRegressor(random_state=SEED, **params))
     elif name == "gaussian_process":
         grid = {}
@@ -90,7 +90,7 @@ def classifier(name: str, params: dict[str, Any], n_features: int, n_samples: in
         grid = {"knn__n_neighbors": params.pop("n_neighbors", None) or [1, 3, 5]}
         model = Pipeline([("scale", StandardScaler()), ("knn", KNeighborsClassifier(weights="distance", **params))])
     elif name == "gradient_boosting":
-        grid = {"max_iter": params.pop("max_iter", None) or [100, 300]}
+        grid = {"max_iter": params.pop("max_iter", None) or [200]}
         model = HistGradientBoostingClassifier(class_weight="balanced", random_state=SEED, **params)
     elif name == "gaussian_process":
         grid = {}
