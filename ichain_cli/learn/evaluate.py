@@ -5,10 +5,8 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
-import numpy as np
-
 from ichain_cli.learn.estimators import balanced_accuracy, regression_metrics
-from ichain_cli.learn.fit import CLASSIFIER_ROLES, predict
+from ichain_cli.learn.fit import CLASSIFIER_ROLES, effect_rmse, predict
 from ichain_cli.learn.segment import Segments, TrainingSet
 from ichain_cli.store.manifest import Manifest, ModelEntry
 
@@ -26,10 +24,7 @@ def _score(load: Callable[[ModelEntry], Any], entry: ModelEntry, ts: TrainingSet
                 "positives": int(Y.sum()), "negatives": int(len(Y) - Y.sum())}
     out: dict[str, Any] = {"n_samples": ts.n, **regression_metrics(Y, pred, ts.outputs)}
     if entry.role == "inverse" and forward is not None:
-        half = X.shape[1] // 2
-        reached = predict(load(forward), forward, np.hstack([X[:, :half], pred]))
-        rmse = np.sqrt(np.mean((reached - X[:, half:]) ** 2, axis=0))
-        out["effect_rmse"] = {n: float(v) for n, v in zip(forward.outputs, rmse)}
+        out["effect_rmse"] = effect_rmse(load(forward), forward, X, pred)
     return out
 
 

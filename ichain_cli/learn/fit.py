@@ -122,6 +122,10 @@ class _Fitter:
         if ts.n < MIN_SAMPLES:
             return None, None, f"{ts.n} samples, need at least {MIN_SAMPLES}"
         estimator, params, config_hash = _config(choice, role, fingerprints)
+        numeric = role == "inverse" and choice.inverse_method == "numeric" and forward is not None
+        if numeric:
+            # a numeric inverse is its forward model: it changes whenever that model does
+            config_hash = _sha([config_hash, forward[1].sha256])  # type: ignore[index]
         data_hash = ts.digest()
         old = self._previous(table, key, role)
         if old and old.data_hash == data_hash and old.config_hash == config_hash and self.exists(old):
@@ -137,13 +141,13 @@ class _Fitter:
             if "constant" in fitted.params:
                 metrics["note"] = "only one class seen: a constant classifier"
             model, entry_params, noise = fitted.model, fitted.params, None
-        elif role == "inverse" and choice.inverse_method == "numeric" and forward is not None:
-            fwd_model, fwd_entry = forward
+        elif numeric:
+            fwd_model, fwd_entry = forward  # type: ignore[misc]
             sample = np.random.default_rng(0).permutation(len(X))[:100]
             types = list(ts.output_types)
             pred = numeric_inverse(fwd_model, X[sample], types)
             metrics = regression_metrics(Y[sample], pred, ts.outputs)
-            metrics["effect_rmse"] = _effect_rmse(fwd_model, fwd_entry, X[sample], pred)
+            metrics["effect_rmse"] = effect_rmse(fwd_model, fwd_entry, X[sample], pred)
             entry = ModelEntry(file=fwd_entry.file, sha256=fwd_entry.sha256, estimator="numeric", method="numeric",
                                metrics=metrics, **common)
             self.result.fitted.append(label)
@@ -152,7 +156,7 @@ class _Fitter:
             fitted = fit_regressor(estimator, params, X, Y, list(ts.output_types))
             metrics = regression_metrics(Y, fitted.oof, ts.outputs)
             if role == "inverse" and forward is not None:
-                metrics["effect_rmse"] = _effect_rmse(*forward, X, fitted.oof)
+                metrics["effect_rmse"] = effect_rmse(*forward, X, fitted.oof)
             model, entry_params, noise = fitted.model, fitted.params, fitted.covariance.tolist()
         blob = dump_model(model)
         digest = hashlib.sha256(blob).hexdigest()
@@ -163,7 +167,7 @@ class _Fitter:
         return entry, model, None
 
 
-def _effect_rmse(forward: Any, forward_entry: ModelEntry, X_inverse: np.ndarray, actions: np.ndarray
+def effect_rmse(forward: Any, forward_entry: ModelEntry, X_inverse: np.ndarray, actions: np.ndarray
                  ) -> dict[str, float]:
     """How close the inverse's actions bring the successor to the wanted next state, through the forward
     model, in the successor's units: the error that matters for control (Algorithm 1)."""
@@ -222,4 +226,4 @@ def learn(p: Pipeline, seg: Segments, *, previous: Manifest | None = None, refit
     return f.result
 
 
-__all__ = ["LearnResult", "learn", "numeric_inverse", "predict", "robot_edge"]
+__all__ = ["LearnResult", "effect_rmse", "learn", "numeric_inverse", "predict", "robot_edge"]

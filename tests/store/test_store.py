@@ -156,3 +156,26 @@ def test_saving_drops_files_no_longer_referenced(slider_store, tmp_path):
     store = save_store(root, first.manifest, {})
     assert not stray.exists()
     store.verify()
+
+
+def test_numeric_inverse_follows_its_forward_model(slider_store, tmp_path):
+    p, seg, _ = slider_store
+    from ichain_cli.spec import pipeline_from_dict
+
+    def spec(forward: str):
+        data = p.model_dump(by_alias=True)
+        data["interactions"][0]["estimator"] = {"forward": forward, "inverse_method": "numeric"}
+        return pipeline_from_dict(data, source=FIXTURES / "slider.yaml")
+
+    first = learn(spec("polynomial"), seg)
+    store = save_store(tmp_path / "s", first.manifest, first.blobs)
+    models = store.manifest.edges["hand/block"].models
+    assert models["inverse"].method == "numeric" and models["inverse"].file == models["forward"].file
+    ts = seg.edges["hand/block"].inverse
+    actions = predict(store.model(models["inverse"]), models["inverse"], ts.x[:20])
+    # block moves 0.1 per unit of hand: the hand is recovered within the noise (0.01 / 0.1)
+    assert np.sqrt(np.mean((actions - ts.y[:20]) ** 2)) < 0.2
+    second = learn(spec("knn"), seg, previous=store.manifest, exists=lambda e: True, load=store.model)
+    assert "hand/block inverse" in second.fitted
+    new = second.manifest.edges["hand/block"].models
+    assert new["inverse"].file == new["forward"].file != models["forward"].file
