@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 
 from ichain_cli.sim.protocol import check_simulator
-from ichain_cli.sim.water_dispenser import (CUP_REST_Z, CUP_START, DISPENSE_XY, POWER_XY, TANK_XY, WaterDispenser,
-                                            depression_at, interaction_rules, to_camera, to_robot)
+from ichain_cli.sim.water_dispenser import (ABOVE_TANK_MIN_Z, ABOVE_TANK_RADIUS, BUTTON_HAND_Z, BUTTON_RADIUS, CUP_REST_Z,
+                                            CUP_START, DISPENSE_XY, POWER_XY, SPOUT_MAX_Z, SPOUT_RADIUS, TANK_XY,
+                                            WaterDispenser, depression_at, interaction_rules, to_camera, to_robot)
 from ichain_cli.spec import load_pipeline
 
 Obs = dict[str, dict[str, Any]]
@@ -264,12 +265,37 @@ def test_labels_are_the_rules_on_the_state_before_the_step() -> None:
     assert all(values == {True, False} for values in seen.values()), seen
 
 
+def switches(steps: list, edge: str) -> tuple[list[int], list[int]]:
+    """Where a demonstration's `edge` turns on and off: the indices k of the first state its rule holds
+    in (on), or no longer holds in (off). Label k+1 is the rule on state k (labels drive the next step)."""
+    v = [s.interactions[edge] for s in steps]
+    return ([k for k in range(len(v) - 1) if not v[k] and v[k + 1]],
+            [k for k in range(len(v) - 1) if v[k] and not v[k + 1]])
+
+
+def surround(points: list, centre: tuple[float, float]) -> bool:
+    """Whether the points lie all round `centre` (xy): no half-plane through it holds them all."""
+    angles = sorted(math.atan2(p[1] - centre[1], p[0] - centre[0]) for p in points)
+    gaps = [b - a for a, b in zip(angles, angles[1:])] + [2 * math.pi - angles[-1] + angles[0]] if angles else []
+    return bool(gaps) and max(gaps) < math.pi
+
+
+def hand_xyz(obs: Obs) -> np.ndarray:
+    return np.array([obs["hand"][v] for v in "xyz"])
+
+
+def cup_xyz(obs: Obs) -> np.ndarray:
+    return to_robot([obs["cup"][v] for v in "xyz"])
+
+
 @pytest.mark.parametrize("kind", ["carry_cup", "pour_into_tank", "place_under_spout", "hold_power_button",
                                   "press_dispense", "return_cup"])
 def test_demonstrators_complete_and_show_their_interaction(kind: str) -> None:
     env = WaterDispenser()
     demo = {d.kind: d for d in WaterDispenser.demonstrations}[kind]
     assert demo.source == "robot" and demo.log_command and demo.objects is None
+    assert demo.steps <= 150
+    spout_exits = []
     for i in range(4):
         steps = list(demo.run(env, np.random.default_rng([7, i]), demo.steps))
         assert steps[-1].command is None
@@ -279,6 +305,11 @@ def test_demonstrators_complete_and_show_their_interaction(kind: str) -> None:
         def ever(edge: str) -> bool:
             return any(s.interactions[edge] for s in steps)
 
+        def cycles(edge: str) -> int:
+            """How many times the edge turned on and off again."""
+            on, off = switches(steps, edge)
+            return min(len(on), len(off))
+
         first, last = steps[0].obs, steps[-1].obs
         cup_start = to_robot([first["cup"][v] for v in "xyz"])
         cup_end = env.true_state.cup
@@ -286,19 +317,83 @@ def test_demonstrators_complete_and_show_their_interaction(kind: str) -> None:
         if kind == "carry_cup":
             assert ever("hand/cup") and math.dist(cup_start[:2], cup_end[:2]) > 0.05
             assert cup_end[2] == pytest.approx(CUP_REST_Z, abs=0.01)
+            assert cycles("hand/cup") >= 2  # the grip is retaken on the way
         elif kind == "pour_into_tank":
             assert ever("hand/cup") and ever("cup/tank")
             assert any(s.obs["tank"]["dwater"] > 0 for s in steps)
             assert last["cup"]["water"] == 0.0 and last["tank"]["water"] > first["tank"]["water"]
+            # poured in goes, moved aside between them, leaving above the tank a different way each time
+            assert cycles("cup/tank") >= 4
+            pouring = [k for k, s in enumerate(steps) if s.obs["cup"]["dwater"] < 0]
+            assert sum(b > a + 1 for a, b in zip(pouring, pouring[1:])) >= 2
+            exits = [cup_xyz(steps[k].obs) for k in switches(steps, "cup/tank")[1]]
+            assert all(math.dist(p[:2], TANK_XY) > ABOVE_TANK_RADIUS + 0.01 for p in exits)  # clearly out
+            assert surround(exits, TANK_XY)
+            # and it waits beside the tank at pouring height without being above it (a near miss)
+            assert any(not s.interactions["cup/tank"] and cup_xyz(s.obs)[2] > ABOVE_TANK_MIN_Z
+                       and math.dist(cup_xyz(s.obs)[:2], TANK_XY) < 0.12 for s in steps)
         elif kind == "place_under_spout":
             assert ever("hand/cup") and steps[-1].interactions["tank/cup"] and not steps[0].interactions["tank/cup"]
+            on, off = switches(steps, "tank/cup")
+            assert len(on) >= 3 and len(off) == len(on) - 1  # set under the spout, then nudged into place
+            spout_exits += [cup_xyz(steps[k].obs) for k in off]
         elif kind == "hold_power_button":
             assert ever("hand/power_button") and ever("power_button/tank")
             assert any(s.obs["tank"]["temp"] > first["tank"]["temp"] for s in steps)
             assert last["tank"]["temp"] >= first["tank"]["temp"] + 9 / 80
+            check_button_work(steps, "power_button", POWER_XY)
         elif kind == "press_dispense":
             assert ever("hand/dispense_button") and ever("dispense_button/tank") and ever("tank/cup")
             assert last["tank"]["water"] == 0.0 and last["cup"]["water"] > first["cup"]["water"]
+            assert steps[-1].interactions["tank/cup"]
+            on, off = switches(steps, "tank/cup")
+            assert on or off  # the cup is set under the spout, or nudged in place there
+            check_button_work(steps, "dispense_button", DISPENSE_XY)
         elif kind == "return_cup":
             assert ever("hand/cup") and steps[0].interactions["tank/cup"] and not steps[-1].interactions["tank/cup"]
             assert cup_end == pytest.approx(np.array(CUP_START), abs=0.015)
+            on, off = switches(steps, "tank/cup")
+            assert len(off) >= 2 and len(on) == len(off) - 1  # nudged out and back, then taken out
+            spout_exits += [cup_xyz(steps[k].obs) for k in off]
+    if spout_exits:
+        # the cup leaves the spout region both lifted off the tray and slid out along it, clearly out
+        lifted = [p for p in spout_exits if p[2] > SPOUT_MAX_Z + 0.005]
+        slid = [p for p in spout_exits if p[2] < SPOUT_MAX_Z and math.dist(p[:2], TANK_XY) > SPOUT_RADIUS + 0.005]
+        assert lifted and slid and len(lifted) + len(slid) == len(spout_exits)
+
+
+def check_button_work(steps: list, button: str, button_xy: tuple[float, float]) -> None:
+    """A button demonstration presses it in 3..4 goes, comes onto it and leaves it several times and in
+    varied ways (straight up, and sideways all round it), and passes beside it at pressing height."""
+    edge = f"hand/{button}"
+    on, off = switches(steps, edge)
+    assert len(on) >= 5 and len(off) >= 5
+    presses_on, presses_off = switches(steps, f"{button}/tank")
+    assert 3 <= len(presses_on) <= 4 and len(presses_off) == len(presses_on)
+    exits = [hand_xyz(steps[k].obs) for k in off]
+    up = [p for p in exits if p[2] > BUTTON_HAND_Z[1] + 0.005]
+    sideways = [p for p in exits if math.dist(p[:2], button_xy) > BUTTON_RADIUS + 0.01]
+    assert up and len(up) + len(sideways) == len(exits)
+    assert surround(sideways, button_xy)
+    assert any(not s.interactions[edge] and BUTTON_HAND_Z[0] <= s.obs["hand"]["z"] <= BUTTON_HAND_Z[1]
+               and BUTTON_RADIUS + 0.008 < math.dist(hand_xyz(s.obs)[:2], button_xy) < 0.05 for s in steps)
+
+
+def test_sample_recording_turns_every_edge_on_and_off_often() -> None:
+    """`ichain record water_dispenser --episodes 2 --seed 1` (the sample logs): every labelled edge turns
+    on and off at least 6 times over the 12 logs, for its classifiers to learn from, in under 1200 steps."""
+    env = WaterDispenser()
+    edges = load_pipeline("water_dispenser").labelled_edges
+    on = dict.fromkeys(edges, 0)
+    off = dict.fromkeys(edges, 0)
+    total = 0
+    for k, demo in enumerate(WaterDispenser.demonstrations):
+        for i in range(2):
+            steps = list(demo.run(env, np.random.default_rng([1, k, i]), demo.steps))  # as `record` seeds them
+            total += len(steps)
+            for edge in edges:
+                up, down = switches(steps, edge)
+                on[edge] += len(up)
+                off[edge] += len(down)
+    assert min(on.values()) >= 6 and min(off.values()) >= 6, (on, off)
+    assert total < 1200
