@@ -54,3 +54,11 @@ def did_you_mean(name: str, choices: Iterable[str]) -> str:
 
 class StoreError(IchainError):
     """A model store that is missing, damaged, edited by hand, or holds types ichain does not write."""
+
+
+class PlanError(IchainError):
+    """A goal, chain or store the controller cannot work with."""
+
+
+class TrackError(SpecError):
+    """A track file that cannot be followed: missing, malformed, empty, or off the object's range."""

@@ -6,6 +6,7 @@ import typer
 
 from ichain_cli import __version__
 from ichain_cli.cli import learning, logs, pipeline, sim
+from ichain_cli.cli.execute import execute
 from ichain_cli.cli.common import state
 from ichain_cli.cli.record import record
 
@@ -40,6 +41,7 @@ app.command(no_args_is_help=True)(record)
 app.command(no_args_is_help=True)(learning.learn)
 app.command(no_args_is_help=True)(learning.evaluate)
 app.add_typer(learning.store_app, name="store")
+app.command(no_args_is_help=True)(execute)
 app.add_typer(logs.app, name="logs")
 app.add_typer(sim.app, name="sim")
 app.add_typer(pipeline.app, name="pipeline")

@@ -158,12 +158,17 @@ class _Fitter:
             if role == "inverse" and forward is not None:
                 metrics["effect_rmse"] = effect_rmse(*forward, X, fitted.oof)
             model, entry_params, noise = fitted.model, fitted.params, fitted.covariance.tolist()
+        limits = None
+        if role in ("forward", "passive", "joint"):
+            # the first inputs are s_j(t), in the order of the outputs s_j(t+1)
+            step = np.abs(Y - X[:, : Y.shape[1]])
+            limits = {name.rsplit("[", 1)[0]: float(v) for name, v in zip(ts.outputs, np.percentile(step, 99, axis=0))}
         blob = dump_model(model)
         digest = hashlib.sha256(blob).hexdigest()
         self.result.blobs[digest] = blob
         self.result.fitted.append(label)
         entry = ModelEntry(file=f"models/{digest}.skops", sha256=digest, estimator=estimator, params=entry_params,
-                           noise_covariance=noise, metrics=metrics, **common)
+                           noise_covariance=noise, metrics=metrics, step_limits=limits, **common)
         return entry, model, None
 
 

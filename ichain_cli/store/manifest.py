@@ -38,6 +38,9 @@ class ModelEntry(_Model):
     noise_covariance: list[list[float]] | None = Field(
         default=None, description="residual covariance of out-of-fold predictions (regressors)")
     metrics: dict[str, Any] = Field(default_factory=dict, description="cross-validated metrics")
+    step_limits: dict[str, float] | None = Field(
+        default=None, description="forward only: 99th percentile of |s(t+1) - s(t)| per variable in the training "
+                                  "data, what the level can do in one step")
 
 
 class EdgeEntry(_Model):

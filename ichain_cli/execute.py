@@ -1,0 +1,117 @@
+"""The closed loop: controller x simulator x sinks (the recorded run), with the paper's tracking metrics."""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import pandas as pd
+
+from ichain_cli.errors import IchainError, SimulatorError, TrackError
+from ichain_cli.logs.writer import write_steps
+from ichain_cli.plan.follow import ChainController, PathTracker, tracking_error
+from ichain_cli.sim.demos import Step
+from ichain_cli.sim.protocol import check_info, check_observation
+from ichain_cli.spec import Pipeline
+
+
+def load_track(path: str | Path, p: Pipeline, obj: str) -> np.ndarray:
+    """Waypoints (N, 2) from a CSV with header x,y, checked against the object's x and y ranges."""
+    path = Path(path)
+    try:
+        frame = pd.read_csv(path)
+    except FileNotFoundError as err:
+        raise TrackError("no such track file", file=str(path)) from err
+    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as err:
+        raise TrackError(f"not a CSV track ({err})", file=str(path), hint="a header line x,y then one waypoint per row") \
+            from err
+    if list(frame.columns[:2]) != ["x", "y"]:
+        raise TrackError(f"header is {','.join(map(str, frame.columns))}, expected x,y", file=str(path), where="line 1")
+    if len(frame) == 0:
+        raise TrackError("track has no waypoints", file=str(path))
+    values = frame[["x", "y"]].apply(pd.to_numeric, errors="coerce")
+    bad = values.isna().any(axis=1) | ~np.isfinite(values.to_numpy(dtype=float)).all(axis=1)
+    if bad.any():
+        row = int(np.flatnonzero(bad.to_numpy())[0])
+        raise TrackError(f"waypoint is not two numbers: {frame.iloc[row].tolist()}", file=str(path),
+                         where=f"line {row + 2}")
+    points = values.to_numpy(dtype=float)
+    for k, var in enumerate(("x", "y")):
+        low, high = p.objects[obj].variables[var].range or (-math.inf, math.inf)
+        outside = np.flatnonzero((points[:, k] < low) | (points[:, k] > high))
+        if outside.size:
+            row = int(outside[0])
+            raise TrackError(f"waypoint {var} = {points[row, k]:g} is outside {obj}.{var}'s range [{low:g}, {high:g}]",
+                             file=str(path), where=f"line {row + 2}")
+    return points
+
+
+@dataclass
+class RunResult:
+    """What one execution did: the steps taken, the executed path and the metrics."""
+
+    steps: list[Step]
+    executed: np.ndarray
+    metrics: dict[str, Any] = field(default_factory=dict)
+    failure: str | None = None
+
+
+def _call(fn: Any, where: str, *args: Any, **kwargs: Any) -> Any:
+    try:
+        return fn(*args, **kwargs)
+    except IchainError:
+        raise
+    except Exception as err:  # a user simulator may raise anything
+        raise SimulatorError(f"{type(err).__name__}: {err}", where=where) from err
+
+
+def follow_track(env: gym.Env, p: Pipeline, controller: ChainController, waypoints: np.ndarray, *,
+                 seed: int = 0, max_steps: int = 1000) -> RunResult:
+    """Drive the top object of the controller's chain along `waypoints` (Algorithm 1 each step)."""
+    top = controller.levels[-1]
+    if not {"x", "y"} <= set(top.variables):
+        raise TrackError(f"a track moves x and y, and '{top.obj}' has {top.variables}", file=p.name)
+    xy = [top.variables.index("x"), top.variables.index("y")]
+    reach = float(np.min(top.limits)) * controller.margin
+    tracker = PathTracker(waypoints, reach)
+    obs, info = _call(env.reset, "reset", seed=seed)
+    check_observation(p, obs, "reset")
+    check_info(p, info, "reset")
+    steps: list[Step] = []
+    executed = [controller.state(obs, top)[xy]]
+    compute: list[float] = []
+    done = False
+    for k in range(max_steps):
+        start = time.perf_counter()
+        goal, done = tracker.target(executed[-1])
+        if done:
+            break
+        full_goal = controller.state(obs, top).copy()
+        full_goal[xy] = goal
+        command, _ = controller.command(obs, full_goal)
+        compute.append(time.perf_counter() - start)
+        steps.append(Step(float(info["time"]), obs, dict(info["interactions"]), command))
+        obs, _, terminated, truncated, info = _call(env.step, f"step {k + 1}", command)
+        check_observation(p, obs, f"step {k + 1}")
+        check_info(p, info, f"step {k + 1}")
+        executed.append(controller.state(obs, top)[xy])
+        if terminated or truncated:
+            break
+    steps.append(Step(float(info["time"]), obs, dict(info["interactions"]), None))
+    path = np.array(executed)
+    mean, worst = tracking_error(path, tracker.dense)
+    metrics = {"steps": len(steps) - 1, "success": bool(done), "mean_error_px": mean, "max_error_px": worst,
+               "coverage": tracker.progress / tracker.length if tracker.length else 1.0,
+               "compute_ms_per_step": 1000 * float(np.mean(compute)) if compute else 0.0,
+               "path_length": tracker.length}
+    return RunResult(steps, path, metrics)
+
+
+def record_run(path: str | Path, p: Pipeline, result: RunResult, seed: int, description: str) -> None:
+    """The run as ichain-log/1 with ground-truth labels, so it can be learned from."""
+    write_steps(path, p, result.steps, source="sim", seed=seed, description=description)

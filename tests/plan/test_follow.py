@@ -1,0 +1,147 @@
+"""Algorithm 1 on a hand-built linear chain with known answers, step limits, tracks and a short real run."""
+
+from __future__ import annotations
+
+import json
+import re
+
+import numpy as np
+import pytest
+from sklearn.linear_model import LinearRegression
+from typer.testing import CliRunner
+
+from conftest import FIXTURES
+from ichain_cli.cli import app
+from ichain_cli.errors import PlanError, TrackError
+from ichain_cli.execute import load_track
+from ichain_cli.plan.follow import ChainController, Level, PathTracker, build_levels, chain_to, \
+    state_plan, tracking_error
+from ichain_cli.spec import load_pipeline
+from ichain_cli.store.manifest import EdgeEntry, Manifest, ModelEntry, OutputType
+
+runner = CliRunner()
+
+
+@pytest.fixture(scope="module")
+def slider():
+    return load_pipeline(FIXTURES / "slider.yaml")
+
+
+def _exact(X: np.ndarray, Y: np.ndarray, name: str, role: str, inputs, outputs, limits=None):
+    model = LinearRegression().fit(X, Y)
+    entry = ModelEntry(role=role, file=name, sha256="-", estimator="linear", inputs=inputs, outputs=outputs,
+                       output_types=[OutputType(type="float", range=(-100.0, 100.0))], n_samples=len(X),
+                       data_hash="-", config_hash="-", step_limits=limits)
+    return model, entry
+
+
+def linear_chain(slider, block_limit=0.1, hand_limit=2.0):
+    """block(t+1) = block(t) + 0.1 hand(t+1); the robot reaches any target within hand_limit."""
+    rng = np.random.default_rng(0)
+    b, h = rng.uniform(-1, 1, (50, 1)), rng.uniform(-1, 1, (50, 1))
+    models, edges = {}, {}
+    for name, role, X, Y, ins, outs, lim in (
+        ("bf", "forward", np.hstack([b, h]), b + 0.1 * h, ["block.x[t]", "hand.x[t+1]"], ["block.x[t+1]"],
+         {"block.x": block_limit}),
+        ("bi", "inverse", np.hstack([b, b + 0.1 * h]), h, ["block.x[t]", "block.x[t+1]"], ["hand.x[t+1]"], None),
+        ("hf", "forward", np.hstack([b, h]), h, ["hand.x[t]", "command.x[t]"], ["hand.x[t+1]"], {"hand.x": hand_limit}),
+    ):
+        model, entry = _exact(X, Y, name, role, ins, outs, lim)
+        models[name] = model
+        edge = "hand/block" if name.startswith("b") else "command/hand"
+        edges.setdefault(edge, EdgeEntry(**{"from": edge.split("/")[0]}, to=edge.split("/")[1],
+                                         schema_fingerprints={})).models[role] = entry
+    manifest = Manifest(pipeline="slider", versions={}, edges=edges)
+    levels = build_levels(slider, manifest, chain_to(slider, "block"))
+    return ChainController(slider, levels, lambda e: models[e.file], margin=1.0)
+
+
+def obs(hand: float, block: float):
+    return {"hand": {"x": hand}, "block": {"x": block}}
+
+
+def test_one_step_inverts_level_by_level(slider):
+    ctrl = linear_chain(slider)
+    command, planned = ctrl.command(obs(0.0, 0.0), np.array([0.05]))
+    # block to 0.05 needs hand 0.5 at t+1, which the robot reaches in one step: the command is 0.5
+    assert planned["block"] == pytest.approx([0.05])
+    assert command["x"] == pytest.approx(0.5)
+
+
+def test_impossible_jumps_become_multi_step_approaches(slider):
+    ctrl = linear_chain(slider, block_limit=0.1, hand_limit=0.3)
+    command, planned = ctrl.command(obs(0.0, 0.0), np.array([1.0]))
+    assert planned["block"] == pytest.approx([0.1])     # the block moves at most 0.1 per step
+    assert planned["hand"] == pytest.approx([0.3])      # the hand would need 1.0, it reaches 0.3
+    assert command["x"] == pytest.approx(0.3)
+    # following the plan with the true dynamics approaches the goal step by step
+    hand, block = 0.0, 0.0
+    for _ in range(40):
+        command, _ = ctrl.command(obs(hand, block), np.array([1.0]))
+        hand = command["x"]
+        block += 0.1 * hand
+    assert block == pytest.approx(1.0, abs=1e-6)
+
+
+def test_state_plan_keeps_direction_under_limits():
+    level = Level("car", ["x", "y"], "joystick/car", None, None, np.array([10.0, 5.0]),  # type: ignore[arg-type]
+                  np.array([0.0, 0.0]), np.array([800.0, 600.0]))
+    nxt = state_plan(level, np.array([100.0, 100.0]), np.array([140.0, 120.0]))
+    assert nxt == pytest.approx([110.0, 105.0])         # scaled by 1/4: x hits its limit, y keeps the heading
+    assert state_plan(level, np.array([795.0, 0.0]), np.array([900.0, 0.0])) == pytest.approx([800.0, 0.0])
+
+
+def test_path_tracker_stops_at_corners_and_the_end():
+    tracker = PathTracker(np.array([[0.0, 0.0], [50.0, 0.0], [50.0, 50.0]]), reach=30.0)
+    goal, done = tracker.target(np.array([0.0, 0.0]))
+    assert goal == pytest.approx([30.0, 0.0]) and not done
+    goal, _ = tracker.target(np.array([30.0, 0.0]))
+    assert goal == pytest.approx([50.0, 0.0])            # not past the corner
+    goal, _ = tracker.target(np.array([50.0, 0.0]))
+    assert goal == pytest.approx([50.0, 30.0])
+    tracker.target(np.array([50.0, 30.0]))
+    _, done = tracker.target(np.array([50.0, 50.0]))
+    assert done and tracker.progress == pytest.approx(100.0)
+
+
+def test_tracking_error_is_the_distance_to_the_path():
+    path = np.array([[x, 0.0] for x in np.linspace(0, 10, 101)])
+    mean, worst = tracking_error(np.array([[1.0, 1.0], [5.0, -3.0]]), path)
+    assert (mean, worst) == pytest.approx((2.0, 3.0))
+
+
+def test_a_store_missing_an_edge_is_refused(slider):
+    with pytest.raises(PlanError, match="no forward model for edge command/hand \\(not in the store\\)"):
+        build_levels(slider, Manifest(pipeline="slider", versions={}), ["hand", "block"])
+
+
+@pytest.mark.parametrize("text, message", [
+    ("", "not a CSV track"),
+    ("x,y\n", "track has no waypoints"),
+    ("a,b\n1,2\n", "header is a,b, expected x,y"),
+    ("x,y\n1,2\n3,oops\n", "line 3: waypoint is not two numbers"),
+    ("x,y\n400,300\n900,300\n", "line 3: waypoint x = 900 is outside car.x's range [0, 800]"),
+])
+def test_bad_tracks_fail_clearly(tmp_path, text, message):
+    path = tmp_path / "t.csv"
+    path.write_text(text)
+    with pytest.raises(TrackError, match=re.escape(message)):
+        load_track(path, load_pipeline("car_game"), "car")
+
+
+def test_short_end_to_end_run_is_recorded_and_learnable(tmp_path):
+    store = tmp_path / "store"
+    assert runner.invoke(app, ["learn", "car_game", "--store", str(store)]).exit_code == 0
+    track = tmp_path / "line.csv"
+    track.write_text("x,y\n400,300\n520,300\n520,240\n")
+    run = tmp_path / "run.mcap"
+    result = runner.invoke(app, ["execute", "car_game", "--track", str(track), "--store", str(store),
+                                 "--record", str(run), "--json"])
+    assert result.exit_code == 0, result.stderr
+    report = json.loads(result.stdout)
+    assert report["success"] and report["coverage"] == pytest.approx(1.0, abs=0.01)
+    assert report["mean_error_px"] < 1.5 and 8 <= report["steps"] <= 20
+    info = json.loads(runner.invoke(app, ["logs", "info", str(run), "--json"]).stdout)["logs"][0]
+    assert info["objects"] == ["car", "hand", "joystick"] and info["has_command"] and info["source"] == "sim"
+    bad = runner.invoke(app, ["execute", "car_game", "--task", "hot_water", "--store", str(store)])
+    assert bad.exit_code == 2 and "no task 'hot_water'" in bad.stderr
