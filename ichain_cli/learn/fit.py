@@ -9,7 +9,6 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from scipy.optimize import minimize
 
 from ichain_cli.learn.estimators import (
     MIN_SAMPLES, balanced_accuracy, fit_classifier, fit_regressor, postprocess, regression_metrics,
@@ -58,31 +57,35 @@ def predict(model: Any, entry: ModelEntry, X: np.ndarray) -> np.ndarray:
     return postprocess(model.predict(X), types)
 
 
-def numeric_inverse(forward: Any, X: np.ndarray, action_types: list[Variable], *, candidates: int = 256,
-                    seed: int = 0) -> np.ndarray:
+def numeric_inverse(forward: Any, X: np.ndarray, action_types: list[Variable], *, candidates: int = 2048,
+                    rounds: int = 4, seed: int = 0) -> np.ndarray:
     """Invert a forward model (s_j(t), a) -> s_j(t+1): for each (s_j(t), s_j(t+1)) the action a, within
     its variables' ranges, whose predicted next state is nearest (paper Sect. 3.1: "numerically inverting").
 
-    A coarse search over random actions picks a start; bounded L-BFGS refines the continuous ones.
+    Derivative-free, so it works for piecewise-constant models (trees) too: a search over random
+    actions, then `rounds` of sampling around the best with a shrinking radius, one batched
+    prediction per round.
     """
     rng = np.random.default_rng(seed)
     lows = np.array([v.range[0] if v.range else 0.0 for v in action_types])
     highs = np.array([v.range[1] if v.range else 1.0 for v in action_types])
-    grid = rng.uniform(lows, highs, size=(candidates, len(action_types)))
     half = X.shape[1] // 2
     out = np.zeros((len(X), len(action_types)))
     for k, row in enumerate(X):
         s_t, s_goal = row[:half], row[half:]
-        scale = np.maximum(np.abs(s_goal - s_t), 1e-6).mean()
-
-        def cost(a: np.ndarray) -> float:
-            pred = forward.predict(np.hstack([s_t, a])[None, :])[0]
-            return float(np.sum(((pred - s_goal) / scale) ** 2))
-
-        preds = forward.predict(np.hstack([np.repeat(s_t[None, :], candidates, 0), grid]))
-        start = grid[np.argmin(np.sum((preds - s_goal) ** 2, axis=1))]
-        res = minimize(cost, start, method="L-BFGS-B", bounds=list(zip(lows, highs)), options={"maxiter": 50})
-        out[k] = res.x
+        scale = np.maximum(np.abs(s_goal - s_t).mean(), 1e-9)
+        cands = rng.uniform(lows, highs, size=(candidates, len(action_types)))
+        radius = (highs - lows) / 8
+        best = cands[0]
+        for r in range(rounds + 1):
+            if r:
+                cands = np.clip(best + rng.normal(0.0, 1.0, size=(candidates // 8, len(action_types))) * radius,
+                                lows, highs)
+                cands[0] = best
+                radius = radius / 4
+            preds = forward.predict(np.hstack([np.repeat(s_t[None, :], len(cands), 0), cands]))
+            best = cands[int(np.argmin(np.sum(((preds - s_goal) / scale) ** 2, axis=1)))]
+        out[k] = best
     return postprocess(out, action_types)
 
 
