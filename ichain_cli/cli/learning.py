@@ -13,12 +13,13 @@ from rich.table import Table
 from ichain_cli.cli.common import JsonOption, emit_json, err_console, handles_errors, out_console
 from ichain_cli.errors import StoreError, UsageError
 from ichain_cli.learn.evaluate import evaluate as evaluate_models
+from ichain_cli.learn.fit import LearnResult
 from ichain_cli.learn.fit import learn as fit_models
 from ichain_cli.learn.segment import Segments, segment
 from ichain_cli.logs.reader import expand_log_paths, read_episode
 from ichain_cli.spec import Pipeline, load_pipeline
 from ichain_cli.store.manifest import EdgeEntry, ModelEntry
-from ichain_cli.store.store import library_versions, open_store, save_store
+from ichain_cli.store.store import Store, library_versions, open_store, save_store
 
 store_app = typer.Typer(rich_markup_mode="markdown", help="Model stores: what a store holds.", no_args_is_help=True)
 
@@ -71,6 +72,27 @@ def _edge_row(name: str, e: EdgeEntry) -> list[str]:
             "reused" if e.reused else ("fitted" if e.models else "missing: " + "; ".join(e.missing.values()))]
 
 
+def fit_store(spec: Pipeline, logs: list[str] | None, store: Path, *, refit: bool, quiet: bool
+              ) -> tuple[Store, LearnResult, list[Path]]:
+    """Read, segment, fit (reusing what the store already holds) and save: the work of `ichain learn`."""
+    previous = None
+    if (store / "manifest.json").exists() and not refit:
+        previous = open_store(store)
+        if previous.manifest.pipeline != spec.name:
+            raise StoreError(f"store holds pipeline '{previous.manifest.pipeline}', not '{spec.name}'",
+                             file=str(store), hint="use another --store, or --refit to replace it")
+    seg, paths = read_segments(spec, logs, quiet)
+    total = sum(1 + 1 + (e.activation is not None) * 2 for e in seg.edges.values()) + len(seg.passive) + len(seg.joint)
+    with _progress(quiet) as bar:
+        task = bar.add_task("fitting", total=total)
+        result = fit_models(spec, seg, previous=previous.manifest if previous else None, refit=refit,
+                            exists=(lambda e: (store / e.file).is_file()) if previous else (lambda e: False),
+                            load=previous.model if previous else None, logs=[str(p) for p in paths],
+                            progress=lambda label: bar.update(task, advance=1, description=f"fitting {label}"))
+    saved = save_store(store, result.manifest, result.blobs)
+    return saved, result, paths
+
+
 @handles_errors
 def learn(
     pipeline: str = typer.Argument(..., help="Pipeline spec: a YAML path or a built-in name."),
@@ -90,21 +112,7 @@ def learn(
     Example: ichain learn car_game --store stores/car
     """
     spec = load_pipeline(pipeline)
-    previous = None
-    if (store / "manifest.json").exists() and not refit:
-        previous = open_store(store)
-        if previous.manifest.pipeline != spec.name:
-            raise StoreError(f"store holds pipeline '{previous.manifest.pipeline}', not '{spec.name}'",
-                             file=str(store), hint="use another --store, or --refit to replace it")
-    seg, paths = read_segments(spec, logs, json_out)
-    total = sum(1 + 1 + (e.activation is not None) * 2 for e in seg.edges.values()) + len(seg.passive) + len(seg.joint)
-    with _progress(json_out) as bar:
-        task = bar.add_task("fitting", total=total)
-        result = fit_models(spec, seg, previous=previous.manifest if previous else None, refit=refit,
-                            exists=(lambda e: (store / e.file).is_file()) if previous else (lambda e: False),
-                            load=previous.model if previous else None, logs=[str(p) for p in paths],
-                            progress=lambda label: bar.update(task, advance=1, description=f"fitting {label}"))
-    saved = save_store(store, result.manifest, result.blobs)
+    saved, result, paths = fit_store(spec, logs, store, refit=refit, quiet=json_out)
     m = saved.manifest
     if json_out:
         emit_json({"store": str(store), "pipeline": spec.name, "logs": len(paths),

@@ -1,4 +1,4 @@
-"""JSON Schemas shipped in schemas/: ichain-log/1 messages (from pipeline specs), specs and store manifests."""
+"""JSON Schemas shipped in schemas/: ichain-log/1 messages (from pipeline specs), specs, store manifests, plans."""
 
 from __future__ import annotations
 
@@ -99,10 +99,12 @@ def message_schemas(p: Pipeline) -> dict[str, dict[str, Any]]:
 
 def schema_files(pipelines: list[Pipeline]) -> dict[str, bytes]:
     """The contents of schemas/, by path relative to it."""
+    from ichain_cli.plan.planfile import plan_json_schema
     from ichain_cli.store.manifest import store_json_schema
 
     files = {"pipeline.schema.json": schema_bytes(pipeline_json_schema()),
              "store.schema.json": schema_bytes(store_json_schema()),
+             "plan.schema.json": schema_bytes(plan_json_schema()),
              f"messages/{INTERACTION_SCHEMA}.json": schema_bytes(interaction_schema())}
     for p in pipelines:
         for name, schema in message_schemas(p).items():

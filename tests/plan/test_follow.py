@@ -145,3 +145,25 @@ def test_short_end_to_end_run_is_recorded_and_learnable(tmp_path):
     assert info["objects"] == ["car", "hand", "joystick"] and info["has_command"] and info["source"] == "sim"
     bad = runner.invoke(app, ["execute", "car_game", "--task", "hot_water", "--store", str(store)])
     assert bad.exit_code == 2 and "no task 'hot_water'" in bad.stderr
+
+
+def test_plan_then_execute_and_refuse_changed_models(tmp_path):
+    store, plan = tmp_path / "store", tmp_path / "plan.json"
+    assert runner.invoke(app, ["learn", "car_game", "--store", str(store)]).exit_code == 0
+    made = runner.invoke(app, ["plan", "car_game", "--task", "square", "--store", str(store), "--out", str(plan),
+                               "--json"])
+    assert made.exit_code == 0, made.stderr
+    content = json.loads(plan.read_text())
+    assert content["format"] == "ichain-plan/1" and content["chain"] == ["hand", "joystick", "car"]
+    assert content["levels"][2]["step_limits"]["x"] > 10 and len(content["waypoints"]) == 101
+    run = runner.invoke(app, ["execute", "car_game", "--plan", str(plan), "--store", str(store), "--json"])
+    assert run.exit_code == 0 and json.loads(run.stdout)["coverage"] == pytest.approx(1.0, abs=0.01)
+    # relearn joystick->car on other data: the plan no longer matches its models
+    other = tmp_path / "other"
+    runner.invoke(app, ["record", "car_game", "-n", "2", "--kind", "human_drive", "--seed", "3", "--out", str(other)])
+    for f in FIXTURES.parents[1].joinpath("sample_logs", "car_game").glob("self_play-*.mcap"):
+        (other / f.name).write_bytes(f.read_bytes())
+    assert runner.invoke(app, ["learn", "car_game", str(other), "--store", str(store)]).exit_code == 0
+    refused = runner.invoke(app, ["execute", "car_game", "--plan", str(plan), "--store", str(store)])
+    assert refused.exit_code == 2
+    assert "the models of edge joystick/car changed since the plan was made" in refused.stderr

@@ -1,0 +1,183 @@
+"""`ichain plan` and `ichain execute`: trajectory following down the learned chain, against a simulator."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import typer
+
+from ichain_cli.cli.common import JsonOption, emit_json, err_console, handles_errors, out_console
+from ichain_cli.cli.learning import fit_store
+from ichain_cli.cli.sim import resolve_simulator
+from ichain_cli.errors import StoreError, UsageError, did_you_mean
+from ichain_cli.execute import follow_track, load_track, record_run
+from ichain_cli.plan.follow import ChainController, Level, build_levels, chain_to, chain_top
+from ichain_cli.plan.planfile import Plan, check_plan_models, load_plan, plan_levels, save_plan
+from ichain_cli.spec import Pipeline, load_pipeline
+from ichain_cli.store.store import Store, open_store
+
+MARGIN = 0.9
+
+
+def resolve_track(spec: Pipeline, track: str | None, task: str | None) -> Path:
+    """The track file of --track, or of a --task that names one."""
+    if (track is None) == (task is None):
+        raise UsageError("give exactly one of --track CSV or --task NAME", where="--track/--task")
+    if task is None:
+        return Path(track)  # type: ignore[arg-type]
+    if task not in spec.tasks:
+        raise UsageError(f"pipeline {spec.name} has no task '{task}' ({did_you_mean(task, spec.tasks)})", where="--task")
+    if spec.tasks[task].track is None:
+        raise UsageError(f"task '{task}' is a goal task, not a track; trajectory following needs a track",
+                         where="--task")
+    return spec.resolve(spec.tasks[task].track)  # type: ignore[arg-type]
+
+
+def open_chain(spec: Pipeline, store: Path) -> tuple[Store, list[Level]]:
+    st = open_store(store)
+    if st.manifest.pipeline != spec.name:
+        raise StoreError(f"store holds pipeline '{st.manifest.pipeline}', not '{spec.name}'", file=str(store))
+    return st, build_levels(spec, st.manifest, chain_to(spec, chain_top(spec)))
+
+
+@handles_errors
+def plan(
+    pipeline: str = typer.Argument(..., help="Pipeline spec: a YAML path or a built-in name."),
+    track: str = typer.Option(None, "--track", help="CSV of waypoints (header x,y) for the chain's last object."),
+    task: str = typer.Option(None, "--task", help="A task of the pipeline that names a track."),
+    store: Path = typer.Option(..., "--store", "-s", help="Model store learned for this pipeline."),
+    method: str = typer.Option("follow", "--method", help="follow: successive trajectory following (Algorithm 1)."),
+    out: Path = typer.Option(..., "--out", "-o", help="Plan file to write (JSON, schemas/plan.schema.json)."),
+    json_out: bool = JsonOption,
+) -> None:
+    """Make a trajectory-following plan: the path, the chain from the robot to the controlled object,
+    each level's learned one-step limits and the fingerprints of the models it relies on.
+    `ichain execute --plan` runs it and refuses it once those models change.
+
+    Example: ichain plan car_game --task square --store stores/car --out plans/square.json
+    """
+    spec = load_pipeline(pipeline)
+    if method != "follow":
+        raise UsageError(f"unknown method '{method}' (available: follow)", where="--method")
+    track_path = resolve_track(spec, track, task)
+    _, levels = open_chain(spec, store)
+    waypoints = load_track(track_path, spec, levels[-1].obj)
+    made = Plan(pipeline=spec.name, task=task, track=str(track_path), waypoints=[tuple(w) for w in waypoints],
+                chain=[lv.obj for lv in levels], levels=plan_levels(levels), margin=MARGIN, store=str(store))
+    save_plan(out, made)
+    if json_out:
+        emit_json({"plan": str(out), **made.model_dump(mode="json", exclude={"waypoints"}),
+                   "waypoints": len(made.waypoints)})
+        return
+    out_console.print(f"wrote {out}: follow {len(made.waypoints)} waypoints of {track_path.name} with "
+                      + " -> ".join(made.chain))
+    for lv in made.levels:
+        limits = ", ".join(f"{v} {x:.3g}" for v, x in lv.step_limits.items())
+        out_console.print(f"  {lv.object:<10} via {lv.edge:<16} one step at most: {limits}")
+
+
+@handles_errors
+def execute(
+    pipeline: str = typer.Argument(..., help="Pipeline spec: a YAML path or a built-in name."),
+    track: str = typer.Option(None, "--track", help="CSV of waypoints (header x,y) for the chain's last object."),
+    task: str = typer.Option(None, "--task", help="A task of the pipeline that names a track."),
+    plan_file: Path = typer.Option(None, "--plan", help="A plan from ichain plan (instead of --track/--task)."),
+    store: Path = typer.Option(..., "--store", "-s", help="Model store learned for this pipeline."),
+    sim: str = typer.Option(None, "--sim", help="Simulator: registered id, pipeline name or package.module:Class "
+                                                "(default: the pipeline's)."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the simulator's reset."),
+    steps: int = typer.Option(1000, "--steps", min=1, help="Give up after this many control steps."),
+    record: Path = typer.Option(None, "--record", help="Write the run as an ichain-log/1 log (learnable)."),
+    json_out: bool = JsonOption,
+) -> None:
+    """Follow a track with successive trajectory following (paper Algorithm 1, Sect. 3.2.2): each
+    control step re-reads the state, plans the car's next position along the path within what it can
+    do in one step, inverts it level by level down to the robot hand, and sends the hand's target.
+
+    Prints the paper's tracking error (mean distance of executed positions to the discretised
+    path), its maximum, path coverage, steps and the controller's compute per step. Exit 1 if the
+    path was not finished within --steps.
+
+    Example: ichain execute car_game --task figure_eight --store stores/car --record runs/fig8.mcap
+    """
+    spec = load_pipeline(pipeline)
+    st, levels = open_chain(spec, store)
+    if plan_file is not None:
+        if track is not None or task is not None:
+            raise UsageError("give --plan or --track/--task, not both", where="--plan")
+        made = load_plan(plan_file)
+        if made.pipeline != spec.name:
+            raise UsageError(f"plan is for pipeline '{made.pipeline}', not '{spec.name}'", where=str(plan_file))
+        check_plan_models(made, levels, str(plan_file))
+        waypoints, track_name = np.array(made.waypoints), Path(made.track or plan_file).name
+    else:
+        track_path = resolve_track(spec, track, task)
+        waypoints, track_name = load_track(track_path, spec, levels[-1].obj), track_path.name
+    env, _ = resolve_simulator(sim or spec.simulator or spec.name, str(spec.source) if spec.source else None)
+    controller = ChainController(spec, levels, st.model, margin=MARGIN)
+    result = follow_track(env, spec, controller, waypoints, seed=seed, max_steps=steps)
+    if record is not None:
+        record_run(record, spec, result, seed, f"execute {track_name} with {store}")
+    m = result.metrics
+    if json_out:
+        emit_json({"pipeline": spec.name, "track": track_name, "store": str(store), "seed": seed,
+                   "record": str(record) if record else None, **m})
+    else:
+        out_console.print(f"{track_name}: {m['steps']} steps, mean error {m['mean_error_px']:.3f} px "
+                          f"(max {m['max_error_px']:.2f}), coverage {100 * m['coverage']:.1f} %, "
+                          f"controller {m['compute_ms_per_step']:.2f} ms/step"
+                          + ("" if m["success"] else f" — not finished within {steps} steps"))
+        if record is not None:
+            err_console.print(f"recorded the run in {record}")
+    if not m["success"]:
+        raise typer.Exit(1)
+
+
+PAPER_ERRORS_PX = (0.790, 1.248, 1.866)  # Sect. 5.1, its three "complex trajectories"
+
+
+@handles_errors
+def demo(
+    out: Path = typer.Option(Path("out/demo"), "--out", "-o", help="Folder for the store, plans and recorded runs."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the simulator's resets."),
+    json_out: bool = JsonOption,
+) -> None:
+    """The paper's car game end to end on the bundled sample logs: learn hand->joystick from robot
+    self-play and joystick->car from human driving, plan and execute every bundled track, record the
+    runs, and print the tracking errors next to the paper's (0.790, 1.248, 1.866 px).
+
+    Example: ichain demo --out out/demo
+    """
+    spec = load_pipeline("car_game")
+    store = out / "store"
+    _, learned, _ = fit_store(spec, None, store, refit=False, quiet=json_out)
+    if not json_out:
+        err_console.print(f"learned {store}: fitted {len(learned.fitted)} models, reused {len(learned.reused)}")
+    st, levels = open_chain(spec, store)
+    controller = ChainController(spec, levels, st.model, margin=MARGIN)
+    env, _ = resolve_simulator(spec.simulator or spec.name, str(spec.source))
+    rows = []
+    for k, (name, task) in enumerate(t for t in spec.tasks.items() if t[1].track):
+        track_path = spec.resolve(task.track)  # type: ignore[arg-type]
+        waypoints = load_track(track_path, spec, levels[-1].obj)
+        save_plan(out / "plans" / f"{name}.json",
+                  Plan(pipeline=spec.name, task=name, track=str(track_path), waypoints=[tuple(w) for w in waypoints],
+                       chain=[lv.obj for lv in levels], levels=plan_levels(levels), margin=MARGIN, store=str(store)))
+        result = follow_track(env, spec, controller, waypoints, seed=seed)
+        record_run(out / "runs" / f"{name}.mcap", spec, result, seed, f"demo: {name}")
+        paper = PAPER_ERRORS_PX[k] if k < len(PAPER_ERRORS_PX) else None
+        rows.append({"task": name, "paper_error_px": paper, "record": str(out / "runs" / f"{name}.mcap"),
+                     **result.metrics})
+    ok = all(r["success"] for r in rows)
+    if json_out:
+        emit_json({"store": str(store), "runs": rows, "ok": ok})
+    else:
+        out_console.print(f"{'track':<14} {'mean error':>11} {'max':>7} {'paper':>7} {'coverage':>9} {'steps':>6}")
+        for r in rows:
+            paper = f"{r['paper_error_px']:.3f}" if r["paper_error_px"] is not None else "-"
+            out_console.print(f"{r['task']:<14} {r['mean_error_px']:>8.3f} px {r['max_error_px']:>7.2f} {paper:>7} "
+                              f"{100 * r['coverage']:>8.1f}% {r['steps']:>6}")
+        out_console.print(f"runs recorded in {out / 'runs'} (see them with: ichain logs info {out / 'runs'})")
+    if not ok:
+        raise typer.Exit(1)
