@@ -167,3 +167,25 @@ def test_plan_then_execute_and_refuse_changed_models(tmp_path):
     refused = runner.invoke(app, ["execute", "car_game", "--plan", str(plan), "--store", str(store)])
     assert refused.exit_code == 2
     assert "the models of edge joystick/car changed since the plan was made" in refused.stderr
+
+
+def test_bad_goals_are_one_line_exit_2_and_user_simulators_run_like_built_ins(tmp_path, monkeypatch):
+    monkeypatch.syspath_prepend(str(FIXTURES))
+    store = tmp_path / "store"
+    assert runner.invoke(app, ["learn", "car_game", "--store", str(store)]).exit_code == 0
+    off = tmp_path / "off.csv"
+    off.write_text("x,y\n400,300\n400,-20\n")
+    result = runner.invoke(app, ["execute", "car_game", "--track", str(off), "--store", str(store)])
+    assert result.exit_code == 2
+    assert result.stderr.strip() == (f"error: {off}: line 3: waypoint y = -20 is outside car.y's range [0, 600]")
+    empty = runner.invoke(app, ["learn", "car_game", str(FIXTURES.parents[1] / "sample_logs" / "car_game" /
+                                                           "self_play-000.mcap"), "--store", str(tmp_path / "half")])
+    assert empty.exit_code == 0
+    missing = runner.invoke(app, ["execute", "car_game", "--task", "circle", "--store", str(tmp_path / "half")])
+    assert missing.exit_code == 2 and "no forward model for edge joystick/car" in missing.stderr
+    track = tmp_path / "line.csv"
+    track.write_text("x,y\n400,300\n460,300\n")
+    user = runner.invoke(app, ["execute", "car_game", "--track", str(track), "--store", str(store),
+                               "--sim", "othercar:OtherCarGame", "--json"])
+    assert user.exit_code == 0, user.stderr
+    assert json.loads(user.stdout)["success"]
