@@ -51,9 +51,11 @@ def plan(
     out: Path = typer.Option(..., "--out", "-o", help="Plan file to write (JSON, schemas/plan.schema.json)."),
     json_out: bool = JsonOption,
 ) -> None:
-    """Make a trajectory-following plan: the path, the chain from the robot to the controlled object,
-    each level's learned one-step limits and the fingerprints of the models it relies on.
-    `ichain execute --plan` runs it and refuses it once those models change.
+    """Make a trajectory-following plan file for a track.
+
+    The plan holds the path, the chain from the robot to the controlled object, each level's learned
+    one-step limits and the fingerprints of the models it relies on. `ichain execute --plan` runs it
+    and refuses it once those models change.
 
     Example: ichain plan car_game --task square --store stores/car --out plans/square.json
     """
@@ -91,9 +93,11 @@ def execute(
     record: Path = typer.Option(None, "--record", help="Write the run as an ichain-log/1 log (learnable)."),
     json_out: bool = JsonOption,
 ) -> None:
-    """Follow a track with successive trajectory following (paper Algorithm 1, Sect. 3.2.2): each
-    control step re-reads the state, plans the car's next position along the path within what it can
-    do in one step, inverts it level by level down to the robot hand, and sends the hand's target.
+    """Follow a track against a simulator with the learned chain, and record the run.
+
+    Successive trajectory following (paper Algorithm 1, Sect. 3.2.2): each control step re-reads
+    the state, plans the car's next position along the path within what it can do in one step,
+    inverts it level by level down to the robot hand, and sends the hand's target.
 
     Prints the paper's tracking error (mean distance of executed positions to the discretised
     path), its maximum, path coverage, steps and the controller's compute per step. Exit 1 if the
@@ -143,9 +147,11 @@ def demo(
     seed: int = typer.Option(0, "--seed", help="Seed of the simulator's resets."),
     json_out: bool = JsonOption,
 ) -> None:
-    """The paper's car game end to end on the bundled sample logs: learn hand->joystick from robot
-    self-play and joystick->car from human driving, plan and execute every bundled track, record the
-    runs, and print the tracking errors next to the paper's (0.790, 1.248, 1.866 px).
+    """The paper's car game end to end on the bundled sample logs.
+
+    Learn hand->joystick from robot self-play and joystick->car from human driving, plan and execute
+    every bundled track, record the runs, and print the tracking errors next to the paper's (0.790,
+    1.248, 1.866 px on its three trajectories).
 
     Example: ichain demo --out out/demo
     """

@@ -144,8 +144,10 @@ def evaluate(
     store: Path = typer.Option(..., "--store", "-s", help="Model store to score."),
     json_out: bool = JsonOption,
 ) -> None:
-    """Score the stored models on held-out logs: forward and inverse RMSE (in the variables' units)
-    and R², the inverse's effect error through the forward model, classifiers' balanced accuracy.
+    """Score the stored models on held-out logs.
+
+    Forward and inverse RMSE (in the variables' units) and R², the inverse's effect error through the
+    forward model, and the classifiers' balanced accuracy.
 
     Example: ichain evaluate car_game heldout/ --store stores/car --json
     """
@@ -177,8 +179,10 @@ def show(
     verify: bool = typer.Option(False, "--verify", help="Load every model file, checking its sha256 and types."),
     json_out: bool = JsonOption,
 ) -> None:
-    """List what a model store holds: per edge its models, estimators, samples and metrics; passive
-    and joint models; the library versions it was fitted with (and any drift from those installed).
+    """List what a model store holds.
+
+    Per edge its models, estimators, samples and metrics; passive and joint models; the library
+    versions it was fitted with, and any drift from those installed.
 
     Example: ichain store show stores/car --verify
     """

@@ -22,8 +22,10 @@ def info(
     logs: list[str] = typer.Argument(..., help="Log files or folders of *.mcap."),
     json_out: bool = JsonOption,
 ) -> None:
-    """Show each log's topics, message counts and rates, duration, the objects it covers, its labels
-    (how much of the log each edge is active) and its source. Needs no pipeline.
+    """Show what each log holds; needs no pipeline.
+
+    Topics, message counts and rates, duration, the objects it covers, its labels (how much of the
+    log each edge is active) and its source.
 
     Example: ichain logs info sample_logs/car_game
     """
@@ -71,9 +73,10 @@ def validate(
     logs: list[str] = typer.Argument(..., help="Log files or folders of *.mcap."),
     json_out: bool = JsonOption,
 ) -> None:
-    """Check every message of each log against its schema and the pipeline: metadata, topics, schema
-    names and encodings, fields and types, ranges, increasing times, labelled edges; and report gaps
-    longer than two control periods. Exit 2 if any log has a problem.
+    """Check every message of each log against its schema and the pipeline.
+
+    Metadata, topics, schema names and encodings, fields and types, ranges, increasing times,
+    labelled edges; gaps longer than two control periods are reported. Exit 2 if any log has a problem.
 
     Example: ichain logs validate car_game sample_logs/car_game
     """

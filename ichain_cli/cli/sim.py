@@ -53,9 +53,11 @@ def check(
     seed: int = typer.Option(0, "--seed"),
     json_out: bool = JsonOption,
 ) -> None:
-    """Check a simulator against the protocol: dict observations with every object and variable,
-    info["interactions"] for every edge and info["time"], a `pipeline` attribute, and identical
-    rollouts after reset(seed=...). Exit 2 naming the first broken rule.
+    """Check a simulator against the protocol of DESIGN.md §5.
+
+    Dict observations with every object and variable, info["interactions"] for every edge and
+    info["time"], a `pipeline` attribute, and identical rollouts after reset(seed=...). Exit 2 naming
+    the first broken rule.
 
     Example: ichain sim check mypackage.sims:MyCarGame --pipeline my_car.yaml
     """

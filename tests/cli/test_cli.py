@@ -12,7 +12,8 @@ from ichain_cli.cli import app
 
 runner = CliRunner()
 COMMANDS = [["record"], ["logs", "info"], ["logs", "validate"], ["sim", "list"], ["sim", "check"],
-            ["pipeline", "list"], ["pipeline", "check"]]
+            ["pipeline", "list"], ["pipeline", "check"], ["learn"], ["evaluate"], ["store", "show"], ["plan"],
+            ["execute"], ["demo"]]
 
 
 def run(*args: str):
@@ -25,7 +26,7 @@ def test_help_explains_each_command(command):
     assert result.exit_code == 0
     assert "Usage: " in result.stdout
     assert "not implemented" not in result.stdout.lower()
-    if command in (["record"], ["logs", "info"], ["logs", "validate"], ["pipeline", "check"]):
+    if command not in (["sim", "list"], ["pipeline", "list"], []):
         assert "Example: ichain" in result.stdout
 
 
