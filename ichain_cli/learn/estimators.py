@@ -55,21 +55,26 @@ def regressor(name: str, params: dict[str, Any], n_features: int, n_samples: int
     if name == "polynomial":
         grid = {"regressor__poly__degree": params.pop("degree", None) or _degrees(n_features, n_samples),
                 "regressor__ridge__alpha": params.pop("alpha", None) or [1e-6, 1e-3, 1e-1]}
+        params = _split(params, "regressor__ridge__", grid)
         model = Pipeline([("scale", StandardScaler()), ("poly", PolynomialFeatures(include_bias=False)),
                           ("ridge", Ridge(**params))])
     elif name == "knn":
         grid = {"regressor__knn__n_neighbors": params.pop("n_neighbors", None) or [3, 5, 10]}
+        params = _split(params, "regressor__knn__", grid)
         model = Pipeline([("scale", StandardScaler()), ("knn", KNeighborsRegressor(weights="distance", **params))])
     elif name == "gradient_boosting":
         grid = {"regressor__estimator__max_iter": params.pop("max_iter", None) or [200]}
+        params = _split(params, "regressor__estimator__", grid)
         model = MultiOutputRegressor(HistGradientBoostingRegressor(random_state=SEED, **params))
     elif name == "gaussian_process":
         grid = {}
+        params = _split(params, "regressor__gp__", grid)
         kernel = ConstantKernel() * RBF(length_scale=np.ones(n_features)) + WhiteKernel()
         model = Pipeline([("scale", StandardScaler()),
                           ("gp", GaussianProcessRegressor(kernel=kernel, random_state=SEED, **params))])
     elif name == "decision_tree":
         grid = {"regressor__max_depth": params.pop("max_depth", None) or [4, 8, 16]}
+        params = _split(params, "regressor__", grid)
         model = DecisionTreeRegressor(random_state=SEED, **params)
     else:
         raise ValueError(f"unknown estimator {name!r}")
@@ -83,25 +88,37 @@ def classifier(name: str, params: dict[str, Any], n_features: int, n_samples: in
     if name == "logistic":
         grid = {"poly__degree": params.pop("degree", None) or [d for d in _degrees(n_features, n_samples) if d <= 3],
                 "logistic__C": params.pop("C", None) or [1.0, 100.0]}
+        params = _split(params, "logistic__", grid)
         model = Pipeline([("scale", StandardScaler()), ("poly", PolynomialFeatures(include_bias=False)),
                           ("post", StandardScaler()),
                           ("logistic", LogisticRegression(class_weight="balanced", max_iter=5000, **params))])
     elif name == "knn":
         grid = {"knn__n_neighbors": params.pop("n_neighbors", None) or [1, 3, 5]}
+        params = _split(params, "knn__", grid)
         model = Pipeline([("scale", StandardScaler()), ("knn", KNeighborsClassifier(weights="distance", **params))])
     elif name == "gradient_boosting":
         grid = {"max_iter": params.pop("max_iter", None) or [200]}
+        params = _split(params, "", grid)
         model = HistGradientBoostingClassifier(class_weight="balanced", random_state=SEED, **params)
     elif name == "gaussian_process":
         grid = {}
+        params = _split(params, "gp__", grid)
         model = Pipeline([("scale", StandardScaler()),
                           ("gp", GaussianProcessClassifier(random_state=SEED, **params))])
     elif name == "decision_tree":
         grid = {"max_depth": params.pop("max_depth", None) or [2, 4, 8]}
+        params = _split(params, "", grid)
         model = DecisionTreeClassifier(class_weight="balanced", random_state=SEED, **params)
     else:
         raise ValueError(f"unknown classifier {name!r}")
     return model, _as_lists(grid)
+
+
+def _split(params: dict[str, Any], prefix: str, grid: dict[str, Any]) -> dict[str, Any]:
+    """Parameters given as lists join the cross-validation grid; the rest are fixed."""
+    for key in [k for k, v in params.items() if isinstance(v, list)]:
+        grid[prefix + key] = params.pop(key)
+    return params
 
 
 def _as_lists(grid: dict[str, Any]) -> dict[str, list[Any]]:

@@ -15,6 +15,7 @@ from ichain_cli.learn.estimators import (
 )
 from ichain_cli.learn.segment import COMMAND, Segments, TrainingSet, robot_edge
 from ichain_cli.logs.schemas import command_schema, schema_fingerprint, state_schema
+from ichain_cli.errors import SpecError, StoreError
 from ichain_cli.spec import EstimatorChoice, Pipeline, Variable
 from ichain_cli.store.manifest import EdgeEntry, Manifest, ModelEntry, OutputType
 from ichain_cli.store.store import dump_model, library_versions
@@ -134,6 +135,21 @@ class _Fitter:
         if old and old.data_hash == data_hash and old.config_hash == config_hash and self.exists(old):
             self.result.reused.append(label)
             return old, None, None
+        try:
+            return self._fit(label, role, ts, numeric, estimator, params, data_hash, config_hash, forward)
+        except (ValueError, TypeError) as err:
+            if not params:
+                raise
+            # a parameter from the spec that the estimator rejects: the user's to fix, not a crash
+            edge = next((i for i, e in enumerate(self.p.interactions) if e.name == key), None)
+            where = f"interactions[{edge}].estimator" if edge is not None else None
+            raise SpecError(f"{estimator} for {label} cannot be fitted with params {params}: "
+                            f"{type(err).__name__}: {err}".split("\n")[0],
+                            file=self.p.source.name if self.p.source else self.p.name, where=where) from err
+
+    def _fit(self, label: str, role: str, ts: TrainingSet, numeric: bool, estimator: str,
+             params: dict[str, Any], data_hash: str, config_hash: str, forward: tuple[Any, ModelEntry] | None
+             ) -> tuple[ModelEntry | None, Any, str | None]:
         X, Y = ts.x, ts.y
         common = dict(role=role, inputs=ts.inputs, outputs=ts.outputs, output_types=_types(ts), n_samples=ts.n,
                       data_hash=data_hash, config_hash=config_hash)
@@ -166,7 +182,10 @@ class _Fitter:
             # the first inputs are s_j(t), in the order of the outputs s_j(t+1)
             step = np.abs(Y - X[:, : Y.shape[1]])
             limits = {name.rsplit("[", 1)[0]: float(v) for name, v in zip(ts.outputs, np.percentile(step, 99, axis=0))}
-        blob = dump_model(model)
+        try:
+            blob = dump_model(model)
+        except StoreError as err:
+            raise StoreError(f"{label}: {err.what}", hint="choose other estimator params for it") from err
         digest = hashlib.sha256(blob).hexdigest()
         self.result.blobs[digest] = blob
         self.result.fitted.append(label)

@@ -179,3 +179,21 @@ def test_numeric_inverse_follows_its_forward_model(slider_store, tmp_path):
     assert "hand/block inverse" in second.fitted
     new = second.manifest.edges["hand/block"].models
     assert new["inverse"].file == new["forward"].file != models["forward"].file
+
+
+def test_params_from_the_spec(slider_store):
+    p, seg, _ = slider_store
+    from ichain_cli.errors import SpecError
+    from ichain_cli.spec import pipeline_from_dict
+
+    def spec(params):
+        data = p.model_dump(by_alias=True)
+        data["interactions"][0]["estimator"] = {"forward": "knn", "params": {"forward": params}}
+        return pipeline_from_dict(data, source=FIXTURES / "slider.yaml")
+
+    # a list joins the cross-validation grid; a single value is fixed
+    result = learn(spec({"n_neighbors": [2, 4], "p": 1}), seg)
+    assert result.manifest.edges["hand/block"].models["forward"].params["n_neighbors"] in (2, 4)
+    with pytest.raises(SpecError, match="slider.yaml: interactions\\[0\\].estimator: knn for hand/block forward "
+                                        "cannot be fitted with params \\{'weights': 'sometimes'\\}"):
+        learn(spec({"weights": "sometimes"}), seg)
