@@ -12,11 +12,11 @@ import gymnasium as gym
 import numpy as np
 import pandas as pd
 
-from ichain_cli.errors import IchainError, SimulatorError, TrackError
+from ichain_cli.errors import TrackError
 from ichain_cli.logs.writer import write_steps
 from ichain_cli.plan.follow import ChainController, PathTracker, tracking_error
 from ichain_cli.sim.demos import Step
-from ichain_cli.sim.protocol import check_info, check_observation
+from ichain_cli.sim.protocol import call_simulator, check_info, check_observation
 from ichain_cli.spec import Pipeline
 
 
@@ -61,15 +61,6 @@ class RunResult:
     failure: str | None = None
 
 
-def _call(fn: Any, where: str, *args: Any, **kwargs: Any) -> Any:
-    try:
-        return fn(*args, **kwargs)
-    except IchainError:
-        raise
-    except Exception as err:  # a user simulator may raise anything
-        raise SimulatorError(f"{type(err).__name__}: {err}", where=where) from err
-
-
 def follow_track(env: gym.Env, p: Pipeline, controller: ChainController, waypoints: np.ndarray, *,
                  seed: int = 0, max_steps: int = 1000) -> RunResult:
     """Drive the top object of the controller's chain along `waypoints` (Algorithm 1 each step)."""
@@ -79,7 +70,7 @@ def follow_track(env: gym.Env, p: Pipeline, controller: ChainController, waypoin
     xy = [top.variables.index("x"), top.variables.index("y")]
     reach = float(np.min(top.limits)) * controller.margin
     tracker = PathTracker(waypoints, reach)
-    obs, info = _call(env.reset, "reset", seed=seed)
+    obs, info = call_simulator(env.reset, "reset", seed=seed)
     check_observation(p, obs, "reset")
     check_info(p, info, "reset")
     steps: list[Step] = []
@@ -96,7 +87,7 @@ def follow_track(env: gym.Env, p: Pipeline, controller: ChainController, waypoin
         command, _ = controller.command(obs, full_goal)
         compute.append(time.perf_counter() - start)
         steps.append(Step(float(info["time"]), obs, dict(info["interactions"]), command))
-        obs, _, terminated, truncated, info = _call(env.step, f"step {k + 1}", command)
+        obs, _, terminated, truncated, info = call_simulator(env.step, f"step {k + 1}", command)
         check_observation(p, obs, f"step {k + 1}")
         check_info(p, info, f"step {k + 1}")
         executed.append(controller.state(obs, top)[xy])

@@ -9,7 +9,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 
-from ichain_cli.errors import UsageError, did_you_mean
+from ichain_cli.errors import IchainError, SimulatorError, UsageError, did_you_mean
 from ichain_cli.logs.writer import EPOCH_NS, write_steps
 from ichain_cli.sim.demos import Demonstration, babbling
 from ichain_cli.spec import Pipeline
@@ -50,10 +50,16 @@ def record_demonstrations(env: gym.Env, p: Pipeline, out: Path, *, episodes: int
         for i in range(episodes):
             rng = np.random.default_rng([seed, k, i])
             path = out / f"{demo.kind}-{i:03d}.mcap"
-            n = write_steps(path, p, demo.run(env, rng, steps or demo.steps), source=demo.source,
-                            objects=demo.objects, log_command=demo.log_command, seed=seed,
-                            description=f"{demo.kind} #{i}: {demo.description}",
-                            start_ns=EPOCH_NS + (k * episodes + i) * HOUR_NS)
+            try:
+                n = write_steps(path, p, demo.run(env, rng, steps or demo.steps), source=demo.source,
+                                objects=demo.objects, log_command=demo.log_command, seed=seed,
+                                description=f"{demo.kind} #{i}: {demo.description}",
+                                start_ns=EPOCH_NS + (k * episodes + i) * HOUR_NS)
+            except IchainError:
+                raise
+            except Exception as err:  # a user simulator may raise anything; what was recorded is kept
+                raise SimulatorError(f"{type(err).__name__}: {err}", where=f"recording {demo.kind} #{i}",
+                                     hint=f"the steps before it are in {path}") from err
             written.append(RecordedLog(path, demo.kind, demo.source, n))
             if progress:
                 progress(written[-1])

@@ -49,3 +49,15 @@ def test_user_simulator_without_demonstrators_babbles(tmp_path, monkeypatch):
     assert ep.objects == ("hand", "block") and ep.has_command and ep.n_transitions == 12
     # the command at t is what the hand reached at t+1 in this simulator
     assert list(ep.frame["hand.x"].iloc[1:]) == list(ep.frame["command.x"].iloc[:-1])
+
+
+def test_a_crashing_user_simulator_is_one_error_and_keeps_the_steps(tmp_path, monkeypatch):
+    import pytest
+
+    from ichain_cli.errors import SimulatorError
+    monkeypatch.syspath_prepend(str(FIXTURES))
+    spec = load_pipeline(FIXTURES / "slider.yaml")
+    with pytest.raises(SimulatorError, match="recording babbling #0: RuntimeError: motor driver fault"):
+        record_demonstrations(make_simulator("usersim:Crashing"), spec, tmp_path, episodes=1, seed=0, steps=10)
+    kept = read_episode(tmp_path / "babbling-000.mcap", spec)
+    assert kept.n_transitions == 2   # the reset state and the two steps before the fault

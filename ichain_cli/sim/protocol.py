@@ -102,7 +102,7 @@ def check_info(p: Pipeline, info: Any, where: str) -> None:
         raise SimulatorError(f'info["time"] = {t!r} is not a number of seconds', where=where)
 
 
-def _call(fn: Any, where: str, *args: Any, **kwargs: Any) -> Any:
+def call_simulator(fn: Any, where: str, *args: Any, **kwargs: Any) -> Any:
     """Call into a simulator, turning whatever it raises into a SimulatorError that says where."""
     try:
         return fn(*args, **kwargs)
@@ -124,13 +124,13 @@ def check_simulator(env: gym.Env, p: Pipeline, *, steps: int = 5, seed: int = 0)
     rollouts = []
     for _ in range(2):
         rng = np.random.default_rng(seed)
-        obs, info = _call(env.reset, "reset", seed=seed)
+        obs, info = call_simulator(env.reset, "reset", seed=seed)
         check_observation(p, obs, "reset")
         check_info(p, info, "reset")
         trace = [(obs, info["interactions"], float(info["time"]))]
         for k in range(steps):
             where = f"step {k + 1}"
-            obs, reward, terminated, truncated, info = _call(env.step, where, sample_command(p, rng))
+            obs, reward, terminated, truncated, info = call_simulator(env.step, where, sample_command(p, rng))
             check_observation(p, obs, where)
             check_info(p, info, where)
             if float(info["time"]) <= trace[-1][2]:
