@@ -164,7 +164,7 @@ def demo(
     controller = ChainController(spec, levels, st.model, margin=MARGIN)
     env, _ = resolve_simulator(spec.simulator or spec.name, str(spec.source))
     rows = []
-    for k, (name, task) in enumerate(t for t in spec.tasks.items() if t[1].track):
+    for name, task in ((n, t) for n, t in spec.tasks.items() if t.track):
         track_path = spec.resolve(task.track)  # type: ignore[arg-type]
         waypoints = load_track(track_path, spec, levels[-1].obj)
         save_plan(out / "plans" / f"{name}.json",
@@ -172,18 +172,17 @@ def demo(
                        chain=[lv.obj for lv in levels], levels=plan_levels(levels), margin=MARGIN, store=str(store)))
         result = follow_track(env, spec, controller, waypoints, seed=seed)
         record_run(out / "runs" / f"{name}.mcap", spec, result, seed, f"demo: {name}")
-        paper = PAPER_ERRORS_PX[k] if k < len(PAPER_ERRORS_PX) else None
-        rows.append({"task": name, "paper_error_px": paper, "record": str(out / "runs" / f"{name}.mcap"),
-                     **result.metrics})
+        rows.append({"task": name, "record": str(out / "runs" / f"{name}.mcap"), **result.metrics})
     ok = all(r["success"] for r in rows)
     if json_out:
-        emit_json({"store": str(store), "runs": rows, "ok": ok})
+        emit_json({"store": str(store), "runs": rows, "paper_errors_px": list(PAPER_ERRORS_PX), "ok": ok})
     else:
-        out_console.print(f"{'track':<14} {'mean error':>11} {'max':>7} {'paper':>7} {'coverage':>9} {'steps':>6}")
+        out_console.print(f"{'track':<14} {'mean error':>11} {'max':>7} {'coverage':>9} {'steps':>6}")
         for r in rows:
-            paper = f"{r['paper_error_px']:.3f}" if r["paper_error_px"] is not None else "-"
-            out_console.print(f"{r['task']:<14} {r['mean_error_px']:>8.3f} px {r['max_error_px']:>7.2f} {paper:>7} "
+            out_console.print(f"{r['task']:<14} {r['mean_error_px']:>8.3f} px {r['max_error_px']:>7.2f} "
                               f"{100 * r['coverage']:>8.1f}% {r['steps']:>6}")
+        out_console.print("paper (Sect. 5.1, its three trajectories): "
+                          + ", ".join(f"{e:.3f}" for e in PAPER_ERRORS_PX) + " px")
         out_console.print(f"runs recorded in {out / 'runs'} (see them with: ichain logs info {out / 'runs'})")
     if not ok:
         raise typer.Exit(1)

@@ -189,3 +189,15 @@ def test_bad_goals_are_one_line_exit_2_and_user_simulators_run_like_built_ins(tm
                                "--sim", "othercar:OtherCarGame", "--json"])
     assert user.exit_code == 0, user.stderr
     assert json.loads(user.stdout)["success"]
+
+
+def test_demo_runs_every_bundled_track(tmp_path):
+    result = runner.invoke(app, ["demo", "--out", str(tmp_path), "--json"])
+    assert result.exit_code == 0, result.stderr
+    report = json.loads(result.stdout)
+    assert [r["task"] for r in report["runs"]] == ["circle", "square", "figure_eight"]
+    assert report["paper_errors_px"] == [0.79, 1.248, 1.866]
+    for r in report["runs"]:
+        assert r["success"] and r["coverage"] > 0.99 and r["mean_error_px"] <= 0.79
+        assert (tmp_path / "runs" / f"{r['task']}.mcap").is_file()
+        assert (tmp_path / "plans" / f"{r['task']}.json").is_file()
