@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import re
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -20,6 +21,20 @@ from ichain_cli.spec import load_pipeline
 from ichain_cli.store.manifest import EdgeEntry, Manifest, ModelEntry, OutputType
 
 runner = CliRunner()
+
+
+@pytest.fixture(scope="module")
+def learned_store(tmp_path_factory):
+    """A store learned once from the car-game sample logs; tests copy it before changing it."""
+    store = tmp_path_factory.mktemp("car") / "store"
+    assert runner.invoke(app, ["learn", "car_game", "--store", str(store)]).exit_code == 0
+    return store
+
+
+@pytest.fixture
+def car_store(learned_store, tmp_path):
+    import shutil
+    return Path(shutil.copytree(learned_store, tmp_path / "store"))
 
 
 @pytest.fixture(scope="module")
@@ -129,9 +144,8 @@ def test_bad_tracks_fail_clearly(tmp_path, text, message):
         load_track(path, load_pipeline("car_game"), "car")
 
 
-def test_short_end_to_end_run_is_recorded_and_learnable(tmp_path):
-    store = tmp_path / "store"
-    assert runner.invoke(app, ["learn", "car_game", "--store", str(store)]).exit_code == 0
+def test_short_end_to_end_run_is_recorded_and_learnable(tmp_path, car_store):
+    store = car_store
     track = tmp_path / "line.csv"
     track.write_text("x,y\n400,300\n520,300\n520,240\n")
     run = tmp_path / "run.mcap"
@@ -147,9 +161,8 @@ def test_short_end_to_end_run_is_recorded_and_learnable(tmp_path):
     assert bad.exit_code == 2 and "no task 'hot_water'" in bad.stderr
 
 
-def test_plan_then_execute_and_refuse_changed_models(tmp_path):
-    store, plan = tmp_path / "store", tmp_path / "plan.json"
-    assert runner.invoke(app, ["learn", "car_game", "--store", str(store)]).exit_code == 0
+def test_plan_then_execute_and_refuse_changed_models(tmp_path, car_store):
+    store, plan = car_store, tmp_path / "plan.json"
     made = runner.invoke(app, ["plan", "car_game", "--task", "square", "--store", str(store), "--out", str(plan),
                                "--json"])
     assert made.exit_code == 0, made.stderr
@@ -169,10 +182,9 @@ def test_plan_then_execute_and_refuse_changed_models(tmp_path):
     assert "the models of edge joystick/car changed since the plan was made" in refused.stderr
 
 
-def test_bad_goals_are_one_line_exit_2_and_user_simulators_run_like_built_ins(tmp_path, monkeypatch):
+def test_bad_goals_are_one_line_exit_2_and_user_simulators_run_like_built_ins(tmp_path, monkeypatch, car_store):
     monkeypatch.syspath_prepend(str(FIXTURES))
-    store = tmp_path / "store"
-    assert runner.invoke(app, ["learn", "car_game", "--store", str(store)]).exit_code == 0
+    store = car_store
     off = tmp_path / "off.csv"
     off.write_text("x,y\n400,300\n400,-20\n")
     result = runner.invoke(app, ["execute", "car_game", "--track", str(off), "--store", str(store)])
