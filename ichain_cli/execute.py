@@ -6,7 +6,7 @@ import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import gymnasium as gym
 import numpy as np
@@ -61,8 +61,15 @@ class RunResult:
     failure: str | None = None
 
 
+class StepObserver(Protocol):
+    """Sees each control step as it happens (the Rerun trace): the step, and the next state planned per level
+    (None after the last step)."""
+
+    def on_step(self, k: int, step: Step, planned: dict[str, np.ndarray] | None) -> None: ...
+
+
 def follow_track(env: gym.Env, p: Pipeline, controller: ChainController, waypoints: np.ndarray, *,
-                 seed: int = 0, max_steps: int = 1000) -> RunResult:
+                 seed: int = 0, max_steps: int = 1000, observer: StepObserver | None = None) -> RunResult:
     """Drive the top object of the controller's chain along `waypoints` (Algorithm 1 each step)."""
     top = controller.levels[-1]
     if not {"x", "y"} <= set(top.variables):
@@ -84,9 +91,11 @@ def follow_track(env: gym.Env, p: Pipeline, controller: ChainController, waypoin
             break
         full_goal = controller.state(obs, top).copy()
         full_goal[xy] = goal
-        command, _ = controller.command(obs, full_goal)
+        command, planned = controller.command(obs, full_goal)
         compute.append(time.perf_counter() - start)
         steps.append(Step(float(info["time"]), obs, dict(info["interactions"]), command))
+        if observer is not None:
+            observer.on_step(k, steps[-1], planned)
         obs, _, terminated, truncated, info = call_simulator(env.step, f"step {k + 1}", command)
         check_observation(p, obs, f"step {k + 1}")
         check_info(p, info, f"step {k + 1}")
@@ -94,6 +103,8 @@ def follow_track(env: gym.Env, p: Pipeline, controller: ChainController, waypoin
         if terminated or truncated:
             break
     steps.append(Step(float(info["time"]), obs, dict(info["interactions"]), None))
+    if observer is not None:
+        observer.on_step(len(steps) - 1, steps[-1], None)
     path = np.array(executed)
     mean, worst = tracking_error(path, tracker.dense)
     metrics = {"steps": len(steps) - 1, "success": bool(done), "mean_error_px": mean, "max_error_px": worst,

@@ -10,6 +10,7 @@ from typing import Any, TypeVar
 
 import typer
 from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
 
 from ichain_cli.errors import IchainError
 
@@ -49,3 +50,9 @@ def emit_json(payload: dict[str, Any]) -> None:
 
 
 JsonOption = typer.Option(False, "--json", help="Print one JSON object on stdout instead of human output.")
+
+
+def progress_bar(quiet: bool) -> Progress:
+    """A progress bar on stderr for long work, gone when done (and absent in --json runs)."""
+    return Progress(TextColumn("[progress.description]{task.description}"), BarColumn(), MofNCompleteColumn(),
+                    console=err_console, disable=quiet, transient=True)

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
+import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -16,6 +19,7 @@ from ichain_cli.plan.follow import ChainController, Level, build_levels, chain_t
 from ichain_cli.plan.planfile import Plan, check_plan_models, load_plan, plan_levels, save_plan
 from ichain_cli.spec import Pipeline, load_pipeline
 from ichain_cli.store.store import Store, open_store
+from ichain_cli.trace import ExecutionTrace, Recording, RerunTarget, blueprint, log_path, parse_target
 
 MARGIN = 0.9
 
@@ -39,6 +43,44 @@ def open_chain(spec: Pipeline, store: Path) -> tuple[Store, list[Level]]:
     if st.manifest.pipeline != spec.name:
         raise StoreError(f"store holds pipeline '{st.manifest.pipeline}', not '{spec.name}'", file=str(store))
     return st, build_levels(spec, st.manifest, chain_to(spec, chain_top(spec)))
+
+
+RerunOption = typer.Option(
+    None, "--rerun", metavar="none|save:PATH|spawn|serve|connect:URL",
+    help="Stream the run to Rerun: save an .rrd, spawn a viewer, serve one, or connect to one "
+         "(default: save next to --record, none with --json or without --record).")
+
+
+def rerun_target(text: str | None, record: Path | None, json_out: bool) -> RerunTarget:
+    if text is not None:
+        return parse_target(text)
+    if record is None or json_out:
+        return RerunTarget("none")
+    return RerunTarget("save", str(record.with_suffix(".rrd")))
+
+
+@contextlib.contextmanager
+def traced(target: RerunTarget, spec: Pipeline, st: Store, levels: list[Level], waypoints: np.ndarray, *,
+           seed: int, name: str) -> Iterator[ExecutionTrace | None]:
+    """The Rerun trace of one run, closed (and a saved file completed) even when the run fails midway."""
+    if target.kind == "none":
+        yield None
+        return
+    recording = Recording(target, name=name, default_blueprint=blueprint(spec, levels[-1].obj),
+                          properties={"pipeline": spec.name, "store": str(st.root),
+                                      "store_fingerprint": st.manifest.checksum, "seed": seed, "run": name})
+    try:
+        log_path(recording.rec, waypoints)
+        yield ExecutionTrace(recording, spec, {lv.obj: lv.variables for lv in levels})
+    finally:
+        recording.close()
+    if target.kind == "save":
+        err_console.print(f"trace saved to {target.arg} (open it with: ichain inspect {target.arg})")
+    elif target.kind == "serve":
+        err_console.print(f"serving the trace at {recording.url} (rerun {recording.url}); Ctrl-C to stop")
+        with contextlib.suppress(KeyboardInterrupt):
+            while True:
+                time.sleep(3600)
 
 
 @handles_errors
@@ -91,6 +133,7 @@ def execute(
     seed: int = typer.Option(0, "--seed", help="Seed of the simulator's reset."),
     steps: int = typer.Option(1000, "--steps", min=1, help="Give up after this many control steps."),
     record: Path = typer.Option(None, "--record", help="Write the run as an ichain-log/1 log (learnable)."),
+    rerun: str = RerunOption,
     json_out: bool = JsonOption,
 ) -> None:
     """Follow a track against a simulator with the learned chain, and record the run.
@@ -106,6 +149,7 @@ def execute(
     Example: ichain execute car_game --task figure_eight --store stores/car --record runs/fig8.mcap
     """
     spec = load_pipeline(pipeline)
+    target = rerun_target(rerun, record, json_out)
     st, levels = open_chain(spec, store)
     if plan_file is not None:
         if track is not None or task is not None:
@@ -120,13 +164,15 @@ def execute(
         waypoints, track_name = load_track(track_path, spec, levels[-1].obj), track_path.name
     env, _ = resolve_simulator(sim or spec.simulator or spec.name, str(spec.source) if spec.source else None)
     controller = ChainController(spec, levels, st.model, margin=MARGIN)
-    result = follow_track(env, spec, controller, waypoints, seed=seed, max_steps=steps)
+    with traced(target, spec, st, levels, waypoints, seed=seed, name=f"execute {track_name} seed {seed}") as trace:
+        result = follow_track(env, spec, controller, waypoints, seed=seed, max_steps=steps, observer=trace)
     if record is not None:
         record_run(record, spec, result, seed, f"execute {track_name} with {store}")
     m = result.metrics
     if json_out:
         emit_json({"pipeline": spec.name, "track": track_name, "store": str(store), "seed": seed,
-                   "record": str(record) if record else None, **m})
+                   "record": str(record) if record else None,
+                   "rerun": str(target.arg) if target.kind == "save" else str(target), **m})
     else:
         out_console.print(f"{track_name}: {m['steps']} steps, mean error {m['mean_error_px']:.3f} px "
                           f"(max {m['max_error_px']:.2f}), coverage {100 * m['coverage']:.1f} %, "
@@ -170,9 +216,13 @@ def demo(
         save_plan(out / "plans" / f"{name}.json",
                   Plan(pipeline=spec.name, task=name, track=str(track_path), waypoints=[tuple(w) for w in waypoints],
                        chain=[lv.obj for lv in levels], levels=plan_levels(levels), margin=MARGIN, store=str(store)))
-        result = follow_track(env, spec, controller, waypoints, seed=seed)
+        trace_file = out / "runs" / f"{name}.rrd"
+        with traced(RerunTarget("save", str(trace_file)), spec, st, levels, waypoints, seed=seed,
+                    name=f"demo {name} seed {seed}") as trace:
+            result = follow_track(env, spec, controller, waypoints, seed=seed, observer=trace)
         record_run(out / "runs" / f"{name}.mcap", spec, result, seed, f"demo: {name}")
-        rows.append({"task": name, "record": str(out / "runs" / f"{name}.mcap"), **result.metrics})
+        rows.append({"task": name, "record": str(out / "runs" / f"{name}.mcap"), "rerun": str(trace_file),
+                     **result.metrics})
     ok = all(r["success"] for r in rows)
     if json_out:
         emit_json({"store": str(store), "runs": rows, "paper_errors_px": list(PAPER_ERRORS_PX), "ok": ok})
@@ -183,6 +233,7 @@ def demo(
                               f"{100 * r['coverage']:>8.1f}% {r['steps']:>6}")
         out_console.print("paper (Sect. 5.1, its three trajectories): "
                           + ", ".join(f"{e:.3f}" for e in PAPER_ERRORS_PX) + " px")
-        out_console.print(f"runs recorded in {out / 'runs'} (see them with: ichain logs info {out / 'runs'})")
+        out_console.print(f"runs recorded in {out / 'runs'} (see them with: ichain logs info {out / 'runs'}; "
+                          f"watch one with: ichain inspect {out / 'runs' / 'circle.rrd'})")
     if not ok:
         raise typer.Exit(1)

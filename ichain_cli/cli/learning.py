@@ -6,11 +6,10 @@ from pathlib import Path
 from typing import Any
 
 import typer
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
 from rich.console import Console
 from rich.table import Table
 
-from ichain_cli.cli.common import JsonOption, emit_json, err_console, handles_errors, out_console
+from ichain_cli.cli.common import JsonOption, emit_json, handles_errors, out_console, progress_bar
 from ichain_cli.errors import StoreError, UsageError
 from ichain_cli.learn.evaluate import evaluate as evaluate_models
 from ichain_cli.learn.fit import LearnResult
@@ -24,11 +23,6 @@ from ichain_cli.store.store import Store, library_versions, open_store, save_sto
 store_app = typer.Typer(rich_markup_mode="markdown", help="Model stores: what a store holds.", no_args_is_help=True)
 
 
-def _progress(quiet: bool) -> Progress:
-    return Progress(TextColumn("[progress.description]{task.description}"), BarColumn(), MofNCompleteColumn(),
-                    console=err_console, disable=quiet, transient=True)
-
-
 def read_segments(spec: Pipeline, logs: list[str] | None, quiet: bool) -> tuple[Segments, list[Path]]:
     """Read the logs (default: the pipeline's sample logs) with a progress bar, and segment them."""
     if not logs:
@@ -37,7 +31,7 @@ def read_segments(spec: Pipeline, logs: list[str] | None, quiet: bool) -> tuple[
         logs = [str(spec.resolve(s)) for s in spec.sample_logs]
     paths = expand_log_paths(logs)
     episodes = []
-    with _progress(quiet) as bar:
+    with progress_bar(quiet) as bar:
         task = bar.add_task("reading logs", total=len(paths))
         for path in paths:
             episodes.append(read_episode(path, spec))
@@ -83,7 +77,7 @@ def fit_store(spec: Pipeline, logs: list[str] | None, store: Path, *, refit: boo
                              file=str(store), hint="use another --store, or --refit to replace it")
     seg, paths = read_segments(spec, logs, quiet)
     total = sum(1 + 1 + (e.activation is not None) * 2 for e in seg.edges.values()) + len(seg.passive) + len(seg.joint)
-    with _progress(quiet) as bar:
+    with progress_bar(quiet) as bar:
         task = bar.add_task("fitting", total=total)
         result = fit_models(spec, seg, previous=previous.manifest if previous else None, refit=refit,
                             exists=(lambda e: (store / e.file).is_file()) if previous else (lambda e: False),

@@ -5,9 +5,8 @@ from __future__ import annotations
 from pathlib import Path
 
 import typer
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
 
-from ichain_cli.cli.common import JsonOption, emit_json, err_console, handles_errors
+from ichain_cli.cli.common import JsonOption, emit_json, err_console, handles_errors, progress_bar
 from ichain_cli.cli.sim import resolve_simulator
 from ichain_cli.record import demonstrations_of, record_demonstrations
 
@@ -37,8 +36,7 @@ def record(
     env, spec = resolve_simulator(sim, pipeline)
     demos = demonstrations_of(env, spec)
     total = episodes * (len(kind) if kind else len(demos))
-    with Progress(TextColumn("[progress.description]{task.description}"), BarColumn(), MofNCompleteColumn(),
-                  console=err_console, disable=json_out, transient=True) as bar:
+    with progress_bar(json_out) as bar:
         task = bar.add_task(f"recording {spec.name}", total=total)
         logs = record_demonstrations(env, spec, out, episodes=episodes, seed=seed, kinds=kind or None,
                                      steps=steps, progress=lambda log: bar.advance(task))

@@ -1,0 +1,174 @@
+"""Where a recording goes (`--rerun none|save:PATH|spawn|serve|connect:URL`) and the live trace of an execution."""
+
+from __future__ import annotations
+
+import os
+import sys
+import uuid
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+from ichain_cli import __version__
+from ichain_cli.errors import UsageError, did_you_mean
+from ichain_cli.sim.demos import Step
+from ichain_cli.spec import Pipeline
+from ichain_cli.trace.layout import (EVENTS, PATH_COLOUR, PLAN_PATH, SIM_TIME, STEP, command_path, interaction_path,
+                                     log_styling, plan_next_path, spatial_objects, state_path, world_path)
+
+APPLICATION = "ichain"
+KINDS = ("none", "save", "spawn", "serve", "connect")
+
+
+@dataclass(frozen=True)
+class RerunTarget:
+    """A parsed --rerun value."""
+
+    kind: Literal["none", "save", "spawn", "serve", "connect"]
+    arg: str | None = None
+
+    def __str__(self) -> str:
+        return f"{self.kind}:{self.arg}" if self.arg else self.kind
+
+
+def parse_target(text: str, option: str = "--rerun") -> RerunTarget:
+    kind, _, arg = text.partition(":")
+    if kind not in KINDS:
+        raise UsageError(f"'{text}' is not a Rerun target ({did_you_mean(kind, KINDS)}); "
+                         "use none, save:PATH, spawn, serve or connect:URL", where=option)
+    if kind == "save" and not arg:
+        raise UsageError("save needs a path, as in save:run.rrd", where=option)
+    if kind in ("none", "spawn", "serve") and arg:
+        raise UsageError(f"{kind} takes no argument (got '{arg}')", where=option)
+    return RerunTarget(kind, arg or None)  # type: ignore[arg-type]
+
+
+def has_display() -> bool:
+    """Whether a viewer window can open here. Without one, rerun's spawn retries for ~20 s before failing."""
+    if sys.platform != "linux":
+        return True
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
+def check_display(option: str) -> None:
+    if not has_display():
+        raise UsageError("no display to open the Rerun viewer on (neither DISPLAY nor WAYLAND_DISPLAY is set)",
+                         where=option, hint="save the recording with --save OUT.rrd (or --rerun save:OUT.rrd), "
+                                            "or serve it with --serve and connect a viewer from elsewhere")
+
+
+class Recording:
+    """One Rerun recording on an explicit stream (never the global one), sent to its target.
+
+    A saved recording is written to a temporary file beside the target and renamed on close, so a
+    reader never sees half a file; close is also what flushes a run cut short by an error.
+    """
+
+    def __init__(self, target: RerunTarget, *, name: str, properties: dict[str, Any],
+                 default_blueprint: rrb.Blueprint | None, recording_id: str | None = None,
+                 serve_url: str | None = None) -> None:
+        self.target = target
+        self.url: str | None = None
+        self._partial: Path | None = None
+        self.rec = rr.RecordingStream(APPLICATION, recording_id=recording_id or uuid.uuid4().hex)
+        # our own timelines only: rerun's automatic wall-clock `log_time` would make runs differ by when they ran
+        self.rec.set_log_time_enabled(False)
+        if target.kind == "save":
+            final = Path(target.arg)  # type: ignore[arg-type]
+            final.parent.mkdir(parents=True, exist_ok=True)
+            self._partial = final.with_name(f".{final.name}.{os.getpid()}.partial")
+            self.rec.save(self._partial, default_blueprint=default_blueprint)
+        elif target.kind == "spawn":
+            check_display("--spawn")
+            self.rec.spawn(default_blueprint=default_blueprint)
+        elif target.kind == "serve":
+            if serve_url:  # a second recording joins the server the first one started
+                self.rec.connect_grpc(serve_url, default_blueprint=default_blueprint)
+                self.url = serve_url
+            else:
+                self.url = self.rec.serve_grpc(default_blueprint=default_blueprint)
+        elif target.kind == "connect":
+            self.rec.connect_grpc(target.arg, default_blueprint=default_blueprint)
+        self.rec.send_recording_name(name)
+        self.rec.send_property(APPLICATION, rr.AnyValues(version=__version__,
+                                                         **{k: str(v) for k, v in properties.items()}))
+
+    def event(self, text: str, level: str = rr.TextLogLevel.INFO) -> None:
+        self.rec.log(EVENTS, rr.TextLog(text, level=level))
+
+    def close(self) -> None:
+        self.rec.flush()
+        if self.target.kind != "serve":
+            self.rec.disconnect()
+        if self._partial is not None:
+            os.replace(self._partial, Path(self.target.arg))  # type: ignore[arg-type]
+            self._partial = None
+
+    def __enter__(self) -> Recording:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def set_step(rec: rr.RecordingStream, k: int, t_s: float) -> None:
+    rec.set_time(STEP, sequence=k)
+    rec.set_time(SIM_TIME, duration=t_s)
+
+
+def log_path(rec: rr.RecordingStream, waypoints: np.ndarray) -> None:
+    """The commanded path, static: it holds for the whole run."""
+    rec.log(PLAN_PATH, rr.LineStrips2D([np.asarray(waypoints, dtype=float)], colors=[PATH_COLOUR]), static=True)
+
+
+class ExecutionTrace:
+    """Streams an execution step by step: where each object is, its state series, the command, each
+    interaction's switch and what the planner asked each level for (the layout in `layout`)."""
+
+    def __init__(self, recording: Recording, p: Pipeline, variables: dict[str, list[str]]) -> None:
+        self.recording = recording
+        self.variables = variables  # per controlled object, the order of its planned state
+        self.rec = recording.rec
+        self.p = p
+        self.spatial = {s.obj: s for s in spatial_objects(p)}
+        self._t0: float | None = None
+        self._active: dict[str, bool] = {}
+        self.switching = set(p.labelled_edges)  # always-active edges never switch: no events for them
+        log_styling(self.rec, p, planned=variables)
+
+    def on_step(self, k: int, step: Step, planned: dict[str, np.ndarray] | None) -> None:
+        """Log control step k: its observation and labels, and (except after the last) its command and plan."""
+        if self._t0 is None:
+            self._t0 = step.time_s
+        rec = self.rec
+        set_step(rec, k, step.time_s - self._t0)
+        for obj, values in step.obs.items():
+            for var, value in values.items():
+                rec.log(state_path(obj, var), rr.Scalars(float(value)))
+            if obj in self.spatial:
+                s = self.spatial[obj]
+                rec.log(world_path(obj), _points(s.axes, [[float(values[a]) for a in s.axes]]))
+        if step.command is not None:
+            for var, value in step.command.items():
+                rec.log(command_path(var), rr.Scalars(float(value)))
+        for edge, active in step.interactions.items():
+            rec.log(interaction_path(edge), rr.Scalars(float(active)))
+            if edge in self.switching and self._active.get(edge, False) != active and (k > 0 or active):
+                self.recording.event(f"{edge} {'activated' if active else 'deactivated'}"
+                                     + (" (active at start)" if k == 0 else ""))
+            self._active[edge] = active
+        for obj, nxt in (planned or {}).items():
+            names = self.variables[obj]
+            if obj in self.spatial and all(a in names for a in self.spatial[obj].axes):
+                s = self.spatial[obj]
+                rec.log(plan_next_path(obj), _points(s.axes, [[float(nxt[names.index(a)]) for a in s.axes]]))
+            else:
+                rec.log(plan_next_path(obj), rr.Scalars(np.asarray(nxt, dtype=float)))
+
+
+def _points(axes: tuple[str, ...], positions: Any) -> rr.Points2D | rr.Points3D:
+    return rr.Points3D(positions) if len(axes) == 3 else rr.Points2D(positions)
