@@ -19,7 +19,7 @@ from ichain_cli.plan.follow import ChainController, Level, build_levels, chain_t
 from ichain_cli.plan.planfile import Plan, check_plan_models, load_plan, plan_levels, save_plan
 from ichain_cli.spec import Pipeline, load_pipeline
 from ichain_cli.store.store import Store, open_store
-from ichain_cli.trace import ExecutionTrace, Recording, RerunTarget, blueprint, log_path, parse_target
+from ichain_cli.trace import ExecutionTrace, Recording, RerunTarget, blueprint, check_display, log_path, parse_target
 
 MARGIN = 0.9
 
@@ -53,7 +53,10 @@ RerunOption = typer.Option(
 
 def rerun_target(text: str | None, record: Path | None, json_out: bool) -> RerunTarget:
     if text is not None:
-        return parse_target(text)
+        target = parse_target(text)
+        if target.kind == "spawn":
+            check_display("--rerun spawn")  # before any work: rerun itself would retry for ~20 s
+        return target
     if record is None or json_out:
         return RerunTarget("none")
     return RerunTarget("save", str(record.with_suffix(".rrd")))

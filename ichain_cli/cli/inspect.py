@@ -75,8 +75,9 @@ def inspect(
             if spawn:
                 check_display("--spawn")
             _run_viewer(rrds, serve)
+        elif json_out:
+            emit_json({"files": descriptions})
         else:
-            _report({"files": descriptions}, json_out, None)
             for d in descriptions:
                 _print_description(d)
         return

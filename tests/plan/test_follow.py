@@ -204,7 +204,14 @@ def test_bad_goals_are_one_line_exit_2_and_user_simulators_run_like_built_ins(tm
 
 
 def test_demo_runs_every_bundled_track(tmp_path):
-    result = runner.invoke(app, ["demo", "--out", str(tmp_path), "--json"])
+    import rerun as rr
+
+    from ichain_cli.trace.inspect import describe_rrd
+    rr.set_strict_mode(True)  # bad trace data raises instead of warning
+    try:
+        result = runner.invoke(app, ["demo", "--out", str(tmp_path), "--json"])
+    finally:
+        rr.set_strict_mode(False)
     assert result.exit_code == 0, result.stderr
     report = json.loads(result.stdout)
     assert [r["task"] for r in report["runs"]] == ["circle", "square", "figure_eight"]
@@ -213,3 +220,10 @@ def test_demo_runs_every_bundled_track(tmp_path):
         assert r["success"] and r["coverage"] > 0.99 and r["mean_error_px"] <= 0.79
         assert (tmp_path / "runs" / f"{r['task']}.mcap").is_file()
         assert (tmp_path / "plans" / f"{r['task']}.json").is_file()
+        (rec,) = describe_rrd(r["rerun"])["recordings"]  # a trace per run, read back with rerun's reader
+        assert rec["timelines"] == ["sim_time", "step"] and rec["properties"]["pipeline"] == "car_game"
+        ents = rec["entities"]
+        for entity in ("/world/car", "/world/hand", "/state/car/x", "/state/joystick/lr", "/interaction/joystick/car"):
+            assert ents[entity] == r["steps"] + 1, entity
+        assert ents["/command/x"] == ents["/plan/next/car"] == ents["/plan/next/hand"] == r["steps"]
+        assert ents["/plan/path"] == 0  # static
