@@ -42,6 +42,9 @@ class ObjectSpec(_Strict):
 
     description: str | None = None
     frame: str | None = Field(default=None, description="reference frame of its pose variables, if any")
+    place: tuple[float, float] | tuple[float, float, float] | None = Field(
+        default=None, description="where an object without position variables stands in its frame, for display "
+                                  "only (traces draw it there); never used to learn or plan")
     variables: dict[Name, Variable] = Field(min_length=1)
 
 

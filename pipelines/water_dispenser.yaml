@@ -28,14 +28,20 @@ objects:
       dwater: {type: float, range: [-1, 1], description: water(t) - water(t-1)}
   power_button:
     description: heats the tank while depressed more than 3
+    frame: robot
+    place: [0.65, 0.02, 0.20]
     variables:
       depression: {type: int, range: [0, 6], unit: px}
   dispense_button:
     description: dispenses from the tank while depressed more than 3
+    frame: robot
+    place: [0.65, 0.28, 0.20]
     variables:
       depression: {type: int, range: [0, 6], unit: px}
   tank:
     description: the dispenser's water tank
+    frame: robot
+    place: [0.55, 0.15, 0.40]
     variables:
       water: {type: float, range: [0, 1]}
       temp: {type: float, range: [0, 1]}

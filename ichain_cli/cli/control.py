@@ -19,7 +19,8 @@ from ichain_cli.plan.follow import ChainController, Level, build_levels, chain_t
 from ichain_cli.plan.planfile import Plan, check_plan_models, load_plan, plan_levels, save_plan
 from ichain_cli.spec import Pipeline, load_pipeline
 from ichain_cli.store.store import Store, open_store
-from ichain_cli.trace import ExecutionTrace, Recording, RerunTarget, blueprint, check_display, log_path, parse_target
+from ichain_cli.trace import (ExecutionTrace, Recording, RerunTarget, blueprint, check_display, check_listening,
+                              log_path, parse_target)
 
 MARGIN = 0.9
 
@@ -56,6 +57,8 @@ def rerun_target(text: str | None, record: Path | None, json_out: bool) -> Rerun
         target = parse_target(text)
         if target.kind == "spawn":
             check_display("--rerun spawn")  # before any work: rerun itself would retry for ~20 s
+        elif target.kind == "connect":
+            check_listening(target.arg)  # type: ignore[arg-type]
         return target
     if record is None or json_out:
         return RerunTarget("none")
@@ -79,11 +82,17 @@ def traced(target: RerunTarget, spec: Pipeline, st: Store, levels: list[Level], 
         recording.close()
     if target.kind == "save":
         err_console.print(f"trace saved to {target.arg} (open it with: ichain inspect {target.arg})")
-    elif target.kind == "serve":
-        err_console.print(f"serving the trace at {recording.url} (rerun {recording.url}); Ctrl-C to stop")
-        with contextlib.suppress(KeyboardInterrupt):
-            while True:
-                time.sleep(3600)
+
+
+def serve_until_interrupted(trace: ExecutionTrace | None) -> None:
+    """Keep a served trace up for late viewers once the run is reported (the server lives with the recording)."""
+    if trace is None or trace.recording.target.kind != "serve":
+        return
+    url = trace.recording.url
+    err_console.print(f"serving the trace at {url} (view it with: rerun {url}); Ctrl-C to stop")
+    with contextlib.suppress(KeyboardInterrupt):
+        while True:
+            time.sleep(3600)
 
 
 @handles_errors
@@ -183,6 +192,7 @@ def execute(
                           + ("" if m["success"] else f" — not finished within {steps} steps"))
         if record is not None:
             err_console.print(f"recorded the run in {record}")
+    serve_until_interrupted(trace)
     if not m["success"]:
         raise typer.Exit(1)
 

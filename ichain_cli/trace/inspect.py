@@ -42,7 +42,7 @@ def log_episode(rec: rr.RecordingStream, p: Pipeline, ep: Episode) -> int:
             ok = np.isfinite(values)
             send(state_path(obj, var), rr.Scalars.columns(scalars=values[ok]), ok)
     for s in spatial_objects(p):
-        if s.obj not in ep.objects:
+        if s.obj not in ep.objects or s.place is not None:
             continue
         xyz = frame[[f"{s.obj}.{a}" for a in s.axes]].to_numpy(dtype=float)
         ok = np.isfinite(xyz).all(axis=1)

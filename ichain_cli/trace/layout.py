@@ -51,16 +51,20 @@ class Spatial:
     frame: str
     axes: tuple[str, ...]               # ("x", "y") or ("x", "y", "z")
     bounds: tuple[tuple[float, float] | None, ...]
+    place: tuple[float, ...] | None = None  # a fixed object: where the spec says it stands
 
 
 def spatial_objects(p: Pipeline) -> list[Spatial]:
-    """Objects with x and y (and maybe z) state variables; an object without a frame is its own."""
+    """Objects with x and y (and maybe z) state variables, and fixed objects the spec places; an object
+    without a frame is its own."""
     out = []
     for name, obj in p.objects.items():
-        if not {"x", "y"} <= set(obj.variables):
-            continue
-        axes = ("x", "y", "z") if "z" in obj.variables else ("x", "y")
-        out.append(Spatial(name, obj.frame or name, axes, tuple(obj.variables[a].range for a in axes)))
+        if {"x", "y"} <= set(obj.variables):
+            axes = ("x", "y", "z") if "z" in obj.variables else ("x", "y")
+            out.append(Spatial(name, obj.frame or name, axes, tuple(obj.variables[a].range for a in axes)))
+        elif obj.place is not None:
+            axes = ("x", "y", "z")[: len(obj.place)]
+            out.append(Spatial(name, obj.frame or name, axes, (None,) * len(axes), tuple(obj.place)))
     return out
 
 
@@ -84,7 +88,11 @@ def log_styling(rec: rr.RecordingStream, p: Pipeline, objects: Iterable[str] | N
     planned = set(planned)
     for s in spatial_objects(p):
         points = rr.Points3D if len(s.axes) == 3 else rr.Points2D
-        if s.obj in shown:
+        if s.place is not None:
+            radius = max(_radius(t) for t in spatial_objects(p) if t.frame == s.frame)
+            rec.log(world_path(s.obj), points([s.place], colors=[colour(p, s.obj)], radii=[2 * radius],
+                                              labels=[s.obj]), static=True)
+        elif s.obj in shown:
             rec.log(world_path(s.obj), points.from_fields(colors=[colour(p, s.obj)], radii=[_radius(s)]), static=True)
         if s.obj in planned:
             rec.log(plan_next_path(s.obj), points.from_fields(colors=[PLAN_COLOUR], radii=[_radius(s) * 0.6]),
@@ -106,7 +114,7 @@ def log_styling(rec: rr.RecordingStream, p: Pipeline, objects: Iterable[str] | N
 def _radius(s: Spatial) -> float:
     """A point size readable at the frame's scale: 1/150 of its widest range."""
     spans = [b[1] - b[0] for b in s.bounds if b is not None]
-    return max(spans) / 150 if spans else 0.01
+    return max(spans) / 150 if spans else 0.005
 
 
 def _trail() -> list[rrb.VisibleTimeRange]:

@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import os
+import socket
 import sys
 import uuid
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
+from urllib.parse import urlparse
 
 import numpy as np
 import rerun as rr
@@ -22,6 +24,7 @@ from ichain_cli.trace.layout import (EVENTS, PATH_COLOUR, PLAN_PATH, SIM_TIME, S
 
 APPLICATION = "ichain"
 KINDS = ("none", "save", "spawn", "serve", "connect")
+FLUSH_TIMEOUT_S = 10.0
 
 
 @dataclass(frozen=True)
@@ -61,6 +64,19 @@ def check_display(option: str) -> None:
                                             "or serve it with --serve and connect a viewer from elsewhere")
 
 
+def check_listening(url: str) -> None:
+    """Fail at once when nothing listens at a viewer's URL: rerun would retry, then block on flush."""
+    parsed = urlparse(url)
+    if not parsed.scheme.startswith("rerun") or not parsed.hostname:
+        raise UsageError(f"'{url}' is not a Rerun URL", where="--rerun connect",
+                         hint="like rerun+http://127.0.0.1:9876/proxy")
+    try:
+        socket.create_connection((parsed.hostname, parsed.port or 9876), timeout=2).close()
+    except OSError as err:
+        raise UsageError(f"no Rerun viewer listens at {url} ({err.strerror or err})", where="--rerun connect",
+                         hint="start one with `rerun`, or save the trace with --rerun save:RUN.rrd") from err
+
+
 class Recording:
     """One Rerun recording on an explicit stream (never the global one), sent to its target.
 
@@ -92,6 +108,7 @@ class Recording:
             else:
                 self.url = self.rec.serve_grpc(default_blueprint=default_blueprint)
         elif target.kind == "connect":
+            check_listening(target.arg)  # type: ignore[arg-type]
             self.rec.connect_grpc(target.arg, default_blueprint=default_blueprint)
         self.rec.send_recording_name(name)
         self.rec.send_property(APPLICATION, rr.AnyValues(version=__version__,
@@ -101,7 +118,11 @@ class Recording:
         self.rec.log(EVENTS, rr.TextLog(text, level=level))
 
     def close(self) -> None:
-        self.rec.flush()
+        try:
+            self.rec.flush(timeout_sec=FLUSH_TIMEOUT_S)
+        except RuntimeError as err:  # a viewer that went away mid-run: the run itself is still reported
+            print(f"warning: {self.target}: could not deliver the whole trace ({str(err).splitlines()[0]})",
+                  file=sys.stderr)
         if self.target.kind != "serve":
             self.rec.disconnect()
         if self._partial is not None:
@@ -134,7 +155,7 @@ class ExecutionTrace:
         self.variables = variables  # per controlled object, the order of its planned state
         self.rec = recording.rec
         self.p = p
-        self.spatial = {s.obj: s for s in spatial_objects(p)}
+        self.spatial = {s.obj: s for s in spatial_objects(p) if s.place is None}  # fixed ones are static
         self._t0: float | None = None
         self._active: dict[str, bool] = {}
         self.switching = set(p.labelled_edges)  # always-active edges never switch: no events for them

@@ -41,8 +41,10 @@ def test_spawn_without_a_display_fails_at_once(monkeypatch):
 
 def test_frames_keep_robot_and_camera_apart(car, water):
     assert {f: [s.obj for s in objs] for f, objs in frames(car).items()} == {"robot": ["hand"], "screen": ["car"]}
-    assert {f: [s.obj for s in objs] for f, objs in frames(water).items()} == {"robot": ["hand"], "camera": ["cup"]}
-    assert [len(s.axes) for s in spatial_objects(water)] == [3, 3]
+    assert {f: [s.obj for s in objs] for f, objs in frames(water).items()} == \
+        {"robot": ["hand", "power_button", "dispense_button", "tank"], "camera": ["cup"]}
+    assert [len(s.axes) for s in spatial_objects(water)] == [3, 3, 3, 3, 3]
+    assert next(s for s in spatial_objects(water) if s.obj == "tank").place == (0.55, 0.15, 0.40)
     assert blueprint(car, "car") is not None
 
 
@@ -109,6 +111,7 @@ def test_a_foreign_log_is_sent_in_columns_in_the_execution_layout(water, tmp_pat
     (r,) = describe_rrd(out)["recordings"]
     assert r["entities"]["/state/hand/z"] == 12 and r["entities"]["/world/cup"] == 12
     assert "/state/tank/water" not in r["entities"]  # the log does not cover the tank
+    assert r["entities"]["/world/tank"] == 0  # but the spec places it: static
     active = [v for _, v in read_series(out, "Scalars:scalars")["/interaction/hand/cup"]]
     assert active == [0.0] * 4 + [1.0] * 4 + [0.0] * 4
     assert read_series(out, "TextLog:text")["/events"] == [(4, "hand/cup activated"), (8, "hand/cup deactivated")]
