@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import json
 import sys
+import time
 from collections.abc import Callable
 from typing import Any, TypeVar
 
@@ -56,3 +58,11 @@ def progress_bar(quiet: bool) -> Progress:
     """A progress bar on stderr for long work, gone when done (and absent in --json runs)."""
     return Progress(TextColumn("[progress.description]{task.description}"), BarColumn(), MofNCompleteColumn(),
                     console=err_console, disable=quiet, transient=True)
+
+
+def serve_until_interrupted(url: str | None, what: str) -> None:
+    """Keep served recordings up for late viewers, after the command has reported; Ctrl-C ends it."""
+    err_console.print(f"serving {what} at {url} (view with: rerun {url}); Ctrl-C to stop")
+    with contextlib.suppress(KeyboardInterrupt):
+        while True:
+            time.sleep(3600)

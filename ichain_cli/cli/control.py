@@ -3,14 +3,14 @@
 from __future__ import annotations
 
 import contextlib
-import time
 from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 import typer
 
-from ichain_cli.cli.common import JsonOption, emit_json, err_console, handles_errors, out_console
+from ichain_cli.cli.common import (JsonOption, emit_json, err_console, handles_errors, out_console,
+                                   serve_until_interrupted)
 from ichain_cli.cli.learning import fit_store
 from ichain_cli.cli.sim import resolve_simulator
 from ichain_cli.errors import StoreError, UsageError, did_you_mean
@@ -77,22 +77,13 @@ def traced(target: RerunTarget, spec: Pipeline, st: Store, levels: list[Level], 
                                       "store_fingerprint": st.manifest.checksum, "seed": seed, "run": name})
     try:
         log_path(recording.rec, waypoints)
-        yield ExecutionTrace(recording, spec, {lv.obj: lv.variables for lv in levels})
+        trace = ExecutionTrace(recording, spec, {lv.obj: lv.variables for lv in levels})
+        trace.start(f"start: {name}, {len(waypoints)} waypoints, chain {' -> '.join(lv.obj for lv in levels)}")
+        yield trace
     finally:
         recording.close()
     if target.kind == "save":
         err_console.print(f"trace saved to {target.arg} (open it with: ichain inspect {target.arg})")
-
-
-def serve_until_interrupted(trace: ExecutionTrace | None) -> None:
-    """Keep a served trace up for late viewers once the run is reported (the server lives with the recording)."""
-    if trace is None or trace.recording.target.kind != "serve":
-        return
-    url = trace.recording.url
-    err_console.print(f"serving the trace at {url} (view it with: rerun {url}); Ctrl-C to stop")
-    with contextlib.suppress(KeyboardInterrupt):
-        while True:
-            time.sleep(3600)
 
 
 @handles_errors
@@ -178,6 +169,8 @@ def execute(
     controller = ChainController(spec, levels, st.model, margin=MARGIN)
     with traced(target, spec, st, levels, waypoints, seed=seed, name=f"execute {track_name} seed {seed}") as trace:
         result = follow_track(env, spec, controller, waypoints, seed=seed, max_steps=steps, observer=trace)
+        if trace is not None:
+            trace.finish(result.metrics)
     if record is not None:
         record_run(record, spec, result, seed, f"execute {track_name} with {store}")
     m = result.metrics
@@ -192,7 +185,8 @@ def execute(
                           + ("" if m["success"] else f" — not finished within {steps} steps"))
         if record is not None:
             err_console.print(f"recorded the run in {record}")
-    serve_until_interrupted(trace)
+    if trace is not None and trace.recording.target.kind == "serve":
+        serve_until_interrupted(trace.recording.url, "the trace")
     if not m["success"]:
         raise typer.Exit(1)
 
@@ -233,6 +227,8 @@ def demo(
         with traced(RerunTarget("save", str(trace_file)), spec, st, levels, waypoints, seed=seed,
                     name=f"demo {name} seed {seed}") as trace:
             result = follow_track(env, spec, controller, waypoints, seed=seed, observer=trace)
+            if trace is not None:
+                trace.finish(result.metrics)
         record_run(out / "runs" / f"{name}.mcap", spec, result, seed, f"demo: {name}")
         rows.append({"task": name, "record": str(out / "runs" / f"{name}.mcap"), "rerun": str(trace_file),
                      **result.metrics})

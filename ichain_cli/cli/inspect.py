@@ -7,13 +7,13 @@ import os
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 from typing import Any
 
 import typer
 
-from ichain_cli.cli.common import JsonOption, emit_json, err_console, handles_errors, out_console, progress_bar
+from ichain_cli.cli.common import (JsonOption, emit_json, err_console, handles_errors, out_console, progress_bar,
+                                   serve_until_interrupted)
 from ichain_cli.cli.learning import read_segments
 from ichain_cli.errors import UsageError
 from ichain_cli.learn.explain import explain_store
@@ -164,10 +164,7 @@ def _send(items: list[tuple[str, Path, Pipeline, Any]], mode: str, save: Path | 
             else:
                 merge_rrds(parts, save)
     if mode == "serve":
-        err_console.print(f"serving {len(sent)} recording(s) at {url} (view with: rerun {url}); Ctrl-C to stop")
-        with contextlib.suppress(KeyboardInterrupt):
-            while True:
-                time.sleep(3600)
+        serve_until_interrupted(url, f"{len(sent)} recording(s)")
     return sent
 
 

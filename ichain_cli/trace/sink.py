@@ -191,5 +191,18 @@ class ExecutionTrace:
                 rec.log(plan_next_path(obj), rr.Scalars(np.asarray(nxt, dtype=float)))
 
 
+    def start(self, text: str) -> None:
+        set_step(self.rec, 0, 0.0)
+        self.recording.event(text)
+
+    def finish(self, metrics: dict[str, Any]) -> None:
+        """The run's outcome as the last event, at the last step logged."""
+        done = metrics.get("success", False)
+        text = (f"{'finished' if done else 'not finished'} after {metrics.get('steps')} steps"
+                + (f": mean error {metrics['mean_error_px']:.3f} px (max {metrics['max_error_px']:.2f}), "
+                   f"coverage {100 * metrics['coverage']:.1f} %" if "mean_error_px" in metrics else ""))
+        self.recording.event(text, rr.TextLogLevel.INFO if done else rr.TextLogLevel.WARN)
+
+
 def _points(axes: tuple[str, ...], positions: Any) -> rr.Points2D | rr.Points3D:
     return rr.Points3D(positions) if len(axes) == 3 else rr.Points2D(positions)

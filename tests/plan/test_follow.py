@@ -226,4 +226,4 @@ def test_demo_runs_every_bundled_track(tmp_path):
         for entity in ("/world/car", "/world/hand", "/state/car/x", "/state/joystick/lr", "/interaction/joystick/car"):
             assert ents[entity] == r["steps"] + 1, entity
         assert ents["/command/x"] == ents["/plan/next/car"] == ents["/plan/next/hand"] == r["steps"]
-        assert ents["/plan/path"] == 0  # static
+        assert ents["/plan/path"] == 0 and ents["/events"] == 2  # static path; start and finish

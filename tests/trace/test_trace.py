@@ -68,6 +68,7 @@ def test_execution_trace_reads_back_with_the_layout(car, tmp_path):
                                                          "joystick": np.array([0.2, 0.0]),
                                                          "hand": np.array([1.0, 0.0])}
             trace.on_step(k, step, planned)
+        trace.finish({"success": False, "steps": 3, "mean_error_px": 0.5, "max_error_px": 1.0, "coverage": 0.5})
     assert out.is_file() and not list(out.parent.glob(".*partial"))
     d = describe_rrd(out)
     (r,) = d["recordings"]
@@ -79,7 +80,10 @@ def test_execution_trace_reads_back_with_the_layout(car, tmp_path):
     assert ents["/world/car"] == 4 and ents["/world/hand"] == 4 and "/world/joystick" not in ents
     assert ents["/command/x"] == 3 and ents["/plan/next/car"] == 3 and ents["/plan/next/joystick"] == 3
     assert ents["/interaction/hand/joystick"] == 4 and ents["/plan/path"] == 0  # static
-    assert "/events" not in ents  # always-active edges never switch
+    # always-active edges never switch: the only event is the outcome, at the last step
+    assert read_series(out, "TextLog:text")["/events"] == \
+        [(3, "not finished after 3 steps: mean error 0.500 px (max 1.00), coverage 50.0 %")]
+    assert read_series(out, "TextLog:level")["/events"] == [(3, "WARN")]
     scalars = read_series(out, "Scalars:scalars")
     assert [v for _, v in scalars["/state/car/x"]] == [400.0, 410.0, 420.0, 430.0]
     assert [v for _, v in scalars["/command/x"]] == [0.5, 1.0, 1.5]
