@@ -1,0 +1,58 @@
+"""Activation skills and interaction choice on hand-built classifiers and forward models with known answers."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ichain_cli.plan.skills import Effect, best_effect, choose_interaction, find_switch
+from ichain_cli.spec import Variable
+
+HAND = [Variable(type="float", range=(0.0, 1.0)), Variable(type="float", range=(0.0, 1.0)), Variable(type="bool")]
+CUP = np.array([0.7, 0.6])
+RADIUS = 0.05
+
+
+def grasp(X: np.ndarray) -> np.ndarray:
+    """hand (x, y, closed), cup (x, y): the cup is held next step when the closed hand is within 5 cm."""
+    return (np.hypot(X[:, 0] - X[:, 3], X[:, 1] - X[:, 4]) < RADIUS) & (X[:, 2] > 0.5)
+
+
+def test_activation_finds_the_nearest_state_in_the_accept_region():
+    hand = np.array([0.2, 0.2, 0.0])
+    target = find_switch(grasp, hand, CUP, HAND, want=True)
+    assert target is not None and grasp(np.hstack([target, CUP])[None, :])[0]
+    assert target[2] == 1.0  # it must close the hand
+    # the nearest accepted hand position is on the circle around the cup, on the line from the hand
+    reach = np.hypot(*(CUP - hand[:2])) - RADIUS
+    assert np.hypot(*(target[:2] - hand[:2])) < reach + 0.01
+    assert np.hypot(*(target[:2] - CUP)) > RADIUS - 0.01
+
+
+def test_deactivation_leaves_the_region_the_short_way_and_fixed_variables_stay():
+    hand = np.array([0.71, 0.6, 1.0])  # holding the cup
+    target = find_switch(grasp, hand, CUP, HAND, want=False)
+    assert not grasp(np.hstack([target, CUP])[None, :])[0]
+    # opening the hand costs 1 (a whole boolean); sliding out of the 5 cm circle costs ~0.04
+    assert target[2] == 1.0 and np.hypot(*(target[:2] - hand[:2])) < 0.06
+    stuck = find_switch(grasp, np.array([0.2, 0.2, 0.0]), CUP, HAND, want=True, fixed=[False, False, True])
+    assert stuck is None  # the hand may not close: nothing activates the grasp
+
+
+def test_interaction_choice_picks_the_edge_that_can_produce_the_change():
+    tank = np.array([1.0, 0.2])                        # water, temp
+    button = [Variable(type="int", range=(0.0, 6.0))]  # depression in px
+
+    def heat(X):      # power_button -> tank: depressed more than 3 heats by 1/80 per step
+        return np.column_stack([X[:, 0], X[:, 1] + (X[:, 2] > 3) / 80])
+
+    def dispense(X):  # dispense_button -> tank: empties the tank, never heats it
+        return np.column_stack([X[:, 0] - (X[:, 2] > 3) / 16, X[:, 1]])
+
+    up = [best_effect("power_button/tank", heat, tank, button, 1, +1.0, 0.2),
+          best_effect("dispense_button/tank", dispense, tank, button, 1, +1.0, 0.2)]
+    (chosen,) = choose_interaction(up, {"power_button/tank": 0.001, "dispense_button/tank": 0.001})
+    assert chosen.edge == "power_button/tank" and abs(chosen.change - 1 / 80) < 1e-12
+    assert chosen.predecessor[0] > 3  # the button state that heats
+    down = [best_effect("dispense_button/tank", dispense, tank, button, 0, -1.0, 1.0)]
+    assert choose_interaction(down, {})[0].predecessor[0] > 3
+    assert choose_interaction([Effect("a/b", 0.001, np.zeros(1))], {"a/b": 0.01}) == []  # within noise
