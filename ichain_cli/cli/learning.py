@@ -80,7 +80,7 @@ def fit_store(spec: Pipeline, logs: list[str] | None, store: Path, *, refit: boo
     with progress_bar(quiet) as bar:
         task = bar.add_task("fitting", total=total)
         result = fit_models(spec, seg, previous=previous.manifest if previous else None, refit=refit,
-                            exists=(lambda e: (store / e.file).is_file()) if previous else (lambda e: False),
+                            exists=previous.has if previous else (lambda e: False),
                             load=previous.model if previous else None, logs=[str(p) for p in paths],
                             progress=lambda label: bar.update(task, advance=1, description=f"fitting {label}"))
     saved = save_store(store, result.manifest, result.blobs)

@@ -17,11 +17,12 @@ from ichain_cli.learn.segment import COMMAND, Segments, TrainingSet, robot_edge
 from ichain_cli.logs.schemas import command_schema, schema_fingerprint, state_schema
 from ichain_cli.errors import SpecError, StoreError
 from ichain_cli.spec import EstimatorChoice, Pipeline, Variable
-from ichain_cli.store.manifest import EdgeEntry, Manifest, ModelEntry, OutputType
-from ichain_cli.store.store import dump_model, library_versions
+from ichain_cli.store.manifest import ArrayFile, EdgeEntry, Manifest, ModelEntry, OutputType
+from ichain_cli.store.store import blob_path, dump_array, dump_model, library_versions
 
 REGRESSION_ROLES = ("forward", "inverse")
 CLASSIFIER_ROLES = ("activation", "deactivation")
+MAX_SUPPORT = 500
 
 
 @dataclass
@@ -187,11 +188,26 @@ class _Fitter:
         except StoreError as err:
             raise StoreError(f"{label}: {err.what}", hint="choose other estimator params for it") from err
         digest = hashlib.sha256(blob).hexdigest()
-        self.result.blobs[digest] = blob
+        self.result.blobs[blob_path(digest, "model")] = blob
         self.result.fitted.append(label)
-        entry = ModelEntry(file=f"models/{digest}.skops", sha256=digest, estimator=estimator, params=entry_params,
-                           noise_covariance=noise, metrics=metrics, step_limits=limits, **common)
+        entry = ModelEntry(file=blob_path(digest, "model"), sha256=digest, estimator=estimator, params=entry_params,
+                           noise_covariance=noise, metrics=metrics, step_limits=limits,
+                           support=self._support(role, X, Y), **common)
         return entry, model, None
+
+    def _support(self, role: str, X: np.ndarray, Y: np.ndarray) -> ArrayFile | None:
+        """Where the edge switched in the data (on for activation, off for deactivation), up to
+        MAX_SUPPORT samples: a skill search trusts the classifier near these, not far from all data."""
+        if role not in CLASSIFIER_ROLES:
+            return None
+        rows = X[(Y[:, 0] > 0.5) == (role == "activation")]
+        if not len(rows):
+            return None
+        rows = rows[np.random.default_rng(0).permutation(len(rows))[:MAX_SUPPORT]]
+        blob = dump_array(rows)
+        digest = hashlib.sha256(blob).hexdigest()
+        self.result.blobs[blob_path(digest, "array")] = blob
+        return ArrayFile(file=blob_path(digest, "array"), sha256=digest, rows=len(rows))
 
 
 def effect_rmse(forward: Any, forward_entry: ModelEntry, X_inverse: np.ndarray, actions: np.ndarray

@@ -35,8 +35,9 @@ def _typed(X: np.ndarray, variables: list[Variable]) -> np.ndarray:
 
 
 def find_switch(classify: Classify, s_i: np.ndarray, s_j: np.ndarray, variables: list[Variable], want: bool, *,
-                fixed: list[bool] | None = None, candidates: int = 4096, rounds: int = 4, seed: int = 0
-                ) -> np.ndarray | None:
+                fixed: list[bool] | None = None, support: np.ndarray | None = None,
+                successor: list[Variable] | None = None, support_radius: float = 0.1,
+                candidates: int = 4096, rounds: int = 4, seed: int = 0) -> np.ndarray | None:
     """The predecessor state nearest to `s_i` at which the edge's classifier says the interaction will be
     `want` (on or off) with the successor at `s_j`: the target of an activation (or deactivation)
     skill, reached then by the chain controller (paper Sect. 4.2.2). None if no such state exists
@@ -46,6 +47,12 @@ def find_switch(classify: Classify, s_i: np.ndarray, s_j: np.ndarray, variables:
     the ranges and around `s_i`, then `rounds` of sampling around the nearest accepted one with a
     shrinking radius. Distances are in units of each variable's range. `fixed` variables keep their
     current value (what the robot cannot set directly).
+
+    A classifier fitted on demonstrations is only known near them: far from the data its accept
+    region is extrapolation (a logistic boundary can accept states no demonstration came near).
+    With `support` (the training inputs (s_i, s_j) where the edge did switch, and the `successor`'s
+    variables), a state counts only within `support_radius` of one of them, jointly with s_j, and the
+    support's own predecessor states seed the search.
     """
     rng = np.random.default_rng(seed)
     s_i = np.asarray(s_i, dtype=float)
@@ -53,14 +60,23 @@ def find_switch(classify: Classify, s_i: np.ndarray, s_j: np.ndarray, variables:
     scale = _scale(variables)
     keep = np.array(fixed or [False] * len(variables))
 
+    s_j = np.asarray(s_j, dtype=float)
+    joint_scale = np.concatenate([scale, _scale(successor)]) if successor is not None else None
+
     def accepted(cands: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         cands = _typed(np.clip(np.where(keep, s_i, cands), low, high), variables)
-        ok = np.asarray(classify(np.hstack([cands, np.repeat(s_j[None, :], len(cands), 0)])), dtype=bool) == want
+        joint = np.hstack([cands, np.repeat(s_j[None, :], len(cands), 0)])
+        ok = np.asarray(classify(joint), dtype=bool) == want
+        if support is not None and joint_scale is not None and len(support):
+            ok &= _near(joint, support, joint_scale, support_radius)
         return cands[ok], np.sqrt((((cands[ok] - s_i) / scale) ** 2).sum(axis=1))
 
     wide = rng.uniform(low, high, size=(candidates // 2, len(variables)))
     near = s_i + rng.normal(0.0, 1.0, size=(candidates // 2, len(variables))) * scale / 10
-    found, dist = accepted(np.vstack([s_i[None, :], wide, near]))
+    seeds = [s_i[None, :], wide, near]
+    if support is not None and len(support):
+        seeds.append(np.asarray(support, dtype=float)[:, : len(variables)])
+    found, dist = accepted(np.vstack(seeds))
     if not len(found):
         return None
     best, best_d = found[np.argmin(dist)], float(dist.min())
@@ -74,6 +90,16 @@ def find_switch(classify: Classify, s_i: np.ndarray, s_j: np.ndarray, variables:
             best, best_d = more[np.argmin(d)], float(d.min())
         radius = radius / 3
     return best
+
+
+def _near(X: np.ndarray, support: np.ndarray, scale: np.ndarray, radius: float) -> np.ndarray:
+    """Rows of X within `radius` (range units) of some support row."""
+    S = np.asarray(support, dtype=float) / scale
+    out = np.zeros(len(X), dtype=bool)
+    for start in range(0, len(X), 256):  # blocks: the full (rows x support x dims) array can be large
+        block = X[start:start + 256] / scale
+        out[start:start + 256] = (((block[:, None, :] - S[None, :, :]) ** 2).sum(axis=2)).min(axis=1) <= radius ** 2
+    return out
 
 
 @dataclass(frozen=True)

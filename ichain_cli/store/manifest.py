@@ -19,6 +19,14 @@ class OutputType(_Model):
     range: tuple[float, float] | None = None
 
 
+class ArrayFile(_Model):
+    """A plain numpy array beside the models (`.npy`, loaded with allow_pickle=False: it cannot run code)."""
+
+    file: str = Field(description="path of the .npy file, relative to the store")
+    sha256: str
+    rows: int
+
+
 class ModelEntry(_Model):
     """One fitted estimator and the facts needed to reuse, trust and score it."""
 
@@ -41,6 +49,12 @@ class ModelEntry(_Model):
     step_limits: dict[str, float] | None = Field(
         default=None, description="forward only: 99th percentile of |s(t+1) - s(t)| per variable in the training "
                                   "data, what the level can do in one step")
+    support: ArrayFile | None = Field(
+        default=None, description="activation/deactivation only: training inputs at which the edge switched (on, "
+                                  "resp. off), where a skill search may trust the classifier")
+
+    def files(self) -> list[str]:
+        return [self.file] + ([self.support.file] if self.support else [])
 
 
 class EdgeEntry(_Model):

@@ -1,7 +1,8 @@
 """The model store: a folder with a JSON manifest and content-addressed skops model files (DESIGN.md §7).
 
 The only module that serialises models. Model files are skops archives loaded with an explicit
-allow-list of the types ichain writes, never pickle, so loading a file cannot run its code. Every
+allow-list of the types ichain writes, never pickle, so loading a file cannot run its code; the
+classifiers' support samples are plain `.npy` arrays, loaded with allow_pickle=False. Every
 file's sha256 is in the manifest and checked on load; the manifest carries its own checksum.
 Writes are atomic: model files first (each renamed into place), then the manifest, renamed over
 the old one; a crash leaves the old store or the new one, plus at worst unreferenced files that
@@ -11,6 +12,7 @@ the next save removes.
 from __future__ import annotations
 
 import hashlib
+import io
 import json
 import os
 import platform
@@ -30,6 +32,7 @@ from ichain_cli.store.manifest import FORMAT, Manifest, ModelEntry
 
 MANIFEST = "manifest.json"
 MODELS = "models"
+DATA = "data"
 
 
 def library_versions() -> dict[str, str]:
@@ -101,10 +104,29 @@ class Store:
             self._models[entry.file] = load_model(data, str(path))
         return self._models[entry.file]
 
+    def support(self, entry: ModelEntry) -> np.ndarray | None:
+        """A classifier's support samples (see ModelEntry.support), checked against their sha256."""
+        if entry.support is None:
+            return None
+        path = self.root / entry.support.file
+        try:
+            data = path.read_bytes()
+        except OSError as err:
+            raise StoreError(f"support file missing or unreadable: {err.strerror}", file=str(path)) from err
+        if _sha256(data) != entry.support.sha256:
+            raise StoreError("support file was changed since it was written (sha256 mismatch)", file=str(path),
+                             hint="the store is damaged or edited; relearn with ichain learn --refit")
+        return load_array(data, str(path))
+
+    def has(self, entry: ModelEntry) -> bool:
+        """Whether every file of the entry is still in the store (so it can be reused)."""
+        return all((self.root / f).is_file() for f in entry.files())
+
     def verify(self) -> None:
-        """Load every model: raises StoreError on the first damaged or untrusted file."""
+        """Load every model and array: raises StoreError on the first damaged or untrusted file."""
         for entry in self.manifest.entries():
             self.model(entry)
+            self.support(entry)
 
 
 def open_store(root: str | Path) -> Store:
@@ -130,19 +152,40 @@ def open_store(root: str | Path) -> Store:
     return Store(root, manifest)
 
 
+def dump_array(array: np.ndarray) -> bytes:
+    buffer = io.BytesIO()
+    np.save(buffer, np.asarray(array, dtype=np.float64), allow_pickle=False)
+    return buffer.getvalue()
+
+
+def load_array(data: bytes, shown: str) -> np.ndarray:
+    try:
+        return np.load(io.BytesIO(data), allow_pickle=False)
+    except (ValueError, OSError, EOFError) as err:
+        raise StoreError(f"not a plain numpy array ({err})", file=shown) from err
+
+
+def blob_path(digest: str, kind: str) -> str:
+    """Where a content-addressed file lives in the store: models/<sha256>.skops or data/<sha256>.npy."""
+    return f"{MODELS}/{digest}.skops" if kind == "model" else f"{DATA}/{digest}.npy"
+
+
 def save_store(root: str | Path, manifest: Manifest, blobs: dict[str, bytes]) -> Store:
-    """Write model files (`blobs`: sha256 -> skops bytes) then the manifest, atomically; drop unreferenced files."""
+    """Write the files (`blobs`: path in the store -> bytes, content-addressed) then the manifest, atomically;
+    drop unreferenced files."""
     root = Path(root)
-    (root / MODELS).mkdir(parents=True, exist_ok=True)
-    for digest, data in blobs.items():
-        target = root / MODELS / f"{digest}.skops"
-        if not target.exists() or _sha256(target.read_bytes()) != digest:
+    for folder in (MODELS, DATA):
+        (root / folder).mkdir(parents=True, exist_ok=True)
+    for rel, data in blobs.items():
+        target = root / rel
+        if not target.exists() or _sha256(target.read_bytes()) != _sha256(data):
             _atomic_write(target, data)
     payload = manifest.model_dump(mode="json", by_alias=True)
     payload["checksum"] = manifest_checksum(payload)
     _atomic_write(root / MANIFEST, (json.dumps(payload, indent=2) + "\n").encode())
-    referenced = {Path(e.file).name for e in manifest.entries()}
-    for stale in (root / MODELS).iterdir():
-        if stale.name not in referenced:
-            stale.unlink(missing_ok=True)
+    referenced = {f for e in manifest.entries() for f in e.files()}
+    for folder in (MODELS, DATA):
+        for stale in (root / folder).iterdir():
+            if f"{folder}/{stale.name}" not in referenced:
+                stale.unlink(missing_ok=True)
     return Store(root, Manifest.model_validate(payload))

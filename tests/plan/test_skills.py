@@ -38,6 +38,22 @@ def test_deactivation_leaves_the_region_the_short_way_and_fixed_variables_stay()
     assert stuck is None  # the hand may not close: nothing activates the grasp
 
 
+def test_support_keeps_the_search_where_the_edge_was_seen_to_switch():
+    def spurious(X):  # right near the cup, but also "accepts" a corner no demonstration came near
+        return grasp(X) | ((X[:, 0] < 0.1) & (X[:, 1] < 0.1))
+
+    hand = np.array([0.15, 0.15, 0.0])
+    assert find_switch(spurious, hand, CUP, HAND, want=True)[:2].max() < 0.1  # lured into the corner
+    rng = np.random.default_rng(0)
+    angles = rng.uniform(0, 2 * np.pi, 40)
+    seen = np.column_stack([CUP[0] + 0.03 * np.cos(angles), CUP[1] + 0.03 * np.sin(angles), np.ones(40),
+                            np.repeat(CUP[None, :], 40, 0)])  # grasps in the demonstrations
+    target = find_switch(spurious, hand, CUP, HAND, want=True, support=seen, successor=HAND[:2])
+    assert np.hypot(*(target[:2] - CUP)) < RADIUS and target[2] == 1.0
+    elsewhere = CUP + 0.3  # a cup where no grasp was ever seen: nothing is trusted
+    assert find_switch(spurious, hand, elsewhere, HAND, want=True, support=seen, successor=HAND[:2]) is None
+
+
 def test_interaction_choice_picks_the_edge_that_can_produce_the_change():
     tank = np.array([1.0, 0.2])                        # water, temp
     button = [Variable(type="int", range=(0.0, 6.0))]  # depression in px
