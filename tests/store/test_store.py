@@ -197,3 +197,27 @@ def test_params_from_the_spec(slider_store):
     with pytest.raises(SpecError, match="slider.yaml: interactions\\[0\\].estimator: knn for hand/block forward "
                                         "cannot be fitted with params \\{'weights': 'sometimes'\\}"):
         learn(spec({"weights": "sometimes"}), seg)
+
+
+def test_classifier_support_is_a_plain_checked_array(tmp_path):
+    p = load_pipeline("water_dispenser")
+    logs = [p.resolve(p.sample_logs[0]) / f"carry_cup-00{k}.mcap" for k in (0, 1)]
+    seg = segment(p, iter_episodes(logs, p))
+    store = save_store(tmp_path / "s", (result := learn(p, seg)).manifest, result.blobs)
+    act = store.manifest.edges["hand/cup"].models["activation"]
+    ts = seg.edges["hand/cup"].activation
+    support = store.support(act)
+    # the samples at which the grasp did happen, in the classifier's input columns
+    assert act.support.rows == int(ts.y.sum()) == len(support) and support.shape[1] == len(act.inputs)
+    assert np.array_equal(np.sort(support, axis=0), np.sort(ts.x[ts.y[:, 0] > 0.5], axis=0))
+    deact = store.manifest.edges["hand/cup"].models["deactivation"]
+    assert store.support(deact).shape[0] == int((seg.edges["hand/cup"].deactivation.y[:, 0] < 0.5).sum())
+    assert store.manifest.edges["hand/cup"].models["forward"].support is None
+    path = store.root / act.support.file
+    assert path.suffix == ".npy" and np.load(path, allow_pickle=False).shape == support.shape
+    data = bytearray(path.read_bytes())
+    data[-1] ^= 0xFF
+    path.write_bytes(bytes(data))
+    with pytest.raises(StoreError, match=r"support file was changed.*") as err:
+        open_store(store.root).support(act)
+    assert str(path) in str(err.value)
