@@ -196,14 +196,18 @@ class _Fitter:
         return entry, model, None
 
     def _support(self, role: str, X: np.ndarray, Y: np.ndarray) -> ArrayFile | None:
-        """Where the edge switched in the data (on for activation, off for deactivation), up to
-        MAX_SUPPORT samples: a skill search trusts the classifier near these, not far from all data."""
-        if role not in CLASSIFIER_ROLES:
+        """Where the model is known, up to MAX_SUPPORT training inputs: for a classifier, those at which
+        its edge did switch (on for activation, off for deactivation); for a forward model, its inputs.
+        Planning trusts a model near these, not far from all data (polynomials extrapolate wildly)."""
+        if role in CLASSIFIER_ROLES:
+            rows = X[(Y[:, 0] > 0.5) == (role == "activation")]
+        elif role == "forward":
+            rows = X
+        else:
             return None
-        rows = X[(Y[:, 0] > 0.5) == (role == "activation")]
         if not len(rows):
             return None
-        rows = rows[np.random.default_rng(0).permutation(len(rows))[:MAX_SUPPORT]]
+        rows = rows[np.sort(np.random.default_rng(0).permutation(len(rows))[:MAX_SUPPORT])]
         blob = dump_array(rows)
         digest = hashlib.sha256(blob).hexdigest()
         self.result.blobs[blob_path(digest, "array")] = blob

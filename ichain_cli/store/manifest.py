@@ -50,8 +50,9 @@ class ModelEntry(_Model):
         default=None, description="forward only: 99th percentile of |s(t+1) - s(t)| per variable in the training "
                                   "data, what the level can do in one step")
     support: ArrayFile | None = Field(
-        default=None, description="activation/deactivation only: training inputs at which the edge switched (on, "
-                                  "resp. off), where a skill search may trust the classifier")
+        default=None, description="where planning may trust the model: for activation/deactivation the training "
+                                  "inputs at which the edge switched (on, resp. off); for forward models their "
+                                  "training inputs (a sample)")
 
     def files(self) -> list[str]:
         return [self.file] + ([self.support.file] if self.support else [])
