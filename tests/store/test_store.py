@@ -212,7 +212,9 @@ def test_classifier_support_is_a_plain_checked_array(tmp_path):
     assert np.array_equal(np.sort(support, axis=0), np.sort(ts.x[ts.y[:, 0] > 0.5], axis=0))
     deact = store.manifest.edges["hand/cup"].models["deactivation"]
     assert store.support(deact).shape[0] == int((seg.edges["hand/cup"].deactivation.y[:, 0] < 0.5).sum())
-    assert store.manifest.edges["hand/cup"].models["forward"].support is None
+    forward = store.manifest.edges["hand/cup"].models["forward"]  # its support: its inputs, in their order
+    assert np.array_equal(store.support(forward), seg.edges["hand/cup"].forward.x)
+    assert store.manifest.edges["hand/cup"].models["inverse"].support is None
     path = store.root / act.support.file
     assert path.suffix == ".npy" and np.load(path, allow_pickle=False).shape == support.shape
     data = bytearray(path.read_bytes())
