@@ -114,6 +114,37 @@ def follow_track(env: gym.Env, p: Pipeline, controller: ChainController, waypoin
     return RunResult(steps, path, metrics)
 
 
+@dataclass
+class SkillResult:
+    """What one activation (or deactivation) skill did: the steps, whether the edge switched, the last state."""
+
+    steps: list[Step]
+    switched: bool
+    obs: dict[str, dict[str, Any]]
+    info: dict[str, Any]
+
+
+def run_skill(env: gym.Env, p: Pipeline, controller: ChainController, obs: dict[str, dict[str, Any]],
+              info: dict[str, Any], edge: str, want: bool, target: np.ndarray, *, max_steps: int = 50,
+              observer: StepObserver | None = None, first_step: int = 0) -> SkillResult:
+    """Drive the controller's top object to `target` (a state found by plan.skills.find_switch) until the
+    simulator reports `edge` as `want` (on or off) — feedback, not dead reckoning (paper Sect. 4.2.2)."""
+    steps: list[Step] = []
+    for k in range(max_steps):
+        if bool(info["interactions"].get(edge, False)) == want:
+            return SkillResult(steps, True, obs, info)
+        command, planned = controller.command(obs, target)
+        steps.append(Step(float(info["time"]), obs, dict(info["interactions"]), command))
+        if observer is not None:
+            observer.on_step(first_step + k, steps[-1], planned)
+        obs, _, terminated, truncated, info = call_simulator(env.step, f"step {first_step + k + 1}", command)
+        check_observation(p, obs, f"step {first_step + k + 1}")
+        check_info(p, info, f"step {first_step + k + 1}")
+        if terminated or truncated:
+            break
+    return SkillResult(steps, bool(info["interactions"].get(edge, False)) == want, obs, info)
+
+
 def record_run(path: str | Path, p: Pipeline, result: RunResult, seed: int, description: str) -> None:
     """The run as ichain-log/1 with ground-truth labels, so it can be learned from."""
     write_steps(path, p, result.steps, source="sim", seed=seed, description=description)

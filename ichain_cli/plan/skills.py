@@ -39,7 +39,7 @@ def _typed(X: np.ndarray, variables: list[Variable]) -> np.ndarray:
 
 def find_switch(classify: Classify, s_i: np.ndarray, s_j: np.ndarray, variables: list[Variable], want: bool, *,
                 fixed: list[bool] | None = None, support: np.ndarray | None = None,
-                successor: list[Variable] | None = None, support_radius: float = 0.1,
+                successor: list[Variable] | None = None, support_radius: float = 0.01,
                 candidates: int = 4096, rounds: int = 4, seed: int = 0) -> np.ndarray | None:
     """The predecessor state nearest to `s_i` at which the edge's classifier says the interaction will be
     `want` (on or off) with the successor at `s_j`: the target of an activation (or deactivation)
@@ -55,7 +55,9 @@ def find_switch(classify: Classify, s_i: np.ndarray, s_j: np.ndarray, variables:
     region is extrapolation (a logistic boundary can accept states no demonstration came near).
     With `support` (the training inputs (s_i, s_j) where the edge did switch, and the `successor`'s
     variables), a state counts only within `support_radius` of one of them, jointly with s_j, and the
-    support's own predecessor states seed the search.
+    support's own predecessor states seed the search. The radius is small by default: a looser one
+    puts the target on the edge of a ball around a demonstrated state, and precise skills (a 2 cm
+    button) then miss.
     """
     rng = np.random.default_rng(seed)
     s_i = np.asarray(s_i, dtype=float)

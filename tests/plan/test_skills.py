@@ -116,3 +116,35 @@ def test_incoming_effects_judge_each_edge_only_near_its_data():
     assert lit.edge == "hand/b"
     far = {**obs, "b": {"x": 500.0, "lit": False}}  # b where no edge was ever seen acting on it
     assert incoming_effects(p, manifest, load, support, far, "b", "x", +1.0) == []
+
+
+def test_a_button_skill_learned_from_two_demonstrations_presses_the_real_button(tmp_path):
+    """End to end: classifier and support learned from the hold_power_button logs, the robot level's
+    controller, the water dispenser simulator from resets the demonstrations never started from."""
+    from ichain_cli.execute import run_skill
+    from ichain_cli.learn.fit import learn, predict
+    from ichain_cli.learn.segment import segment
+    from ichain_cli.logs.reader import iter_episodes
+    from ichain_cli.plan.follow import ChainController, build_levels
+    from ichain_cli.sim.registry import make_simulator
+    from ichain_cli.spec import load_pipeline
+    from ichain_cli.store.store import save_store
+
+    p = load_pipeline("water_dispenser")
+    logs = [p.resolve(p.sample_logs[0]) / f"hold_power_button-00{k}.mcap" for k in (0, 1)]
+    result = learn(p, segment(p, iter_episodes(logs, p)))
+    st = save_store(tmp_path / "s", result.manifest, result.blobs)
+    act = st.manifest.edges["hand/power_button"].models["activation"]
+    levels = build_levels(p, st.manifest, ["hand"])
+    controller = ChainController(p, levels, st.model)
+    hand, button = list(p.objects["hand"].variables.values()), list(p.objects["power_button"].variables.values())
+    for seed in (1, 2, 3):
+        env = make_simulator("water_dispenser")
+        obs, info = env.reset(seed=seed)
+        s_i = np.array([float(obs["hand"][v]) for v in p.objects["hand"].variables])
+        s_j = np.array([float(obs["power_button"]["depression"])])
+        target = find_switch(lambda X: predict(st.model(act), act, X), s_i, s_j, hand, True,
+                             support=st.support(act), successor=button)
+        assert target is not None
+        done = run_skill(env, p, controller, obs, info, "hand/power_button", True, target, max_steps=30)
+        assert done.switched and 0 < len(done.steps) < 30, seed
