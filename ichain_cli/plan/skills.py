@@ -55,9 +55,9 @@ def find_switch(classify: Classify, s_i: np.ndarray, s_j: np.ndarray, variables:
     region is extrapolation (a logistic boundary can accept states no demonstration came near).
     With `support` (the training inputs (s_i, s_j) where the edge did switch, and the `successor`'s
     variables), a state counts only within `support_radius` of one of them, jointly with s_j, and the
-    support's own predecessor states seed the search. The radius is small by default: a looser one
-    puts the target on the edge of a ball around a demonstrated state, and precise skills (a 2 cm
-    button) then miss.
+    support's own predecessor states seed the search. First, though, the typical demonstrated
+    switching state for this successor state (`typical_switch`) is tried: the nearest state of a
+    region lies on its edge, and precise skills (a 2 cm button) miss from there.
     """
     rng = np.random.default_rng(seed)
     s_i = np.asarray(s_i, dtype=float)
@@ -76,6 +76,13 @@ def find_switch(classify: Classify, s_i: np.ndarray, s_j: np.ndarray, variables:
             ok &= _near(joint, support, joint_scale, support_radius)
         return cands[ok], np.sqrt((((cands[ok] - s_i) / scale) ** 2).sum(axis=1))
 
+    if support is not None and successor is not None and len(support):
+        typical = typical_switch(support, s_j, len(variables), _scale(successor))
+        if typical is not None:
+            typical = _typed(np.clip(np.where(keep, s_i, typical), low, high)[None, :], variables)
+            joint = np.hstack([typical, s_j[None, :]])
+            if bool(np.asarray(classify(joint), dtype=bool)[0]) == want:
+                return typical[0]
     wide = rng.uniform(low, high, size=(candidates // 2, len(variables)))
     near = s_i + rng.normal(0.0, 1.0, size=(candidates // 2, len(variables))) * scale / 10
     seeds = [s_i[None, :], wide, near]
@@ -95,6 +102,26 @@ def find_switch(classify: Classify, s_i: np.ndarray, s_j: np.ndarray, variables:
             best, best_d = more[np.argmin(d)], float(d.min())
         radius = radius / 3
     return best
+
+
+def typical_switch(support: np.ndarray, s_j: np.ndarray, n_i: int, successor_scale: np.ndarray, k: int = 8
+                   ) -> np.ndarray | None:
+    """The predecessor state at which the demonstrations switched the edge, for a successor at `s_j`:
+    a local linear fit, over the `k` support rows whose successor state is nearest `s_j`, of the
+    predecessor's state on the successor's. A button: where the hand pressed it. A cup: where the hand
+    took it — at a cup position between demonstrated ones too, as the fit carries the relation between
+    the two objects' frames. None when `s_j` is far (more than 0.2 of the ranges) from every one."""
+    S = np.asarray(support, dtype=float)
+    if not len(S):
+        return None
+    succ = (S[:, n_i:] - np.asarray(s_j, dtype=float)) / successor_scale
+    dist = np.sqrt((succ ** 2).sum(axis=1))
+    if dist.min() > 0.2:
+        return None
+    hood = np.argsort(dist)[: min(k, len(S))]
+    A = np.hstack([np.ones((len(hood), 1)), succ[hood]])
+    coef, *_ = np.linalg.lstsq(A, S[hood, :n_i], rcond=1e-6)  # minimum norm: flat directions stay flat
+    return coef[0]  # the fit at s_j itself (offset 0)
 
 
 def _near(X: np.ndarray, support: np.ndarray, scale: np.ndarray, radius: float) -> np.ndarray:

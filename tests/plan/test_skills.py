@@ -118,9 +118,10 @@ def test_incoming_effects_judge_each_edge_only_near_its_data():
     assert incoming_effects(p, manifest, load, support, far, "b", "x", +1.0) == []
 
 
-def test_a_button_skill_learned_from_two_demonstrations_presses_the_real_button(tmp_path):
-    """End to end: classifier and support learned from the hold_power_button logs, the robot level's
-    controller, the water dispenser simulator from resets the demonstrations never started from."""
+def test_skills_learned_from_unordered_demonstrations_press_the_button_and_grasp_the_cup(tmp_path):
+    """End to end: classifiers and support learned from the hold_power_button and carry_cup logs, the
+    robot level's controller, the water dispenser simulator from resets the demonstrations never
+    started from; the skill stops on the simulator's own report that the edge switched."""
     from ichain_cli.execute import run_skill
     from ichain_cli.learn.fit import learn, predict
     from ichain_cli.learn.segment import segment
@@ -131,20 +132,34 @@ def test_a_button_skill_learned_from_two_demonstrations_presses_the_real_button(
     from ichain_cli.store.store import save_store
 
     p = load_pipeline("water_dispenser")
-    logs = [p.resolve(p.sample_logs[0]) / f"hold_power_button-00{k}.mcap" for k in (0, 1)]
+    logs = [p.resolve(p.sample_logs[0]) / f"{kind}-00{k}.mcap" for kind in ("carry_cup", "hold_power_button")
+            for k in (1, 0)]
     result = learn(p, segment(p, iter_episodes(logs, p)))
     st = save_store(tmp_path / "s", result.manifest, result.blobs)
-    act = st.manifest.edges["hand/power_button"].models["activation"]
-    levels = build_levels(p, st.manifest, ["hand"])
-    controller = ChainController(p, levels, st.model)
-    hand, button = list(p.objects["hand"].variables.values()), list(p.objects["power_button"].variables.values())
-    for seed in (1, 2, 3):
-        env = make_simulator("water_dispenser")
-        obs, info = env.reset(seed=seed)
-        s_i = np.array([float(obs["hand"][v]) for v in p.objects["hand"].variables])
-        s_j = np.array([float(obs["power_button"]["depression"])])
-        target = find_switch(lambda X: predict(st.model(act), act, X), s_i, s_j, hand, True,
-                             support=st.support(act), successor=button)
-        assert target is not None
-        done = run_skill(env, p, controller, obs, info, "hand/power_button", True, target, max_steps=30)
-        assert done.switched and 0 < len(done.steps) < 30, seed
+    controller = ChainController(p, build_levels(p, st.manifest, ["hand"]), st.model)
+    for edge in ("hand/power_button", "hand/cup"):
+        act = st.manifest.edges[edge].models["activation"]
+        src, dst = edge.split("/")
+        for seed in (1, 2, 3):
+            env = make_simulator("water_dispenser")
+            obs, info = env.reset(seed=seed)
+            s_i = np.array([float(obs[src][v]) for v in p.objects[src].variables])
+            s_j = np.array([float(obs[dst][v]) for v in p.objects[dst].variables])
+            target = find_switch(lambda X: predict(st.model(act), act, X), s_i, s_j,
+                                 list(p.objects[src].variables.values()), True, support=st.support(act),
+                                 successor=list(p.objects[dst].variables.values()))
+            assert target is not None, (edge, seed)
+            done = run_skill(env, p, controller, obs, info, edge, True, target, max_steps=30)
+            assert done.switched and 0 < len(done.steps) < 30, (edge, seed)
+            assert done.info["interactions"][edge]
+
+
+def test_the_typical_switch_follows_the_successor_between_demonstrations():
+    from ichain_cli.plan.skills import typical_switch
+
+    # grasps seen with the cup at x = 0.2 and 0.4 (camera frame); the hand, in its own frame, at x + 0.3
+    cups = np.array([[0.2, 0.1], [0.4, 0.1], [0.2, 0.12], [0.4, 0.12]])
+    support = np.column_stack([cups[:, 0] + 0.3, cups[:, 1] - 0.05, np.ones(4), cups])
+    hand = typical_switch(support, np.array([0.3, 0.11]), 3, np.array([1.0, 1.0]))
+    np.testing.assert_allclose(hand, [0.6, 0.06, 1.0], atol=1e-9)
+    assert typical_switch(support, np.array([0.9, 0.9]), 3, np.array([1.0, 1.0])) is None  # nowhere near
