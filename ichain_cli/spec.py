@@ -52,6 +52,10 @@ class EstimatorChoice(_Strict):
     inverse: Literal[ESTIMATORS] = "polynomial"  # type: ignore[valid-type]
     inverse_method: Literal["learned", "numeric"] = Field(
         default="learned", description="learn the inverse directly (the paper's way) or invert the forward model")
+    inverse_noise: Literal["ignore", "expected"] = Field(
+        default="ignore",
+        description="numeric inverse only: the action whose predicted effect is nearest (ignore), or the one with "
+                    "the least expected error under the learned execution noise of the level below (expected)")
     activation: Literal[CLASSIFIERS] = "logistic"  # type: ignore[valid-type]
     deactivation: Literal[CLASSIFIERS] = "logistic"  # type: ignore[valid-type]
     params: dict[str, dict[str, Any]] = Field(

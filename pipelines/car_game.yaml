@@ -34,7 +34,9 @@ interactions:
     # The dead zone and the saturation are kinks a polynomial smooths over: on the sample logs the
     # forward RMSE is 0.048 for a polynomial and 0.015 for boosted trees, and the inverse's hand
     # positions move the real joystick within 0.034 of the wanted reading against 0.014.
-    estimator: {forward: gradient_boosting, inverse_method: numeric}
+    # The hand lands only near its target (learned execution noise), and next to the dead zone the stick
+    # is steep: choose the hand target with the least expected error under that noise.
+    estimator: {forward: gradient_boosting, inverse_method: numeric, inverse_noise: expected}
   - from: joystick
     to: car
     always_active: true

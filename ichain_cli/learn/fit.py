@@ -44,16 +44,20 @@ def _types(ts: TrainingSet) -> list[OutputType]:
     return [OutputType(type=v.type, range=v.range) for v in ts.output_types]
 
 
-def predict(model: Any, entry: ModelEntry, X: np.ndarray) -> np.ndarray:
+def predict(model: Any, entry: ModelEntry, X: np.ndarray, *, action_noise: np.ndarray | None = None) -> np.ndarray:
     """A stored model's predictions in its outputs' own types; classifiers give booleans.
 
-    A numeric inverse (`method == "numeric"`) inverts its forward model sample by sample.
+    A numeric inverse (`method == "numeric"`) inverts its forward model sample by sample; given
+    `action_noise` (the covariance of how far the action lands from where it is sent) it minimises
+    the expected error under that noise (`robust_numeric_inverse`). Other models ignore it.
     """
     X = np.asarray(X, dtype=np.float64)
     if entry.role in CLASSIFIER_ROLES:
         return np.asarray(model.predict(X), dtype=bool)
     types = [Variable(type=t.type, range=t.range) for t in entry.output_types]
     if entry.method == "numeric":
+        if action_noise is not None:
+            return robust_numeric_inverse(model, X, types, action_noise)
         return numeric_inverse(model, X, types)
     return postprocess(model.predict(X), types)
 
@@ -88,6 +92,97 @@ def numeric_inverse(forward: Any, X: np.ndarray, action_types: list[Variable], *
             best = cands[int(np.argmin(np.sum(((preds - s_goal) / scale) ** 2, axis=1)))]
         out[k] = best
     return postprocess(out, action_types)
+
+
+def robust_numeric_inverse(forward: Any, X: np.ndarray, action_types: list[Variable], action_noise: np.ndarray, *,
+                           candidates: int = 2048, shortlist: int = 64, rounds: int = 4, noise_samples: int = 32,
+                           seed: int = 0) -> np.ndarray:
+    """Invert a forward model (s_j(t), a) -> s_j(t+1) under execution noise: for each (s_j(t), s_j(t+1))
+    the action a minimising the EXPECTED squared error E_eps |f(s_j(t), a + eps) - s_j(t+1)|^2, with
+    eps ~ N(0, action_noise), the learned noise of the level below (paper Sect. 3.1's numerical
+    inversion; Sect. 3.2.2's Algorithm 1 sends the action down a chain whose levels land only
+    approximately where they are sent).
+
+    Why: a many-to-one map (a joystick's dead zone and saturation) has many exact inverses, and the
+    nominal search picks any of them, often one on a kink's edge where a small execution error
+    changes the effect a lot; and where a small effect is wanted right next to a steep region, the
+    best nominal action may be worse in expectation than doing nothing. The expectation prefers
+    actions whose neighbourhood has the wanted effect.
+
+    Search: `candidates` random actions scored nominally (cheap), the best `shortlist` rescored in
+    expectation, then `rounds` of local search around the best: half Gaussian steps of shrinking
+    radius, half moves of one variable anywhere in its range (so a separated basin, e.g. the other
+    side of a dead zone, is reachable from a flat region the Gaussian steps cannot leave). The noise
+    draws are fixed per call and antithetic (eps, -eps), so candidates are compared on the same draws.
+    """
+    rng = np.random.default_rng(seed)
+    d = len(action_types)
+    lows = np.array([v.range[0] if v.range else 0.0 for v in action_types])
+    highs = np.array([v.range[1] if v.range else 1.0 for v in action_types])
+    cov = np.asarray(action_noise, dtype=np.float64).reshape(d, d)
+    # eigen-decomposition rather than Cholesky: a learned covariance may be singular (a variable never moved)
+    w, v = np.linalg.eigh((cov + cov.T) / 2)
+    root = v * np.sqrt(np.clip(w, 0.0, None))
+    z = rng.standard_normal((max(1, noise_samples // 2), d))
+    eps = np.vstack([z, -z]) @ root.T
+    half = X.shape[1] // 2
+    out = np.zeros((len(X), d))
+    for k, row in enumerate(X):
+        s_t, s_goal = row[:half], row[half:]
+        scale = np.maximum(np.abs(s_goal - s_t).mean(), 1e-9)
+
+        def nominal(cands: np.ndarray) -> np.ndarray:
+            preds = forward.predict(np.hstack([np.repeat(s_t[None, :], len(cands), 0), cands]))
+            return np.sum(((preds - s_goal) / scale) ** 2, axis=1)
+
+        def expected(cands: np.ndarray) -> np.ndarray:
+            # the executed action stays within its range (the variable's own bounds), so clip the draws too
+            noisy = np.clip((cands[:, None, :] + eps[None, :, :]).reshape(-1, d), lows, highs)
+            return nominal(noisy).reshape(len(cands), len(eps)).mean(axis=1)
+
+        cands = rng.uniform(lows, highs, size=(candidates, d))
+        cands = cands[np.argsort(nominal(cands))[:shortlist]]
+        best = cands[int(np.argmin(expected(cands)))]
+        radius = (highs - lows) / 8
+        for _ in range(rounds):
+            cands = np.clip(best + rng.normal(0.0, 1.0, size=(shortlist, d)) * radius, lows, highs)
+            line = cands[shortlist // 2:]
+            axis = rng.integers(d, size=len(line))
+            line[:] = best
+            line[np.arange(len(line)), axis] = rng.uniform(lows[axis], highs[axis])
+            cands[0] = best
+            radius = radius / 4
+            best = cands[int(np.argmin(expected(cands)))]
+        out[k] = best
+    return postprocess(out, action_types)
+
+
+def execution_noise(ts: TrainingSet, limits: dict[str, float]) -> list[list[float]] | None:
+    """The robot's execution noise, learned from its own level command -> robot: the covariance of
+    s_robot(t+1) - command(t) over the steps whose command lay within half the learned one-step limit
+    of every variable from s_robot(t), where a position-controlled robot reaches its target and what
+    remains is noise (Algorithm 1 sends the robot its planned next state as its command).
+
+    The forward model's residual covariance is no substitute: it is dominated by the model's misfit of
+    the step limit's kink (on the car game's self-play about 10 times the execution noise). None when
+    the inputs do not pair each output with a command variable, or fewer than 10 steps qualify.
+    """
+    cols = {name: i for i, name in enumerate(ts.inputs)}
+    own, cmd = [], []
+    for name in ts.outputs:
+        base = name.rsplit("[", 1)[0]               # "hand.x"
+        var = base.split(".", 1)[1]
+        if f"{base}[t]" not in cols or f"{COMMAND}.{var}[t]" not in cols:
+            return None
+        own.append(cols[f"{base}[t]"])
+        cmd.append(cols[f"{COMMAND}.{var}[t]"])
+    X, Y = ts.x, ts.y
+    lim = np.array([limits[name.rsplit("[", 1)[0]] for name in ts.outputs])
+    reached = np.all(np.abs(X[:, cmd] - X[:, own]) <= 0.5 * lim, axis=1)
+    if reached.sum() < 10:
+        return None
+    residual = Y[reached] - X[reached][:, cmd]
+    return np.atleast_2d(np.cov(residual, rowvar=False)).tolist()
 
 
 def _config(choice: EstimatorChoice, role: str, fingerprints: dict[str, str]) -> tuple[str, dict[str, Any], str]:
@@ -189,8 +284,12 @@ class _Fitter:
         digest = hashlib.sha256(blob).hexdigest()
         self.result.blobs[digest] = blob
         self.result.fitted.append(label)
+        execution = None
+        if role == "forward" and limits and any(name.startswith(f"{COMMAND}.") for name in ts.inputs):
+            execution = execution_noise(ts, limits)
         entry = ModelEntry(file=f"models/{digest}.skops", sha256=digest, estimator=estimator, params=entry_params,
-                           noise_covariance=noise, metrics=metrics, step_limits=limits, **common)
+                           noise_covariance=noise, execution_noise_covariance=execution, metrics=metrics,
+                           step_limits=limits, **common)
         return entry, model, None
 
 
@@ -253,4 +352,5 @@ def learn(p: Pipeline, seg: Segments, *, previous: Manifest | None = None, refit
     return f.result
 
 
-__all__ = ["LearnResult", "effect_rmse", "learn", "numeric_inverse", "predict", "robot_edge"]
+__all__ = ["LearnResult", "effect_rmse", "execution_noise", "learn", "numeric_inverse", "predict",
+           "robust_numeric_inverse", "robot_edge"]

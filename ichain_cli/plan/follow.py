@@ -106,6 +106,23 @@ class ChainController:
             if level.inverse is not None:
                 load(level.inverse)
 
+    def action_noise(self, k: int) -> np.ndarray | None:
+        """The learned covariance of where level k's action (the state of level k - 1) lands around where
+        it is sent, when level k's edge asks for `inverse_noise: expected` on a numeric inverse; else None.
+
+        The robot lands around its command with its learned execution noise; any other level lands
+        around its planned state with its forward model's residual noise. None too when the store has
+        no such estimate (a store learned before it was recorded: `ichain learn --refit` adds it).
+        """
+        level = self.levels[k]
+        edge = self.p.edges.get(level.edge)
+        if edge is None or edge.estimator.inverse_noise != "expected" or level.inverse is None \
+                or level.inverse.method != "numeric":
+            return None
+        below = self.levels[k - 1].forward
+        cov = below.execution_noise_covariance if k - 1 == 0 else below.noise_covariance
+        return None if cov is None else np.asarray(cov, dtype=float)
+
     def state(self, obs: dict[str, dict[str, Any]], level: Level) -> np.ndarray:
         return np.array([float(obs[level.obj][v]) for v in level.variables])
 
@@ -118,7 +135,8 @@ class ChainController:
             nxt = state_plan(level, current, goal, self.margin)
             planned[level.obj] = nxt
             x = np.hstack([current, nxt])[None, :]
-            goal = predict(self.load(level.inverse), level.inverse, x)[0]  # type: ignore[arg-type]
+            goal = predict(self.load(level.inverse), level.inverse, x,  # type: ignore[arg-type]
+                           action_noise=self.action_noise(k))[0]
         robot = self.levels[0]
         nxt = state_plan(robot, self.state(obs, robot), goal, 1.0)
         planned[robot.obj] = nxt

@@ -37,6 +37,9 @@ class ModelEntry(_Model):
     config_hash: str = Field(description="sha256 of the estimator choice, schemas and library versions")
     noise_covariance: list[list[float]] | None = Field(
         default=None, description="residual covariance of out-of-fold predictions (regressors)")
+    execution_noise_covariance: list[list[float]] | None = Field(
+        default=None, description="robot level forward only: covariance of s(t+1) - command(t) on steps whose "
+                                  "command was within reach, how far the robot lands from its target")
     metrics: dict[str, Any] = Field(default_factory=dict, description="cross-validated metrics")
     step_limits: dict[str, float] | None = Field(
         default=None, description="forward only: 99th percentile of |s(t+1) - s(t)| per variable in the training "

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from ichain_cli.learn.estimators import fit_classifier, fit_regressor, postprocess
-from ichain_cli.learn.fit import numeric_inverse
+from ichain_cli.learn.fit import execution_noise, numeric_inverse, robust_numeric_inverse
+from ichain_cli.learn.segment import TrainingSet
 from ichain_cli.spec import Variable
 
 F = Variable(type="float", range=(-10.0, 10.0))
@@ -40,6 +41,56 @@ def test_numeric_inverse_recovers_the_action_of_a_forward_model():
     goal = start + np.tanh(2 * want_a)
     got = numeric_inverse(fwd.model, np.hstack([start, goal]), [Variable(type="float", range=(-1.0, 1.0))])
     np.testing.assert_allclose(got, want_a, atol=0.05)
+
+
+class _Stick:
+    """A hand-built forward model (s(t), a) -> s(t+1) = f(a): flat (a dead zone) for a < 1, then steep."""
+
+    def predict(self, X: np.ndarray) -> np.ndarray:
+        a = X[:, 1:2]
+        return np.where(a < 1.0, 0.0, 10.0 * (a - 1.0))
+
+
+ACTION = [Variable(type="float", range=(-5.0, 5.0))]
+
+
+def test_robust_inverse_stays_in_the_flat_region_when_the_steep_one_is_too_risky():
+    # want 0.5: a = 1.05 does it exactly, but with the action landing within +-0.2 of where it is sent
+    # the steep side's expected error (about 10^2 * 0.2^2 = 4) is far above doing nothing (0.5^2)
+    X = np.array([[0.0, 0.5]])
+    assert numeric_inverse(_Stick(), X, ACTION)[0, 0] == pytest.approx(1.05, abs=0.01)
+    robust = robust_numeric_inverse(_Stick(), X, ACTION, np.array([[0.2 ** 2]]))[0, 0]
+    assert robust < 1.0 - 2 * 0.2                       # well inside the flat region, away from its edge
+
+
+def test_robust_inverse_keeps_off_the_kink_of_a_many_to_one_flat_region():
+    # any a < 1 gives exactly 0 (the nominal search takes one of them at random); under noise the
+    # robust one keeps two noise scales from the kink, and in the steep region it matches the nominal one
+    X = np.array([[0.0, 0.0], [0.0, 20.0]])
+    robust = robust_numeric_inverse(_Stick(), X, ACTION, np.array([[0.2 ** 2]]))[:, 0]
+    assert robust[0] < 1.0 - 2 * 0.2
+    assert robust[1] == pytest.approx(3.0, abs=0.02)
+
+
+def test_robust_inverse_without_noise_is_the_exact_inverse():
+    X = np.array([[0.0, 5.0]])
+    got = robust_numeric_inverse(_Stick(), X, ACTION, np.zeros((1, 1)))
+    np.testing.assert_allclose(got, [[1.5]], atol=0.01)
+
+
+def test_execution_noise_is_learned_where_the_robot_reaches_its_command():
+    rng = np.random.default_rng(3)
+    here = rng.uniform(-5, 5, size=(400, 1))
+    command = rng.uniform(-5, 5, size=(400, 1))
+    move = np.clip(command - here, -2.0, 2.0)           # a step limit: far commands are not reached
+    nxt = here + move + rng.normal(0.0, 0.05, size=(400, 1))
+    ts = TrainingSet(inputs=["hand.x[t]", "command.x[t]"], outputs=["hand.x[t+1]"], output_types=[F])
+    ts.add(np.hstack([here, command]), nxt)
+    cov = execution_noise(ts, {"hand.x": 2.0})
+    assert cov is not None and np.sqrt(cov[0][0]) == pytest.approx(0.05, rel=0.25)
+    other = TrainingSet(inputs=["hand.x[t]", "cup.x[t]"], outputs=["hand.x[t+1]"], output_types=[F])
+    other.add(np.hstack([here, command]), nxt)
+    assert execution_noise(other, {"hand.x": 2.0}) is None   # no command paired with the output
 
 
 def test_classifier_copes_with_rare_positives():

@@ -213,3 +213,15 @@ def test_demo_runs_every_bundled_track(tmp_path):
         assert r["success"] and r["coverage"] > 0.99 and r["mean_error_px"] <= 0.79
         assert (tmp_path / "runs" / f"{r['task']}.mcap").is_file()
         assert (tmp_path / "plans" / f"{r['task']}.json").is_file()
+
+
+def test_the_hand_joystick_inverse_gets_the_learned_hand_noise(car, learned_store):
+    from ichain_cli.store.store import open_store
+    st = open_store(learned_store)
+    levels = build_levels(car, st.manifest, chain_to(car, "car"))
+    controller = ChainController(car, levels, st.model)
+    noise = controller.action_noise(1)                    # hand -> joystick: `inverse_noise: expected`
+    assert noise is not None and noise.shape == (2, 2)
+    # learned from self-play where the hand reached its target: far below the forward model's residuals
+    assert 0.0 < np.sqrt(noise[0, 0]) < 0.1 < np.sqrt(levels[0].forward.noise_covariance[0][0])
+    assert controller.action_noise(2) is None             # joystick -> car has a learned inverse
