@@ -298,7 +298,7 @@ class _Fitter:
         its edge did switch (on for activation, off for deactivation); for a forward model, its inputs.
         Planning trusts a model near these, not far from all data (polynomials extrapolate wildly)."""
         if role in CLASSIFIER_ROLES:
-            rows = X[(Y[:, 0] > 0.5) == (role == "activation")]
+            rows = X[Y[:, 0] > 0.5]  # both classifiers say True when the switch happens (`on`/`off` at t+1)
         elif role == "forward":
             rows = X
         else:

@@ -152,6 +152,16 @@ def test_skills_learned_from_unordered_demonstrations_press_the_button_and_grasp
             done = run_skill(env, p, controller, obs, info, edge, True, target, max_steps=30)
             assert done.switched and 0 < len(done.steps) < 30, (edge, seed)
             assert done.info["interactions"][edge]
+            if edge == "hand/cup":  # and let go: the deactivation classifier says True where it switches off
+                off = st.manifest.edges[edge].models["deactivation"]
+                s_i = np.array([float(done.obs[src][v]) for v in p.objects[src].variables])
+                s_j = np.array([float(done.obs[dst][v]) for v in p.objects[dst].variables])
+                release = find_switch(lambda X: predict(st.model(off), off, X), s_i, s_j,
+                                      list(p.objects[src].variables.values()), True, support=st.support(off),
+                                      successor=list(p.objects[dst].variables.values()))
+                assert release is not None and release[4] == 0.0  # open the hand
+                let_go = run_skill(env, p, controller, done.obs, done.info, edge, False, release, max_steps=10)
+                assert let_go.switched and not let_go.info["interactions"][edge]
 
 
 def test_the_typical_switch_follows_the_successor_between_demonstrations():

@@ -211,7 +211,8 @@ def test_classifier_support_is_a_plain_checked_array(tmp_path):
     assert act.support.rows == int(ts.y.sum()) == len(support) and support.shape[1] == len(act.inputs)
     assert np.array_equal(np.sort(support, axis=0), np.sort(ts.x[ts.y[:, 0] > 0.5], axis=0))
     deact = store.manifest.edges["hand/cup"].models["deactivation"]
-    assert store.support(deact).shape[0] == int((seg.edges["hand/cup"].deactivation.y[:, 0] < 0.5).sum())
+    # a deactivation classifier says True when the edge switches off: its support is where it did
+    assert store.support(deact).shape[0] == int(seg.edges["hand/cup"].deactivation.y.sum()) > 0
     forward = store.manifest.edges["hand/cup"].models["forward"]  # its support: its inputs, in their order
     assert np.array_equal(store.support(forward), seg.edges["hand/cup"].forward.x)
     assert store.manifest.edges["hand/cup"].models["inverse"].support is None
