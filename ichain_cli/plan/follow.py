@@ -10,7 +10,7 @@ import numpy as np
 
 from ichain_cli.errors import PlanError, SpecError, did_you_mean
 from ichain_cli.learn.fit import predict
-from ichain_cli.learn.segment import COMMAND, robot_edge
+from ichain_cli.learn.segment import robot_edge
 from ichain_cli.spec import Pipeline
 from ichain_cli.store.manifest import Manifest, ModelEntry
 

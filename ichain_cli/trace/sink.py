@@ -85,12 +85,11 @@ class Recording:
     """
 
     def __init__(self, target: RerunTarget, *, name: str, properties: dict[str, Any],
-                 default_blueprint: rrb.Blueprint | None, recording_id: str | None = None,
-                 serve_url: str | None = None) -> None:
+                 default_blueprint: rrb.Blueprint | None, serve_url: str | None = None) -> None:
         self.target = target
         self.url: str | None = None
         self._partial: Path | None = None
-        self.rec = rr.RecordingStream(APPLICATION, recording_id=recording_id or uuid.uuid4().hex)
+        self.rec = rr.RecordingStream(APPLICATION, recording_id=uuid.uuid4().hex)
         # our own timelines only: rerun's automatic wall-clock `log_time` would make runs differ by when they ran
         self.rec.set_log_time_enabled(False)
         if target.kind == "save":
