@@ -14,6 +14,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from scipy.linalg import LinAlgWarning
 from sklearn.base import BaseEstimator
 from sklearn.compose import TransformedTargetRegressor
 from sklearn.dummy import DummyClassifier
@@ -156,9 +157,12 @@ class FittedClassifier:
 
 @contextmanager
 def _quiet() -> Iterator[None]:
-    """Cross-validation tries poor hyper-parameters on purpose; their convergence warnings are noise."""
+    """Cross-validation tries poor hyper-parameters on purpose; their convergence warnings are noise. So
+    are ill-conditioning warnings: a variable some demonstrations never change makes polynomial columns
+    collinear, which the ridge penalty is there to handle."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ConvergenceWarning)
+        warnings.simplefilter("ignore", LinAlgWarning)
         yield
 
 
