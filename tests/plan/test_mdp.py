@@ -1,0 +1,106 @@
+"""The collapsed MDP: factored value iteration against flat value iteration, and known optimal values."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from ichain_cli.plan.mdp import ChainMDP, collapse_chain, flat_value_iteration, q_values, solve_chain
+
+
+def random_chain(rng: np.random.Generator, actions: int, sizes: list[int], sparse: bool = False) -> ChainMDP:
+    T, R = [], []
+    for i, size in enumerate(sizes):
+        lead = actions if i == 0 else sizes[i - 1]
+        t = rng.random((lead, size, size)) ** 3
+        if sparse:  # most transitions impossible, one always possible
+            t *= rng.random(t.shape) < 0.3
+            t[..., 0] += 1e-3
+        T.append(t / t.sum(axis=2, keepdims=True))
+        R.append(rng.normal(size=(lead, size, size)))
+    return ChainMDP(T=T, R=R)
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), actions=st.integers(1, 3),
+       sizes=st.lists(st.integers(1, 4), min_size=1, max_size=4), gamma=st.sampled_from([0.0, 0.5, 0.9, 0.95]),
+       sparse=st.booleans())
+def test_factored_value_iteration_agrees_with_the_flat_mdp(seed, actions, sizes, gamma, sparse):
+    chain = random_chain(np.random.default_rng(seed), actions, sizes, sparse)
+    V, policy = solve_chain(chain, gamma=gamma, tol=1e-9)
+    P, R = collapse_chain(chain)
+    assert P.shape == (actions, chain.joint_size, chain.joint_size)
+    np.testing.assert_allclose(P.sum(axis=2), 1.0, atol=1e-12)
+    flat_V, _ = flat_value_iteration(P, R, gamma, tol=1e-9)
+    assert V.shape == tuple(sizes) and policy.shape == tuple(sizes)
+    np.testing.assert_allclose(V.ravel(), flat_V, atol=1e-6)
+    # the policy is greedy in the flat MDP too (ties allowed)
+    flat_Q = (P * R).sum(axis=2) + gamma * P @ flat_V
+    chosen = flat_Q[policy.ravel(), np.arange(chain.joint_size)]
+    np.testing.assert_allclose(chosen, flat_Q.max(axis=0), atol=1e-6)
+
+
+def test_one_backup_is_the_joint_expectation_by_hand():
+    """Two levels of two states; one backup from V = 0 is the expected summed reward of one step."""
+    T1 = np.array([[[1.0, 0.0], [0.0, 1.0]], [[0.0, 1.0], [1.0, 0.0]]])  # a=0 stay, a=1 flip
+    T2 = np.array([[[0.5, 0.5], [0.5, 0.5]], [[1.0, 0.0], [0.0, 1.0]]])  # s1'=0 mixes s2, s1'=1 holds it
+    R1 = np.zeros((2, 2, 2))
+    R2 = np.zeros((2, 2, 2))
+    R2[:, :, 1] = 1.0                                                   # reward 1 for s2' = 1
+    chain = ChainMDP(T=[T1, T2], R=[R1, R2])
+    Q = q_values(chain, np.zeros((2, 2)), gamma=0.9)
+    # from (s1=0, s2=1): staying keeps s1'=0 -> s2' mixed -> 0.5; flipping makes s1'=1 -> s2 held at 1 -> 1
+    assert Q[0, 0, 1] == pytest.approx(0.5) and Q[1, 0, 1] == pytest.approx(1.0)
+    # from (s1=1, s2=0): staying holds s2=0 -> 0; flipping mixes -> 0.5
+    assert Q[0, 1, 0] == pytest.approx(0.0) and Q[1, 1, 0] == pytest.approx(0.5)
+
+
+def _forest(r1=4.0, r2=2.0, p=0.1):
+    """pymdptoolbox's forest() (S=3): wait (0) or cut (1); rewards per state and action."""
+    P = np.array([[[p, 1 - p, 0], [p, 0, 1 - p], [p, 0, 1 - p]], [[1, 0, 0], [1, 0, 0], [1, 0, 0]]], dtype=float)
+    Rsa = np.array([[0, 0], [0, 1], [r1, r2]], dtype=float)
+    R = np.repeat(Rsa.T[:, :, None], 3, axis=2)  # (A, S, S'): the state-action reward whatever s'
+    return ChainMDP(T=[P], R=[R])
+
+
+@pytest.mark.parametrize("gamma, values", [(0.96, (74.6496, 78.1056, 82.1056)), (0.9, (26.244, 29.484, 33.484))])
+def test_known_optimal_values_of_a_one_level_chain(gamma, values):
+    V, policy = solve_chain(_forest(), gamma=gamma, tol=1e-10)
+    np.testing.assert_allclose(V, values, atol=1e-4)
+    if gamma == 0.96:
+        assert policy.tolist() == [0, 0, 0]
+
+
+def test_grid_world_of_sutton_and_barto():
+    """Fig. 3.5: 5x5, moves off the grid cost 1 and stay; A -> A' pays 10, B -> B' pays 5."""
+    n, moves = 5, [(-1, 0), (1, 0), (0, -1), (0, 1)]
+    T = np.zeros((4, n * n, n * n))
+    R = np.zeros((4, n * n, n * n))
+    for s in range(n * n):
+        r, c = divmod(s, n)
+        for a, (dr, dc) in enumerate(moves):
+            if (r, c) == (0, 1):
+                nxt, rew = (4, 1), 10.0
+            elif (r, c) == (0, 3):
+                nxt, rew = (2, 3), 5.0
+            elif 0 <= r + dr < n and 0 <= c + dc < n:
+                nxt, rew = (r + dr, c + dc), 0.0
+            else:
+                nxt, rew = (r, c), -1.0
+            T[a, s, nxt[0] * n + nxt[1]] = 1.0
+            R[a, s, :] = rew
+    V, _ = solve_chain(ChainMDP(T=[T], R=[R]), gamma=0.9, tol=1e-8)
+    np.testing.assert_allclose(V[:5], [22.0, 24.4, 22.0, 19.4, 17.5], atol=0.05)
+
+
+def test_bad_chains_say_which_level():
+    rng = np.random.default_rng(0)
+    good = random_chain(rng, 2, [3, 2])
+    with pytest.raises(ValueError, match="T2 has shape"):
+        ChainMDP(T=[good.T[0], good.T[1][:2]], R=good.R)
+    with pytest.raises(ValueError, match="T1: every row must be a distribution"):
+        ChainMDP(T=[good.T[0] * 2, good.T[1]], R=good.R)
+    with pytest.raises(ValueError, match="gamma"):
+        solve_chain(good, gamma=1.0)
