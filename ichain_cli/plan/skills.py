@@ -12,7 +12,7 @@ from ichain_cli.learn.fit import predict
 from ichain_cli.spec import Pipeline, Variable
 from ichain_cli.store.manifest import Manifest, ModelEntry
 
-Classify = Callable[[np.ndarray], np.ndarray]  # (n, |s_i| + |s_j|) -> (n,) bool: the edge active at t+1
+Classify = Callable[[np.ndarray], np.ndarray]  # (n, |s_i| + |s_j|) -> (n,) bool: the edge switches (on, or off) at t+1
 Predict = Callable[[np.ndarray], np.ndarray]   # (n, inputs) -> (n, outputs)
 
 
@@ -41,10 +41,11 @@ def find_switch(classify: Classify, s_i: np.ndarray, s_j: np.ndarray, variables:
                 fixed: list[bool] | None = None, support: np.ndarray | None = None,
                 successor: list[Variable] | None = None, support_radius: float = 0.01,
                 candidates: int = 4096, rounds: int = 4, seed: int = 0) -> np.ndarray | None:
-    """The predecessor state nearest to `s_i` at which the edge's classifier says the interaction will be
-    `want` (on or off) with the successor at `s_j`: the target of an activation (or deactivation)
-    skill, reached then by the chain controller (paper Sect. 4.2.2). None if no such state exists
-    within the variables' ranges.
+    """The predecessor state nearest to `s_i` at which the edge's classifier answers `want` with the
+    successor at `s_j` — True for both an activation and a deactivation classifier, which say True
+    where the edge switches on, resp. off (paper Sect. 4.1): the target of an activation (or
+    deactivation) skill, reached then by the chain controller (Sect. 4.2.2). None if no such state
+    exists within the variables' ranges.
 
     The classifier's accept region is searched from the current state outward: random states over
     the ranges and around `s_i`, then `rounds` of sampling around the nearest accepted one with a
