@@ -104,3 +104,40 @@ def test_bad_chains_say_which_level():
         ChainMDP(T=[good.T[0] * 2, good.T[1]], R=good.R)
     with pytest.raises(ValueError, match="gamma"):
         solve_chain(good, gamma=1.0)
+
+
+def test_sparse_levels_stay_sparse_and_give_the_dense_answer():
+    import scipy.sparse as sp
+
+    rng = np.random.default_rng(3)
+    dense = random_chain(rng, 3, [4, 5, 3], sparse=True)
+    as_sparse = ChainMDP(T=[[sp.csr_array(m) for m in t] for t in dense.T],
+                         R=[[sp.csr_array(m) for m in r] if k == 1 else r for k, r in enumerate(dense.R)])
+    assert all(sp.issparse(m) for m in as_sparse.T[1])
+    V, policy = solve_chain(dense, gamma=0.9, tol=1e-10)
+    Vs, policy_s = solve_chain(as_sparse, gamma=0.9, tol=1e-10)
+    np.testing.assert_allclose(Vs, V, atol=1e-9)
+    assert (policy_s == policy).all()
+    P, R = collapse_chain(as_sparse)
+    np.testing.assert_allclose(flat_value_iteration(P, R, 0.9, tol=1e-10)[0], V.ravel(), atol=1e-6)
+
+
+def test_a_sparse_level_too_big_to_hold_densely():
+    """S = 2000 per level: dense, the second level alone would be 2000^3 floats (64 GB)."""
+    import scipy.sparse as sp
+
+    n, actions = 2000, 2
+
+    def moves(k):  # from each state to a few neighbours (a random walk on a ring, biased by k)
+        rows = np.repeat(np.arange(n), 3)
+        cols = (rows + np.tile([-1, 0, 1], n) + k) % n
+        return sp.csr_array((np.tile([0.2, 0.6, 0.2], n), (rows, cols)), shape=(n, n))
+
+    T1 = [moves(0), moves(1)]                             # the robot: stay or step right
+    T2 = [moves(p % 3 - 1) for p in range(n)]             # the second drifts as the first's next state says
+    R1 = [sp.csr_array((n, n)) for _ in range(actions)]
+    R2 = [sp.csr_array(([1.0], ([0], [0])), shape=(n, n)) for _ in range(n)]  # reward: the second stays at 0
+    chain = ChainMDP(T=[T1, T2], R=[R1, R2])
+    V, policy = solve_chain(chain, gamma=0.5, tol=1e-6)
+    assert V.shape == (n, n) and policy.shape == (n, n)
+    assert V[:, 0].min() > V[:, n // 2].max()  # next to the rewarded state is worth more than far away
