@@ -239,3 +239,22 @@ def test_the_hand_joystick_inverse_gets_the_learned_hand_noise(car, learned_stor
     # learned from self-play where the hand reached its target: far below the forward model's residuals
     assert 0.0 < np.sqrt(noise[0, 0]) < 0.1 < np.sqrt(levels[0].forward.noise_covariance[0][0])
     assert controller.action_noise(2) is None             # joystick -> car has a learned inverse
+
+
+def test_the_learned_joystick_level_meets_the_removal_condition_and_the_car_level_does_not(car, learned_store):
+    """Sect. 3.2.1: the stick's next reading depends on the hand's next position, not on its own
+    reading — the level can be dropped from the collapsed MDP; the car's next position depends on
+    where it is."""
+    from ichain_cli.learn.fit import predict
+    from ichain_cli.plan.discretize import Grid, dependence, level_tensor, removable
+    from ichain_cli.store.store import open_store
+    st = open_store(learned_store)
+    tensors = {}
+    for edge, bins in (("hand/joystick", ({"x": 10, "y": 10}, {"lr": 10, "fb": 10})),
+                       ("joystick/car", ({"lr": 10, "fb": 10}, {"x": 16, "y": 12}))):
+        src, dst = edge.split("/")
+        entry = st.manifest.edges[edge].models["forward"]
+        tensors[edge] = level_tensor(lambda X, e=entry: predict(st.model(e), e, X), Grid.from_spec(car, src, bins[0]),
+                                     Grid.from_spec(car, dst, bins[1]), np.sqrt(np.diag(entry.noise_covariance)))
+    assert removable(tensors["hand/joystick"]) and dependence(tensors["hand/joystick"]) < 0.02
+    assert not removable(tensors["joystick/car"]) and dependence(tensors["joystick/car"]) > 0.9

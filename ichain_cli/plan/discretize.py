@@ -1,0 +1,101 @@
+"""Chain levels as tabular MDPs from learned models (paper Sect. 3.2.1): grids, level tensors, the removal test."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.special import erf
+
+from ichain_cli.spec import Pipeline
+
+Predict = Callable[[np.ndarray], np.ndarray]   # (n, inputs) -> (n, outputs), a learned forward model's means
+
+
+@dataclass(frozen=True)
+class Grid:
+    """An object's state space cut into cells: per variable, bin edges over its range; cells in C order."""
+
+    variables: tuple[str, ...]
+    edges: tuple[np.ndarray, ...]
+
+    @classmethod
+    def from_spec(cls, p: Pipeline, obj: str, bins: dict[str, int]) -> Grid:
+        """Equal-width bins over each variable's range (the spec requires one; booleans: 2 cells,
+        integers: one per value if fewer than asked)."""
+        names, edges = [], []
+        for name, var in p.objects[obj].variables.items():
+            if var.type == "bool":
+                e = np.array([-0.5, 0.5, 1.5])
+            elif var.type == "int" and var.range[1] - var.range[0] + 1 <= bins.get(name, 10):  # type: ignore[index]
+                e = np.arange(var.range[0] - 0.5, var.range[1] + 1.0)  # type: ignore[index]
+            else:
+                e = np.linspace(*var.range, bins.get(name, 10) + 1)  # type: ignore[misc]
+            names.append(name)
+            edges.append(e)
+        return cls(tuple(names), tuple(edges))
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        return tuple(len(e) - 1 for e in self.edges)
+
+    @property
+    def size(self) -> int:
+        return int(np.prod(self.shape))
+
+    def centres(self) -> np.ndarray:
+        """(size, variables): each cell's centre, in C order."""
+        mids = [(e[:-1] + e[1:]) / 2 for e in self.edges]
+        return np.stack([m.ravel() for m in np.meshgrid(*mids, indexing="ij")], axis=1)
+
+    def cell(self, state: np.ndarray) -> int:
+        """The cell a state falls in (clipped to the grid)."""
+        idx = [int(np.clip(np.searchsorted(e, x, side="right") - 1, 0, len(e) - 2)) for e, x in zip(self.edges, state)]
+        return int(np.ravel_multi_index(idx, self.shape))
+
+
+def _mass(edges: np.ndarray, mean: np.ndarray, sd: float) -> np.ndarray:
+    """(n, cells): the probability of each cell under N(mean, sd^2), the outer cells taking the tails."""
+    inner = edges[1:-1]
+    if sd <= 0:
+        cdf = (mean[:, None] >= inner[None, :]).astype(float)
+    else:
+        z = (inner[None, :] - mean[:, None]) / (sd * math.sqrt(2))
+        cdf = 0.5 * (1 - erf(z))  # P(X >= edge)
+    upper = np.hstack([np.ones((len(mean), 1)), cdf])   # P(X >= lower edge of each cell)
+    lower = np.hstack([cdf, np.zeros((len(mean), 1))])  # P(X >= upper edge)
+    return np.clip(upper - lower, 0.0, 1.0)
+
+
+def level_tensor(forward: Predict, predecessor: Grid, successor: Grid, noise_sd: np.ndarray) -> np.ndarray:
+    """T[p, j, k]: from the successor's cell j, with the predecessor's NEXT state in cell p, the
+    probability that the successor lands in cell k — the learned forward model's mean at the cells'
+    centres (inputs s_j(t) then s_i(t+1), as the store orders them) with its Gaussian noise per
+    variable (the residual covariance's diagonal), integrated over each cell."""
+    P, J = predecessor.size, successor.size
+    pc, jc = predecessor.centres(), successor.centres()
+    X = np.hstack([np.repeat(jc[None, :, :], P, 0).reshape(P * J, -1), np.repeat(pc, J, axis=0)])
+    mean = np.asarray(forward(X), dtype=float).reshape(P * J, -1)
+    T = np.ones((P * J, 1))
+    for v, edges in enumerate(successor.edges):  # independent per variable: an outer product of masses
+        T = (T[:, :, None] * _mass(edges, mean[:, v], float(noise_sd[v]))[:, None, :]).reshape(P * J, -1)
+    T /= T.sum(axis=1, keepdims=True)
+    return T.reshape(P, J, successor.size)
+
+
+def removable(T: np.ndarray, R: np.ndarray | None = None, tol: float = 0.05) -> bool:
+    """The paper's removal condition (Sect. 3.2.1): a level whose transition (and reward) do not depend
+    on its own state s_i — only on the predecessor's — can be dropped, the predecessor's next state
+    mapping straight to the level's. A learned model is never exactly independent, so: the mean,
+    over (p, j), of the total variation between row T[p, j] and the mean row T[p, :] is at most
+    `tol` (the car game's learned joystick level: 0.003; its car level: 0.99)."""
+    if dependence(T) > tol:
+        return False
+    return R is None or bool(np.abs(R - R.mean(axis=1, keepdims=True)).mean() <= tol)
+
+
+def dependence(T: np.ndarray) -> float:
+    """Mean total variation of T[p, j, :] from its mean over j: 0 when the level ignores its own state."""
+    return float(0.5 * np.abs(T - T.mean(axis=1, keepdims=True)).sum(axis=2).mean())
