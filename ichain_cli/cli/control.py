@@ -149,6 +149,9 @@ def execute(
     path), its maximum, path coverage, steps and the controller's compute per step. Exit 1 if the
     path was not finished within --steps.
 
+    The run streams to Rerun (`--rerun`; by default saved beside `--record` as an .rrd):
+    world, state series, command, interactions, the planned next state per level, events.
+
     Example: ichain execute car_game --task figure_eight --store stores/car --record runs/fig8.mcap
     """
     spec = load_pipeline(pipeline)

@@ -52,7 +52,7 @@ def inspect(
 
     With no --save/--spawn/--serve, a viewer is spawned when there is a display.
 
-    Example: ichain inspect sample_logs/water_dispenser/carry-000.mcap --save carry.rrd
+    Example: ichain inspect sample_logs/water_dispenser/carry_cup-000.mcap --save carry.rrd
     """
     from ichain_cli.trace import check_display, has_display
     from ichain_cli.trace.inspect import describe_rrd, merge_rrds
