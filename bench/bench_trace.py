@@ -28,10 +28,10 @@ from ichain_cli.sim.demos import Step
 from ichain_cli.sim.registry import make_simulator
 from ichain_cli.spec import Pipeline, load_pipeline
 from ichain_cli.store.store import open_store, save_store
-from ichain_cli.trace import ExecutionTrace, Recording, RerunTarget, blueprint, log_path
 from ichain_cli.trace.inspect import log_episode
-from ichain_cli.trace.layout import command_path, interaction_path, state_path, world_path
-from ichain_cli.trace.sink import set_step
+from ichain_cli.trace.layout import blueprint, command_path, interaction_path, state_path, world_path
+from ichain_cli.trace.sink import ExecutionTrace, Recording, log_path, set_step
+from ichain_cli.trace.target import RerunTarget
 
 
 def bench_execute(p: Pipeline, root: Path, tmp: Path, repeats: int, task: str) -> None:

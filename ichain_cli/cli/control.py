@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 from collections.abc import Iterator
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import typer
@@ -19,8 +20,10 @@ from ichain_cli.plan.follow import ChainController, Level, build_levels, chain_t
 from ichain_cli.plan.planfile import Plan, check_plan_models, load_plan, plan_levels, save_plan
 from ichain_cli.spec import Pipeline, load_pipeline
 from ichain_cli.store.store import Store, open_store
-from ichain_cli.trace import (ExecutionTrace, Recording, RerunTarget, blueprint, check_display, check_listening,
-                              log_path, parse_target)
+from ichain_cli.trace.target import RerunTarget, check_display, check_listening, parse_target
+
+if TYPE_CHECKING:
+    from ichain_cli.trace.sink import ExecutionTrace
 
 MARGIN = 0.9
 
@@ -46,6 +49,9 @@ def open_chain(spec: Pipeline, store: Path) -> tuple[Store, list[Level]]:
     return st, build_levels(spec, st.manifest, chain_to(spec, chain_top(spec)))
 
 
+TrackOption = typer.Option(None, "--track", help="CSV of waypoints (header x,y) for the chain's last object.")
+TaskOption = typer.Option(None, "--task", help="A task of the pipeline that names a track.")
+StoreOption = typer.Option(..., "--store", "-s", help="Model store learned for this pipeline.")
 RerunOption = typer.Option(
     None, "--rerun", metavar="none|save:PATH|spawn|serve|connect:URL",
     help="Stream the run to Rerun: save an .rrd, spawn a viewer, serve one, or connect to one "
@@ -72,6 +78,9 @@ def traced(target: RerunTarget, spec: Pipeline, st: Store, levels: list[Level], 
     if target.kind == "none":
         yield None
         return
+    from ichain_cli.trace.layout import blueprint  # rerun is imported only when a run is traced
+    from ichain_cli.trace.sink import ExecutionTrace, Recording, log_path
+
     recording = Recording(target, name=name, default_blueprint=blueprint(spec, levels[-1].obj),
                           properties={"pipeline": spec.name, "store": str(st.root),
                                       "store_fingerprint": st.manifest.checksum, "seed": seed, "run": name})
@@ -89,9 +98,9 @@ def traced(target: RerunTarget, spec: Pipeline, st: Store, levels: list[Level], 
 @handles_errors
 def plan(
     pipeline: str = typer.Argument(..., help="Pipeline spec: a YAML path or a built-in name."),
-    track: str = typer.Option(None, "--track", help="CSV of waypoints (header x,y) for the chain's last object."),
-    task: str = typer.Option(None, "--task", help="A task of the pipeline that names a track."),
-    store: Path = typer.Option(..., "--store", "-s", help="Model store learned for this pipeline."),
+    track: str = TrackOption,
+    task: str = TaskOption,
+    store: Path = StoreOption,
     method: str = typer.Option("follow", "--method", help="follow: successive trajectory following (Algorithm 1)."),
     out: Path = typer.Option(..., "--out", "-o", help="Plan file to write (JSON, schemas/plan.schema.json)."),
     json_out: bool = JsonOption,
@@ -127,10 +136,10 @@ def plan(
 @handles_errors
 def execute(
     pipeline: str = typer.Argument(..., help="Pipeline spec: a YAML path or a built-in name."),
-    track: str = typer.Option(None, "--track", help="CSV of waypoints (header x,y) for the chain's last object."),
-    task: str = typer.Option(None, "--task", help="A task of the pipeline that names a track."),
+    track: str = TrackOption,
+    task: str = TaskOption,
     plan_file: Path = typer.Option(None, "--plan", help="A plan from ichain plan (instead of --track/--task)."),
-    store: Path = typer.Option(..., "--store", "-s", help="Model store learned for this pipeline."),
+    store: Path = StoreOption,
     sim: str = typer.Option(None, "--sim", help="Simulator: registered id, pipeline name or package.module:Class "
                                                 "(default: the pipeline's)."),
     seed: int = typer.Option(0, "--seed", help="Seed of the simulator's reset."),

@@ -54,7 +54,7 @@ def inspect(
 
     Example: ichain inspect sample_logs/water_dispenser/carry_cup-000.mcap --save carry.rrd
     """
-    from ichain_cli.trace import check_display, has_display
+    from ichain_cli.trace.target import check_display, has_display
     from ichain_cli.trace.inspect import describe_rrd, merge_rrds
 
     if sum([save is not None, spawn, serve]) > 1:
@@ -132,7 +132,9 @@ def _store_logs(st: Any, path: Path) -> list[Path]:
 
 
 def _send(items: list[tuple[str, Path, Pipeline, Any]], mode: str, save: Path | None) -> list[dict[str, Any]]:
-    from ichain_cli.trace import Recording, RerunTarget, blueprint
+    from ichain_cli.trace.layout import blueprint
+    from ichain_cli.trace.sink import Recording
+    from ichain_cli.trace.target import RerunTarget
     from ichain_cli.trace.inspect import log_episode, log_store, merge_rrds, store_blueprint
 
     sent: list[dict[str, Any]] = []

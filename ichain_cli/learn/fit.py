@@ -63,6 +63,11 @@ def predict(model: Any, entry: ModelEntry, X: np.ndarray, *, action_noise: np.nd
     return postprocess(model.predict(X), types)
 
 
+def _action_range(action_types: list[Variable]) -> tuple[np.ndarray, np.ndarray]:
+    return (np.array([v.range[0] if v.range else 0.0 for v in action_types]),
+            np.array([v.range[1] if v.range else 1.0 for v in action_types]))
+
+
 def numeric_inverse(forward: Any, X: np.ndarray, action_types: list[Variable], *, candidates: int = 2048,
                     rounds: int = 4, seed: int = 0) -> np.ndarray:
     """Invert a forward model (s_j(t), a) -> s_j(t+1): for each (s_j(t), s_j(t+1)) the action a, within
@@ -73,8 +78,7 @@ def numeric_inverse(forward: Any, X: np.ndarray, action_types: list[Variable], *
     prediction per round.
     """
     rng = np.random.default_rng(seed)
-    lows = np.array([v.range[0] if v.range else 0.0 for v in action_types])
-    highs = np.array([v.range[1] if v.range else 1.0 for v in action_types])
+    lows, highs = _action_range(action_types)
     half = X.shape[1] // 2
     out = np.zeros((len(X), len(action_types)))
     for k, row in enumerate(X):
@@ -118,8 +122,7 @@ def robust_numeric_inverse(forward: Any, X: np.ndarray, action_types: list[Varia
     """
     rng = np.random.default_rng(seed)
     d = len(action_types)
-    lows = np.array([v.range[0] if v.range else 0.0 for v in action_types])
-    highs = np.array([v.range[1] if v.range else 1.0 for v in action_types])
+    lows, highs = _action_range(action_types)
     cov = np.asarray(action_noise, dtype=np.float64).reshape(d, d)
     # eigen-decomposition rather than Cholesky: a learned covariance may be singular (a variable never moved)
     w, v = np.linalg.eigh((cov + cov.T) / 2)
