@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -15,6 +16,7 @@ import pandas as pd
 from ichain_cli.errors import TrackError
 from ichain_cli.logs.writer import write_steps
 from ichain_cli.plan.follow import ChainController, PathTracker, tracking_error
+from ichain_cli.plan.sequence import Sequencer
 from ichain_cli.sim.demos import Step
 from ichain_cli.sim.protocol import call_simulator, check_info, check_observation
 from ichain_cli.spec import Pipeline
@@ -148,3 +150,57 @@ def run_skill(env: gym.Env, p: Pipeline, controller: ChainController, obs: dict[
 def record_run(path: str | Path, p: Pipeline, result: RunResult, seed: int, description: str) -> None:
     """The run as ichain-log/1 with ground-truth labels, so it can be learned from."""
     write_steps(path, p, result.steps, source="sim", seed=seed, description=description)
+
+
+class TaskObserver(StepObserver, Protocol):
+    """A step observer that also hears the sequencer's phases (what it works on, and why)."""
+
+    def on_event(self, text: str) -> None: ...
+
+
+def run_task(env: gym.Env, p: Pipeline, sequencer: Sequencer, controller: Callable[[tuple[str, ...]], ChainController],
+             obs: dict[str, dict[str, Any]], info: dict[str, Any], *, max_steps: int = 1000,
+             observer: TaskObserver | None = None) -> RunResult:
+    """Run a goal task from a reset state: each step the sequencer regresses from the goals to one thing the
+    robot does now (paper Sect. 4.2.2), which the chain controller of that leaf turns into the command.
+    Stops when every goal holds, or after `max_steps`."""
+    steps: list[Step] = []
+    compute: list[float] = []
+    phase: str | None = None
+    seen_events = 0
+    done = False
+    for k in range(max_steps):
+        start = time.perf_counter()
+        leaf = sequencer.decide(obs, dict(info["interactions"]))
+        for text in sequencer.events[seen_events:]:
+            if observer is not None:
+                observer.on_event(text)
+        seen_events = len(sequencer.events)
+        if leaf is None:
+            done = True
+            break
+        now = " <- ".join(leaf.why[::-1])
+        if now != phase and observer is not None:
+            observer.on_event(now)
+        phase = now
+        command, planned = controller(leaf.chain).command(obs, leaf.target)
+        if len(leaf.chain) > 1:  # moving an object through the robot: keep its grip (a discrete state) as it is
+            for var in p.command:
+                if p.command[var].type == "bool" and var in obs[p.robot]:
+                    command[var] = bool(obs[p.robot][var])
+        compute.append(time.perf_counter() - start)
+        steps.append(Step(float(info["time"]), obs, dict(info["interactions"]), command))
+        if observer is not None:
+            observer.on_step(k, steps[-1], planned)
+        obs, _, terminated, truncated, info = call_simulator(env.step, f"step {k + 1}", command)
+        check_observation(p, obs, f"step {k + 1}")
+        check_info(p, info, f"step {k + 1}")
+        if terminated or truncated:
+            break
+    steps.append(Step(float(info["time"]), obs, dict(info["interactions"]), None))
+    if observer is not None:
+        observer.on_step(len(steps) - 1, steps[-1], None)
+    metrics = {"steps": len(steps) - 1, "success": done,
+               "compute_ms_per_step": 1000 * float(np.mean(compute)) if compute else 0.0,
+               "relaxed": sorted(sequencer.relaxed)}
+    return RunResult(steps, np.zeros((0, 2)), metrics)
