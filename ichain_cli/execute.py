@@ -15,11 +15,17 @@ import pandas as pd
 
 from ichain_cli.errors import TrackError
 from ichain_cli.logs.writer import write_steps
-from ichain_cli.plan.follow import ChainController, PathTracker, tracking_error
-from ichain_cli.plan.sequence import Sequencer
+from ichain_cli.plan.follow import (
+    ChainController,
+    PathTracker,
+    build_levels,
+    tracking_error,
+)
+from ichain_cli.plan.sequence import Goal, Sequencer, task_goals
 from ichain_cli.sim.demos import Step
 from ichain_cli.sim.protocol import call_simulator, check_info, check_observation
 from ichain_cli.spec import Pipeline
+from ichain_cli.store.manifest import Manifest, ModelEntry
 
 
 def load_track(path: str | Path, p: Pipeline, obj: str) -> np.ndarray:
@@ -200,7 +206,42 @@ def run_task(env: gym.Env, p: Pipeline, sequencer: Sequencer, controller: Callab
     steps.append(Step(float(info["time"]), obs, dict(info["interactions"]), None))
     if observer is not None:
         observer.on_step(len(steps) - 1, steps[-1], None)
-    metrics = {"steps": len(steps) - 1, "success": done,
+    metrics = {"steps": len(steps) - 1, "finished": done, **task_outcome(sequencer.goals, obs),
                "compute_ms_per_step": 1000 * float(np.mean(compute)) if compute else 0.0,
                "relaxed": sorted(sequencer.relaxed)}
     return RunResult(steps, np.zeros((0, 2)), metrics)
+
+
+def task_outcome(goals: list[Goal], end: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    """How a goal task ended, judged from its last recorded state: each goal with its final
+    value(s) and whether it holds (strictly: a goal given up as reached-as-far-as-it-goes does not count),
+    how far each object that must end where it started is from there, and success if every goal holds."""
+    rows = []
+    for g in goals:
+        row: dict[str, Any] = {"goal": g.text(), "holds": g.holds(end),
+                               "value": {v: float(end[g.obj][v]) for v in g.vars}}
+        if g.returns:
+            row["distance"] = float(np.linalg.norm([float(end[g.obj][v]) - x for v, x in zip(g.vars, g.values)]))
+        rows.append(row)
+    return {"success": all(r["holds"] for r in rows), "goals": rows}
+
+
+def run_goal_task(env: gym.Env, p: Pipeline, task: str, manifest: Manifest, load: Callable[[ModelEntry], Any],
+                  support: Callable[[ModelEntry], np.ndarray | None], *, seed: int = 0, max_steps: int | None = None,
+                  observer: TaskObserver | None = None) -> RunResult:
+    """Reset to the task's start for `seed` (its `initial` state with the `randomise` draws), sequence the
+    task with the store's models (Sect. 4.2.2) and run it."""
+    spec = p.tasks[task]
+    obs, info = call_simulator(env.reset, "reset", seed=seed, options={"state": spec.reset_state(seed)})
+    check_observation(p, obs, "reset")
+    check_info(p, info, "reset")
+    sequencer = Sequencer(p, manifest, load, support, task_goals(p, spec, obs))
+    controllers: dict[tuple[str, ...], ChainController] = {}
+
+    def controller(chain: tuple[str, ...]) -> ChainController:
+        if chain not in controllers:
+            controllers[chain] = ChainController(p, build_levels(p, manifest, list(chain)), load)
+        return controllers[chain]
+
+    return run_task(env, p, sequencer, controller, obs, info, max_steps=max_steps or spec.max_steps or 1000,
+                    observer=observer)

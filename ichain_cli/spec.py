@@ -8,6 +8,7 @@ from functools import cached_property
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
+import numpy as np
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, ValidationError
 
@@ -94,11 +95,22 @@ class Task(_Strict):
     track: str | None = Field(default=None, description="CSV of waypoints (header x,y), relative to the spec file")
     initial: dict[Name, dict[Name, float | bool]] | None = Field(
         default=None, description="reset state, as reset(options={'state': ...})")
+    randomise: dict[Name, dict[Name, tuple[float, float]]] | None = Field(
+        default=None, description="reset variables drawn per seed, uniformly in [low, high], over `initial`")
     goal: list[str] = Field(default_factory=list, description="conditions such as 'cup.temp >= 0.9'")
     return_to_start: list[str] = Field(
         default_factory=list, description="variables (object.variable) that must end where they started")
     tolerance: float = Field(default=0.03, gt=0, description="how close return_to_start variables must be")
     max_steps: int | None = Field(default=None, gt=0)
+
+    def reset_state(self, seed: int) -> dict[str, dict[str, float | bool]]:
+        """The reset state for one seed: `initial`, with the `randomise` variables drawn from the seed."""
+        state = {obj: dict(values) for obj, values in (self.initial or {}).items()}
+        rng = np.random.default_rng(seed)
+        for obj, ranges in sorted((self.randomise or {}).items()):
+            for var, (low, high) in sorted(ranges.items()):
+                state.setdefault(obj, {})[var] = float(rng.uniform(low, high))
+        return state
 
 
 class Condition(typing.NamedTuple):
@@ -241,6 +253,12 @@ def _check_references(p: Pipeline) -> list[tuple[str, str]]:
             if known(f"{where}.initial.{obj}", obj):
                 for var in values:
                     known_variable(f"{where}.initial.{obj}.{var}", f"{obj}.{var}")
+        for obj, ranges in (task.randomise or {}).items():
+            if known(f"{where}.randomise.{obj}", obj):
+                for var, (low, high) in ranges.items():
+                    known_variable(f"{where}.randomise.{obj}.{var}", f"{obj}.{var}")
+                    if low > high:
+                        problems.append((f"{where}.randomise.{obj}.{var}", f"low {low:g} is above high {high:g}"))
         if task.track is not None and not p.resolve(task.track).is_file():
             problems.append((f"{where}.track", f"no such file {task.track} (relative to the spec's folder)"))
     return problems

@@ -68,10 +68,12 @@ tasks:
     initial:
       cup: {water: 1.0, temp: 0.0}
       tank: {water: 0.0, temp: 0.0}
+    randomise:   # per seed: where on the table the cup stands (camera frame, m) and how full it is
+      cup: {x: [-0.08, 0.04], y: [-0.30, -0.10], water: [0.9, 1.0]}
     goal:
       - cup.temp >= 0.9
       - cup.water >= 0.9
       - hand.closed == false
     return_to_start: [cup.x, cup.y, cup.z]
-    tolerance: 0.03
-    max_steps: 1500
+    tolerance: 0.01
+    max_steps: 1000

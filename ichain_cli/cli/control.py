@@ -10,17 +10,40 @@ from typing import TYPE_CHECKING
 import numpy as np
 import typer
 
-from ichain_cli.cli.common import (JsonOption, emit_json, err_console, handles_errors, out_console,
-                                   serve_until_interrupted)
+from ichain_cli.cli.common import (
+    JsonOption,
+    emit_json,
+    err_console,
+    handles_errors,
+    out_console,
+    serve_until_interrupted,
+)
 from ichain_cli.cli.learning import fit_store
 from ichain_cli.cli.sim import resolve_simulator
 from ichain_cli.errors import StoreError, UsageError, did_you_mean
-from ichain_cli.execute import follow_track, load_track, record_run
-from ichain_cli.plan.follow import ChainController, Level, build_levels, chain_to, chain_top
-from ichain_cli.plan.planfile import Plan, check_plan_models, load_plan, plan_levels, save_plan
+from ichain_cli.execute import follow_track, load_track, record_run, run_goal_task
+from ichain_cli.plan.follow import (
+    ChainController,
+    Level,
+    build_levels,
+    chain_to,
+    chain_top,
+)
+from ichain_cli.plan.planfile import (
+    Plan,
+    check_plan_models,
+    load_plan,
+    plan_levels,
+    save_plan,
+)
 from ichain_cli.spec import Pipeline, load_pipeline
 from ichain_cli.store.store import Store, open_store
-from ichain_cli.trace.target import RerunTarget, check_display, check_listening, parse_target
+from ichain_cli.trace.target import (
+    RerunTarget,
+    check_display,
+    check_listening,
+    parse_target,
+)
 
 if TYPE_CHECKING:
     from ichain_cli.trace.sink import ExecutionTrace
@@ -72,27 +95,39 @@ def rerun_target(text: str | None, record: Path | None, json_out: bool) -> Rerun
 
 
 @contextlib.contextmanager
-def traced(target: RerunTarget, spec: Pipeline, st: Store, levels: list[Level], waypoints: np.ndarray, *,
-           seed: int, name: str) -> Iterator[ExecutionTrace | None]:
-    """The Rerun trace of one run, closed (and a saved file completed) even when the run fails midway."""
+def traced(target: RerunTarget, spec: Pipeline, st: Store, variables: dict[str, list[str]], *, seed: int, name: str,
+           start: str, waypoints: np.ndarray | None = None, path_object: str | None = None
+           ) -> Iterator[ExecutionTrace | None]:
+    """The Rerun trace of one run, closed (and a saved file completed) even when the run fails midway.
+    `variables`: the planned state's order per object the controller plans for."""
     if target.kind == "none":
         yield None
         return
-    from ichain_cli.trace.layout import blueprint  # rerun is imported only when a run is traced
+    from ichain_cli.trace.layout import (
+        blueprint,  # rerun is imported only when a run is traced
+    )
     from ichain_cli.trace.sink import ExecutionTrace, Recording, log_path
 
-    recording = Recording(target, name=name, default_blueprint=blueprint(spec, levels[-1].obj),
+    recording = Recording(target, name=name, default_blueprint=blueprint(spec, path_object),
                           properties={"pipeline": spec.name, "store": str(st.root),
                                       "store_fingerprint": st.manifest.checksum, "seed": seed, "run": name})
     try:
-        log_path(recording.rec, waypoints)
-        trace = ExecutionTrace(recording, spec, {lv.obj: lv.variables for lv in levels})
-        trace.start(f"start: {name}, {len(waypoints)} waypoints, chain {' -> '.join(lv.obj for lv in levels)}")
+        if waypoints is not None:
+            log_path(recording.rec, waypoints)
+        trace = ExecutionTrace(recording, spec, variables)
+        trace.start(start)
         yield trace
     finally:
         recording.close()
     if target.kind == "save":
         err_console.print(f"trace saved to {target.arg} (open it with: ichain inspect {target.arg})")
+
+
+def traced_track(target: RerunTarget, spec: Pipeline, st: Store, levels: list[Level], waypoints: np.ndarray, *,
+                 seed: int, name: str) -> contextlib.AbstractContextManager[ExecutionTrace | None]:
+    return traced(target, spec, st, {lv.obj: lv.variables for lv in levels}, seed=seed, name=name,
+                  start=f"start: {name}, {len(waypoints)} waypoints, chain {' -> '.join(lv.obj for lv in levels)}",
+                  waypoints=waypoints, path_object=levels[-1].obj)
 
 
 @handles_errors
@@ -143,14 +178,21 @@ def execute(
     sim: str = typer.Option(None, "--sim", help="Simulator: registered id, pipeline name or package.module:Class "
                                                 "(default: the pipeline's)."),
     seed: int = typer.Option(0, "--seed", help="Seed of the simulator's reset."),
-    steps: int = typer.Option(1000, "--steps", min=1, help="Give up after this many control steps."),
+    steps: int = typer.Option(None, "--steps", min=1, help="Give up after this many control steps "
+                                                           "(default: the task's max_steps, else 1000)."),
     record: Path = typer.Option(None, "--record", help="Write the run as an ichain-log/1 log (learnable)."),
     rerun: str = RerunOption,
     json_out: bool = JsonOption,
 ) -> None:
-    """Follow a track against a simulator with the learned chain, and record the run.
+    """Follow a track, or reach a task's goal, against a simulator with the learned models; record the run.
 
-    Successive trajectory following (paper Algorithm 1, Sect. 3.2.2): each control step re-reads
+    Goal tasks (a `goal:` in the pipeline, e.g. water_dispenser's hot_water): each step the sequencer
+    regresses from the first unmet goal through the learned effects to one thing the robot does now —
+    switch an interaction on or off, move what it holds, or drive an interaction while it works (paper
+    Sect. 4.2.2) — so a slip or a button let go early is noticed and put right. Prints each goal's
+    final value; exit 1 if a goal does not hold, or when nothing learned can reach it ("no plan: ...").
+
+    Tracks: successive trajectory following (paper Algorithm 1, Sect. 3.2.2): each control step re-reads
     the state, plans the car's next position along the path within what it can do in one step,
     inverts it level by level down to the robot hand, and sends the hand's target.
 
@@ -161,10 +203,16 @@ def execute(
     The run streams to Rerun (`--rerun`; by default saved beside `--record` as an .rrd):
     world, state series, command, interactions, the planned next state per level, events.
 
-    Example: ichain execute car_game --task figure_eight --store stores/car --record runs/fig8.mcap
+    Examples: ichain execute car_game --task figure_eight --store stores/car --record runs/fig8.mcap
+              ichain execute water_dispenser --task hot_water --store stores/water --seed 3 --record runs/hot.mcap
     """
     spec = load_pipeline(pipeline)
     target = rerun_target(rerun, record, json_out)
+    if task is not None and task in spec.tasks and spec.tasks[task].track is None and plan_file is None:
+        if track is not None:
+            raise UsageError("give --track or --task, not both", where="--track/--task")
+        execute_goal_task(spec, task, open_graph_store(spec, store), sim, seed, steps, record, target, json_out)
+        return
     st, levels = open_chain(spec, store)
     if plan_file is not None:
         if track is not None or task is not None:
@@ -179,8 +227,8 @@ def execute(
         waypoints, track_name = load_track(track_path, spec, levels[-1].obj), track_path.name
     env, _ = resolve_simulator(sim or spec.simulator or spec.name, str(spec.source) if spec.source else None)
     controller = ChainController(spec, levels, st.model, margin=MARGIN)
-    with traced(target, spec, st, levels, waypoints, seed=seed, name=f"execute {track_name} seed {seed}") as trace:
-        result = follow_track(env, spec, controller, waypoints, seed=seed, max_steps=steps, observer=trace)
+    with traced_track(target, spec, st, levels, waypoints, seed=seed, name=f"execute {track_name} seed {seed}") as trace:
+        result = follow_track(env, spec, controller, waypoints, seed=seed, max_steps=steps or 1000, observer=trace)
         if trace is not None:
             trace.finish(result.metrics)
     if record is not None:
@@ -194,7 +242,49 @@ def execute(
         out_console.print(f"{track_name}: {m['steps']} steps, mean error {m['mean_error_px']:.3f} px "
                           f"(max {m['max_error_px']:.2f}), coverage {100 * m['coverage']:.1f} %, "
                           f"controller {m['compute_ms_per_step']:.2f} ms/step"
-                          + ("" if m["success"] else f" — not finished within {steps} steps"))
+                          + ("" if m["success"] else f" — not finished within {steps or 1000} steps"))
+        if record is not None:
+            err_console.print(f"recorded the run in {record}")
+    if trace is not None and trace.recording.target.kind == "serve":
+        serve_until_interrupted(trace.recording.url, "the trace")
+    if not m["success"]:
+        raise typer.Exit(1)
+
+
+def open_graph_store(spec: Pipeline, store: Path) -> Store:
+    st = open_store(store)
+    if st.manifest.pipeline != spec.name:
+        raise StoreError(f"store holds pipeline '{st.manifest.pipeline}', not '{spec.name}'", file=str(store))
+    return st
+
+
+def execute_goal_task(spec: Pipeline, task: str, st: Store, sim: str | None, seed: int, steps: int | None,
+                      record: Path | None, target: RerunTarget, json_out: bool) -> None:
+    """`ichain execute --task` for a goal task: sequence it with the store's models against the simulator."""
+    env, _ = resolve_simulator(sim or spec.simulator or spec.name, str(spec.source) if spec.source else None)
+    name = f"execute {task} seed {seed}"
+    variables = {obj: list(o.variables) for obj, o in spec.objects.items()}
+    with traced(target, spec, st, variables, seed=seed, name=name,
+                start=f"start: {name}, goal: " + "; ".join(spec.tasks[task].goal)) as trace:
+        result = run_goal_task(env, spec, task, st.manifest, st.model, st.support, seed=seed, max_steps=steps,
+                               observer=trace)
+        if trace is not None:
+            trace.finish(result.metrics)
+    if record is not None:
+        record_run(record, spec, result, seed, f"execute {task} with {st.root}")
+    m = result.metrics
+    if json_out:
+        emit_json({"pipeline": spec.name, "task": task, "store": str(st.root), "seed": seed,
+                   "record": str(record) if record else None,
+                   "rerun": str(target.arg) if target.kind == "save" else str(target), **m})
+    else:
+        for row in m["goals"]:
+            value = ", ".join(f"{v} = {x:.3g}" for v, x in row["value"].items())
+            out_console.print(f"  {'ok ' if row['holds'] else 'NOT'} {row['goal']:<32} ({value}"
+                              + (f"; {100 * row['distance']:.1f} cm away" if "distance" in row else "") + ")",
+                              markup=False)
+        out_console.print(f"{task}: {'succeeded' if m['success'] else 'failed'} in {m['steps']} steps, "
+                          f"controller {m['compute_ms_per_step']:.1f} ms/step", markup=False)
         if record is not None:
             err_console.print(f"recorded the run in {record}")
     if trace is not None and trace.recording.target.kind == "serve":
@@ -236,8 +326,8 @@ def demo(
                   Plan(pipeline=spec.name, task=name, track=str(track_path), waypoints=[tuple(w) for w in waypoints],
                        chain=[lv.obj for lv in levels], levels=plan_levels(levels), margin=MARGIN, store=str(store)))
         trace_file = out / "runs" / f"{name}.rrd"
-        with traced(RerunTarget("save", str(trace_file)), spec, st, levels, waypoints, seed=seed,
-                    name=f"demo {name} seed {seed}") as trace:
+        with traced_track(RerunTarget("save", str(trace_file)), spec, st, levels, waypoints, seed=seed,
+                          name=f"demo {name} seed {seed}") as trace:
             result = follow_track(env, spec, controller, waypoints, seed=seed, observer=trace)
             if trace is not None:
                 trace.finish(result.metrics)

@@ -56,6 +56,8 @@ class Goal:
     op: Literal[">=", "<=", "near"]
     values: tuple[float, ...]
     tol: tuple[float, ...] = ()
+    label: str | None = None    # how the task states it; a goal the planner derived has none
+    returns: bool = False       # where the object must end: its start
 
     def holds(self, obs: Obs) -> bool:
         now = [float(obs[self.obj][v]) for v in self.vars]
@@ -70,6 +72,8 @@ class Goal:
         return f"{self.obj}.{','.join(self.vars)} {self.op} {','.join(f'{x:.6g}' for x in self.values)}"
 
     def text(self) -> str:
+        if self.label:
+            return self.label
         if self.op == "near":
             return f"{self.obj} at " + ", ".join(f"{v}={x:.3g}" for v, x in zip(self.vars, self.values))
         return f"{self.obj}.{self.vars[0]} {self.op} {self.values[0]:.3g}"
@@ -79,16 +83,18 @@ def goal_from_condition(c: Condition, p: Pipeline) -> Goal:
     """A spec condition as a Goal; `==` on a boolean or integer is `near` within half a unit."""
     var = p.objects[c.object].variables[c.variable]
     value = float(c.value)
+    shown = f"{c.object}.{c.variable} {c.op} " + (str(c.value).lower() if isinstance(c.value, bool) else f"{c.value:g}")
     if c.op in (">=", ">"):
-        return Goal(c.object, (c.variable,), ">=", (value + (1e-9 if c.op == ">" else 0.0),))
+        return Goal(c.object, (c.variable,), ">=", (value + (1e-9 if c.op == ">" else 0.0),), label=shown)
     if c.op in ("<=", "<"):
-        return Goal(c.object, (c.variable,), "<=", (value - (1e-9 if c.op == "<" else 0.0),))
+        return Goal(c.object, (c.variable,), "<=", (value - (1e-9 if c.op == "<" else 0.0),), label=shown)
     if c.op == "!=" and var.type == "bool":
         value = 1.0 - value
     elif c.op == "!=":
         raise PlanError(f"goal {c.object}.{c.variable} != {c.value:g} cannot be planned for", file=p.name,
                         hint="state the goal as a bound (>=, <=) or a value (==)")
-    return Goal(c.object, (c.variable,), "near", (value,), (0.5 if var.type in ("bool", "int") else 1e-3 * _width(var),))
+    return Goal(c.object, (c.variable,), "near", (value,), (0.5 if var.type in ("bool", "int") else 1e-3 * _width(var),),
+                label=shown)
 
 
 def task_goals(p: Pipeline, task: Task, start: Obs) -> list[Goal]:
@@ -100,8 +106,8 @@ def task_goals(p: Pipeline, task: Task, start: Obs) -> list[Goal]:
     for qualified in task.return_to_start:
         obj, var = qualified.split(".", 1)
         back.setdefault(obj, []).append(var)
-    returns = [Goal(obj, tuple(vs), "near", tuple(float(start[obj][v]) for v in vs), (task.tolerance,) * len(vs))
-               for obj, vs in back.items()]
+    returns = [Goal(obj, tuple(vs), "near", tuple(float(start[obj][v]) for v in vs), (task.tolerance,) * len(vs),
+                    label=f"{obj} back where it started ({', '.join(vs)})", returns=True) for obj, vs in back.items()]
     return ([g for g in conditions if g.obj != p.robot] + returns + [g for g in conditions if g.obj == p.robot])
 
 

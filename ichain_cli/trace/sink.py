@@ -15,8 +15,20 @@ import rerun.blueprint as rrb
 from ichain_cli import __version__
 from ichain_cli.sim.demos import Step
 from ichain_cli.spec import Pipeline
-from ichain_cli.trace.layout import (EVENTS, PATH_COLOUR, PLAN_PATH, SIM_TIME, STEP, command_path, interaction_path,
-                                     log_styling, plan_next_path, spatial_objects, state_path, world_path)
+from ichain_cli.trace.layout import (
+    EVENTS,
+    PATH_COLOUR,
+    PLAN_PATH,
+    SIM_TIME,
+    STEP,
+    command_path,
+    interaction_path,
+    log_styling,
+    plan_next_path,
+    spatial_objects,
+    state_path,
+    world_path,
+)
 from ichain_cli.trace.target import RerunTarget, check_display, check_listening
 
 APPLICATION = "ichain"
@@ -138,6 +150,10 @@ class ExecutionTrace:
 
     def start(self, text: str) -> None:
         set_step(self.rec, 0, 0.0)
+        self.recording.event(text)
+
+    def on_event(self, text: str) -> None:
+        """A planner's event at the current step (what a task's sequencer works on, and why)."""
         self.recording.event(text)
 
     def finish(self, metrics: dict[str, Any]) -> None:
