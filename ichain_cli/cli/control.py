@@ -203,8 +203,9 @@ def execute(
     The run streams to Rerun (`--rerun`; by default saved beside `--record` as an .rrd):
     world, state series, command, interactions, the planned next state per level, events.
 
-    Examples: ichain execute car_game --task figure_eight --store stores/car --record runs/fig8.mcap
-              ichain execute water_dispenser --task hot_water --store stores/water --seed 3 --record runs/hot.mcap
+    Example: ichain execute car_game --task figure_eight --store stores/car --record runs/fig8.mcap
+
+    Example: ichain execute water_dispenser --task hot_water --store stores/water --seed 3 --record runs/hot.mcap
     """
     spec = load_pipeline(pipeline)
     target = rerun_target(rerun, record, json_out)
