@@ -172,6 +172,7 @@ def run_task(env: gym.Env, p: Pipeline, sequencer: Sequencer, controller: Callab
     Stops when every goal holds, or after `max_steps`."""
     steps: list[Step] = []
     compute: list[float] = []
+    phases: list[dict[str, Any]] = []
     phase: str | None = None
     seen_events = 0
     done = False
@@ -186,8 +187,10 @@ def run_task(env: gym.Env, p: Pipeline, sequencer: Sequencer, controller: Callab
             done = True
             break
         now = " <- ".join(leaf.why[::-1])
-        if now != phase and observer is not None:
-            observer.on_event(now)
+        if now != phase:
+            phases.append({"step": k, "do": leaf.why[-1], "for": leaf.why[0].removeprefix("goal "), "why": leaf.why[::-1]})
+            if observer is not None:
+                observer.on_event(now)
         phase = now
         command, planned = controller(leaf.chain).command(obs, leaf.target)
         if len(leaf.chain) > 1:  # moving an object through the robot: keep its grip (a discrete state) as it is
@@ -208,7 +211,7 @@ def run_task(env: gym.Env, p: Pipeline, sequencer: Sequencer, controller: Callab
         observer.on_step(len(steps) - 1, steps[-1], None)
     metrics = {"steps": len(steps) - 1, "finished": done, **task_outcome(sequencer.goals, obs),
                "compute_ms_per_step": 1000 * float(np.mean(compute)) if compute else 0.0,
-               "relaxed": sorted(sequencer.relaxed)}
+               "relaxed": sorted(sequencer.relaxed), "phases": phases}
     return RunResult(steps, np.zeros((0, 2)), metrics)
 
 

@@ -7,6 +7,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass, field
 
 import numpy as np
+import pandas as pd
 
 from ichain_cli.logs.reader import Episode
 from ichain_cli.logs.schemas import COMMAND_TOPIC, STATE_PREFIX
@@ -132,6 +133,11 @@ def _stale_rows(ep: Episode) -> dict[str, np.ndarray]:
     return stale
 
 
+def content_digest(ep: Episode) -> str:
+    """sha256 of an episode's grid frame (values and grid times): what it holds, not where it came from."""
+    return hashlib.sha256(pd.util.hash_pandas_object(ep.frame, index=True).to_numpy().tobytes()).hexdigest()
+
+
 def segment(p: Pipeline, episodes: Iterable[Episode]) -> Segments:
     """Split episodes into the training sets of every model, by the timing convention of DESIGN.md §3.
 
@@ -143,7 +149,12 @@ def segment(p: Pipeline, episodes: Iterable[Episode]) -> Segments:
     parent is missing from the log (its effect would be unaccounted for); a labelled edge with no
     labels in the log is inactive, as DESIGN.md §3 says of the time before a first label. Activation samples are (s_i(t), s_j(t)) of steps inactive at t, labelled by the
     status at t+1; deactivation samples likewise for active steps.
+
+    The order of the episodes does not matter (the demonstrations are unordered, Sect. 5.2): they are
+    taken in the order of their contents' digest, so shuffled files give the same training sets, rows
+    in the same order, the same data hashes and the same models.
     """
+    episodes = sorted(episodes, key=content_digest)
     seg = empty_segments(p)
     incoming: dict[str, list[str]] = {}
     for e in p.interactions:

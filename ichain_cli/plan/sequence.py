@@ -21,7 +21,7 @@ empty, the tank drained) counts as reached as far as it can be.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -333,9 +333,31 @@ class Sequencer:
         if self.holds(self.goals[self._current], obs):
             self._current = next(k for k, g in enumerate(self.goals) if not self.holds(g, obs))
         goal = self.goals[self._current]
-        leaf = self.achieve(goal, obs, 0, [f"goal {goal.text()}"])
+        steps = self.achieve(goal, obs, 0, [f"goal {goal.text()}"])
+        try:
+            leaf = next(steps)
+        finally:
+            steps.close()  # the rest of the regression is for later steps
         self._track(obs)
         return leaf
+
+    def outline(self, obs: Obs, active: dict[str, bool]) -> list[Leaf]:
+        """The whole regression from this state, for every unmet goal in order, each need expanded once:
+        what is switched on and driven, and for what — the interaction sequence as far as it can be seen
+        from here (needs that only arise on the way, like letting go of the cup to press a button, or that
+        the way meets by itself, like the cup emptied by pouring, show or vanish when execution gets there).
+        Raises NoPlanError when some goal cannot be reached with what was learned."""
+        self.active = dict(active)
+        self._driving = set()
+        out: list[Leaf] = []
+        self._outlined = set()
+        try:
+            for goal in self.goals:
+                if not self.holds(goal, obs):
+                    out.extend(self.achieve(goal, obs, 0, [f"goal {goal.text()}"]))
+        finally:
+            self._outlined = None
+        return out
 
     def _track(self, obs: Obs) -> None:
         """Progress of the goals being driven this step; one that stalls counts as reached (as far as it goes)."""
@@ -354,44 +376,51 @@ class Sequencer:
                                    f"({goal.vars[0]} = {obs[goal.obj][goal.vars[0]]:.3g})")
         self.step += 1
 
-    def achieve(self, goal: Goal, obs: Obs, depth: int, why: list[str], force: bool = False) -> Leaf:
+    def achieve(self, goal: Goal, obs: Obs, depth: int, why: list[str], force: bool = False) -> Iterator[Leaf]:
         if depth > MAX_DEPTH:
             raise NoPlanError(f"no plan: the regression for {why[0]} goes deeper than {MAX_DEPTH} steps",
                               file=self.p.name, hint=" <- ".join(why))
         if any(goal.key == g.key for g in self._path):
             raise NoPlanError(f"no plan: {goal.text()} is needed to reach itself", file=self.p.name,
                               hint=" <- ".join(why[::-1]))
+        if self._outlined is not None:  # an outline expands each need once
+            if goal.key in self._outlined:
+                return
+            self._outlined.add(goal.key)
         self._path.append(goal)
         try:
-            return self._achieve(goal, obs, depth, why, force)
+            yield from self._achieve(goal, obs, depth, why, force)
         finally:
             self._path.pop()
 
-    def _achieve(self, goal: Goal, obs: Obs, depth: int, why: list[str], force: bool) -> Leaf:
+    def _achieve(self, goal: Goal, obs: Obs, depth: int, why: list[str], force: bool) -> Iterator[Leaf]:
         robot = self.p.robot
         if goal.obj == robot:
             target = self.state(obs, robot)
             names = self.names(robot)
             for v, x in zip(goal.vars, goal.values):
                 target[names.index(v)] = x
-            return Leaf((robot,), target, why)
+            yield Leaf((robot,), target, why)
+            return
         if goal.op == "near":
             edge = self.robot_edge(goal.obj)
             if edge is None:
                 raise NoPlanError(f"no plan: nothing learned can move {goal.obj} to {goal.text()}", file=self.p.name,
                                   hint=" <- ".join(why))
             if not self.active.get(edge, False):
-                return self.activate(edge, obs, depth + 1, why + [f"move {goal.obj} with {edge}"])
+                yield from self.activate(edge, obs, depth + 1, why + [f"move {goal.obj} with {edge}"])
             target = self.state(obs, goal.obj)
             names = self.names(goal.obj)
             for v, x in zip(goal.vars, goal.values):
                 target[names.index(v)] = x
-            return Leaf((robot, goal.obj), target, why + [f"move {goal.obj} with {edge}"])
+            yield Leaf((robot, goal.obj), target, why + [f"move {goal.obj} with {edge}"])
+            return
         if goal.obj in self.manifest.passive and not force:
             after = self.passive_next(goal.obj, self.state(obs, goal.obj)[None, :])[0]
             if Goal(goal.obj, goal.vars, goal.op, goal.values, goal.tol).holds(
                     {goal.obj: dict(zip(self.names(goal.obj), after))}):
-                return Leaf((robot,), self.state(obs, robot), why + [f"wait: {goal.obj} gets there by itself"])
+                yield Leaf((robot,), self.state(obs, robot), why + [f"wait: {goal.obj} gets there by itself"])
+                return
         var, direction = goal.vars[0], 1.0 if goal.op == ">=" else -1.0
         options = [eff for e in self.p.interactions if e.to == goal.obj
                    if (eff := self.effect(e.name, var, direction)) is not None]
@@ -402,24 +431,25 @@ class Sequencer:
         failures = []
         for eff in options:
             try:
-                return self.use(eff, goal, obs, depth, why)
+                yield from self.use(eff, goal, obs, depth, why)
+                return
             except NoPlanError as err:
                 failures.append(err)
         raise failures[0]
 
-    def use(self, eff: Effect, goal: Goal, obs: Obs, depth: int, why: list[str]) -> Leaf:
+    def use(self, eff: Effect, goal: Goal, obs: Obs, depth: int, why: list[str]) -> Iterator[Leaf]:
         """Produce `goal` with edge `eff.edge`: its lasting needs, the successor's, the switch, then drive it."""
         src = self.p.edges[eff.edge].from_
         why = why + [f"{'raise' if eff.direction > 0 else 'lower'} {goal.obj}.{eff.var} by {eff.edge}"]
         needs = self.predecessor_goals(eff, obs)
         for need, lasts in needs:
             if lasts and not self.holds(need, obs):
-                return self.achieve(need, obs, depth + 1, why)
+                yield from self.achieve(need, obs, depth + 1, why)
         for need in self.successor_goals(eff, obs, goal.vars):
             if not self.holds(need, obs):
-                return self.achieve(need, obs, depth + 1, why)
+                yield from self.achieve(need, obs, depth + 1, why)
         if not self.active.get(eff.edge, False):
-            return self.activate(eff.edge, obs, depth + 1, why)
+            yield from self.activate(eff.edge, obs, depth + 1, why)
         if src == self.p.robot:
             self._drives(goal)
             target = self.state(obs, src)
@@ -427,22 +457,24 @@ class Sequencer:
             for need, _ in needs:
                 k = self.names(src).index(need.vars[0])
                 target[k] = eff.best[n + k]
-            return Leaf((src,), target, why)
+            yield Leaf((src,), target, why)
+            return
         drive = [need for need, lasts in needs if not lasts]
         for need in drive:
             if not self.holds(need, obs):
-                return self.achieve(need, obs, depth + 1, why)
+                yield from self.achieve(need, obs, depth + 1, why)
         self._drives(goal)
         if not drive:  # the edge does it by itself once on: wait, holding the robot still
-            return Leaf((self.p.robot,), self.state(obs, self.p.robot), why + ["wait"])
-        return self.achieve(drive[0], obs, depth + 1, why, force=True)
+            yield Leaf((self.p.robot,), self.state(obs, self.p.robot), why + ["wait"])
+            return
+        yield from self.achieve(drive[0], obs, depth + 1, why, force=True)
 
     def _drives(self, goal: Goal) -> None:
         """This step's leaf drives `goal` directly (all it needs holds): its progress is watched."""
         self._driving.add(goal.key)
         self._goal_by_key[goal.key] = goal
 
-    def activate(self, edge: str, obs: Obs, depth: int, why: list[str]) -> Leaf:
+    def activate(self, edge: str, obs: Obs, depth: int, why: list[str]) -> Iterator[Leaf]:
         """Switch `edge` on: by an activation skill if the robot is its predecessor (after switching its
         other interaction off), else by moving whichever of its two objects the robot can move into the
         classifier's accept region."""
@@ -457,13 +489,14 @@ class Sequencer:
         if src == robot:
             for other in self.p.interactions:
                 if other.from_ == robot and other.name != edge and self.active.get(other.name, False):
-                    return self.deactivate(other.name, obs, depth + 1, why)
+                    yield from self.deactivate(other.name, obs, depth + 1, why)
             target = find_switch(classify, self.state(obs, src), self.state(obs, dst), self.types(src), True,
                                  support=self.support(entry), successor=self.types(dst))
             if target is None:
                 raise NoPlanError(f"no plan: no state the demonstrations switched {edge} on in is near", file=self.p.name,
                                   hint=" <- ".join(why[::-1]))
-            return Leaf((robot,), target, why, edge=edge, want=True)
+            yield Leaf((robot,), target, why, edge=edge, want=True)
+            return
         for obj in (src, dst):
             movable = self.movable(obj)
             if not movable:
@@ -475,10 +508,11 @@ class Sequencer:
                 target = Goal(obj, tuple(movable), "near", tuple(float(found[names.index(v)]) for v in movable),
                               tuple(max(t, 0.5) if self.p.objects[obj].variables[v].type == "int" else t
                                     for t, v in zip(tol, movable)))
-                return self.achieve(target, obs, depth + 1, why)
+                yield from self.achieve(target, obs, depth + 1, why)
+                return
         raise NoPlanError(f"no plan: nothing learned can switch on {edge}", file=self.p.name, hint=" <- ".join(why[::-1]))
 
-    def deactivate(self, edge: str, obs: Obs, depth: int, why: list[str]) -> Leaf:
+    def deactivate(self, edge: str, obs: Obs, depth: int, why: list[str]) -> Iterator[Leaf]:
         """Switch the robot's edge `edge` off (Sect. 4.2.2: before the next one goes on): where the
         demonstrations let go — first bringing what it holds to such a place if it is nowhere near one."""
         dst = self.p.edges[edge].to
@@ -493,7 +527,8 @@ class Sequencer:
         target = find_switch(self._classifier(entry), s_i, s_j, self.types(robot), True, support=support,
                              successor=self.types(dst))
         if target is not None:
-            return Leaf((robot,), target, why, edge=edge, want=False)
+            yield Leaf((robot,), target, why, edge=edge, want=False)
+            return
         if support is None or not len(support):
             raise NoPlanError(f"no plan: nothing learned says where {edge} switches off", file=self.p.name)
         n = len(s_i)
@@ -506,10 +541,10 @@ class Sequencer:
             if d[k] > 0.05:  # bring it where it was let go, then let go
                 place = Goal(dst, tuple(movable), "near", tuple(float(x) for x in support[k, n:][idx]),
                              tuple(0.01 * float(s) for s in scale))
-                return self.achieve(place, obs, depth + 1, why + ["put it where it was let go"])
+                yield from self.achieve(place, obs, depth + 1, why + ["put it where it was let go"])
         # where the robot itself was when the demonstrations let go, nearest first
         d = np.sqrt((((support[:, :n] - s_i) / _scale(self.types(robot))) ** 2).sum(axis=1))
-        return Leaf((robot,), support[int(np.argmin(d)), :n].copy(), why, edge=edge, want=False)
+        yield Leaf((robot,), support[int(np.argmin(d)), :n].copy(), why, edge=edge, want=False)
 
     def _classifier(self, entry: ModelEntry) -> Callable[[np.ndarray], np.ndarray]:
         model = self.load(entry)
@@ -545,6 +580,7 @@ class Sequencer:
     def __post_init__(self) -> None:
         self._goal_by_key: dict[str, Goal] = {}
         self._path: list[Goal] = []
+        self._outlined: set[str] | None = None
         self.active: dict[str, bool] = {}
 
 

@@ -1,0 +1,179 @@
+"""Task sequencing on interaction graphs: goals, the needs read off learned effects, and hot_water end to end."""
+
+from __future__ import annotations
+
+import random
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from ichain_cli.execute import run_goal_task
+from ichain_cli.learn.fit import learn
+from ichain_cli.learn.segment import segment
+from ichain_cli.logs.reader import expand_log_paths, iter_episodes
+from ichain_cli.plan.sequence import Goal, NoPlanError, Sequencer, goal_from_condition, task_goals
+from ichain_cli.sim.registry import make_simulator
+from ichain_cli.spec import load_pipeline, parse_condition
+from ichain_cli.store.store import Store, save_store
+
+
+def learn_store(p, logs, root) -> Store:
+    result = learn(p, segment(p, iter_episodes(logs, p)))
+    return save_store(root, result.manifest, result.blobs)
+
+
+@pytest.fixture(scope="module")
+def water_store(tmp_path_factory) -> Store:
+    p = load_pipeline("water_dispenser")
+    return learn_store(p, [p.resolve(p.sample_logs[0])], tmp_path_factory.mktemp("water") / "store")
+
+
+def start(p, seed=0):
+    env = make_simulator("water_dispenser")
+    obs, info = env.reset(seed=seed, options={"state": p.tasks["hot_water"].reset_state(seed)})
+    return env, obs, info
+
+
+def test_goals_from_conditions_and_their_order(water):
+    g = goal_from_condition(parse_condition("cup.temp >= 0.9"), water)
+    assert g.holds({"cup": {"temp": 0.9}}) and not g.holds({"cup": {"temp": 0.89}}) and g.text() == "cup.temp >= 0.9"
+    closed = goal_from_condition(parse_condition("hand.closed == false"), water)
+    assert closed.holds({"hand": {"closed": False}}) and not closed.holds({"hand": {"closed": True}})
+    _, obs, _ = start(water)
+    goals = task_goals(water, water.tasks["hot_water"], obs)
+    # conditions on objects first, then where things must end, then the robot's own state
+    assert [g.text() for g in goals] == ["cup.temp >= 0.9", "cup.water >= 0.9", "cup back where it started (x, y, z)",
+                                         "hand.closed == false"]
+    back = goals[2]
+    assert back.returns and back.values == tuple(obs["cup"][v] for v in "xyz") and back.tol == (0.01,) * 3
+
+
+def test_the_reset_draws_what_the_task_randomises(water):
+    task = water.tasks["hot_water"]
+    a, b = task.reset_state(1), task.reset_state(2)
+    assert a == task.reset_state(1) and a != b
+    for state in (a, b):
+        assert -0.08 <= state["cup"]["x"] <= 0.04 and 0.9 <= state["cup"]["water"] <= 1.0
+        assert state["tank"] == {"water": 0.0, "temp": 0.0}
+
+
+def test_what_each_learned_effect_needs_is_read_off_the_data(water, water_store):
+    """The physics of Sect. 5.2 as the demonstrations show it: dispensing makes the cup hot only from a hot
+    tank that is dispensing (its flow driven, its heat lasting); heating was only seen with water in the
+    tank; pouring is the cup's water flowing out, driven by the hand's tilt."""
+    _, obs, _ = start(water)
+    seq = Sequencer(water, water_store.manifest, water_store.model, water_store.support, [])
+
+    def needs(edge, var, direction):
+        eff = seq.effect(edge, var, direction)
+        assert eff is not None, (edge, var)
+        return ({(g.obj, g.vars[0], g.op): (g.values[0], lasts) for g, lasts in seq.predecessor_goals(eff, obs)},
+                {(g.obj, g.vars[0], g.op): g.values[0] for g in seq.successor_goals(eff, obs, (var,))})
+
+    pred, succ = needs("tank/cup", "temp", +1.0)
+    assert pred[("tank", "temp", ">=")][1] and pred[("tank", "temp", ">=")][0] >= 0.9   # lasting: heat stays
+    assert not pred[("tank", "dwater", "<=")][1] and pred[("tank", "dwater", "<=")][0] < 0  # driven: the flow
+    assert succ[("cup", "water", "<=")] < 0.1  # the effect was seen into an empty cup
+    _, succ = needs("power_button/tank", "temp", +1.0)
+    assert succ[("tank", "water", ">=")] > 0.8
+    pred, _ = needs("cup/tank", "water", +1.0)
+    assert list(pred) == [("cup", "dwater", "<=")] and not pred[("cup", "dwater", "<=")][1]
+    pred, _ = needs("hand/cup", "dwater", -1.0)
+    assert list(pred) == [("hand", "theta", ">=")] and pred[("hand", "theta", ">=")][0] > 0.8  # tilted past 0.8 rad
+    assert seq.effect("dispense_button/tank", "temp", +1.0) is None  # dispensing never heats
+    assert seq.movable("cup") == ["x", "y", "z", "theta", "dwater"]  # not water: that only pours out
+
+
+def test_the_outline_assembles_the_unordered_skills(water, water_store):
+    _, obs, info = start(water)
+    seq = Sequencer(water, water_store.manifest, water_store.model, water_store.support,
+                    task_goals(water, water.tasks["hot_water"], obs))
+    steps = [leaf.why for leaf in seq.outline(obs, info["interactions"])]
+    order = [next(k for k, why in enumerate(steps) if s in why) for s in ("switch on hand/cup", "switch on cup/tank", "lower cup.dwater by hand/cup",
+                                      "switch on power_button/tank", "switch on tank/cup",
+                                      "switch on dispense_button/tank")]
+    assert order == sorted(order)  # grasp, over the tank, pour, heat, under the spout, dispense
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_hot_water_from_ten_unordered_demonstrations(water, water_store, seed):
+    """Issue #6's bar, judged from the recorded run: temp >= 0.9, at least 90 % of the water, the cup back
+    within 2 cm of its start, hand open, in at most 1000 steps — from random cup positions and amounts."""
+    env, _, _ = start(water, seed)
+    result = run_goal_task(env, water, "hot_water", water_store.manifest, water_store.model, water_store.support,
+                           seed=seed)
+    first, last = result.steps[0].obs, result.steps[-1].obs
+    assert result.metrics["success"] and len(result.steps) - 1 <= 1000
+    assert last["cup"]["temp"] >= 0.9 and last["cup"]["water"] >= 0.9 * first["cup"]["water"]
+    assert np.linalg.norm([last["cup"][v] - first["cup"][v] for v in "xyz"]) <= 0.02
+    assert not last["hand"]["closed"]
+    used = {step for ph in result.metrics["phases"] for step in ph["why"]}
+    assert "switch on power_button/tank" in used and "switch on dispense_button/tank" in used
+
+
+class Mishaps(gym.Wrapper):
+    """Failures injected into the dispenser: the cup slips from the hand once on its way up to the tank,
+    and the dispense button is let go once, early, two steps into dispensing."""
+
+    def __init__(self, env: gym.Env) -> None:
+        super().__init__(env)
+        self.slipped = self.released = False
+        self.dispensing = 0
+
+    def reset(self, **kwargs):
+        self.slipped = self.released = False
+        self.dispensing = 0
+        return self.env.reset(**kwargs)
+
+    def step(self, action):
+        state = self.env.unwrapped.true_state
+        action = dict(action)
+        if not self.slipped and state.hand_closed and state.cup[2] > 0.3 and state.cup_water > 0.5:
+            action["closed"], self.slipped = False, True           # the cup slips and falls
+        if state.dispense > 3:
+            self.dispensing += 1
+            if self.dispensing == 3 and not self.released:
+                action["z"], self.released = state.hand[2] + 0.05, True  # the button is let go early
+        return self.env.step(action)
+
+
+def test_failures_are_noticed_and_put_right(water, water_store):
+    env = Mishaps(make_simulator("water_dispenser"))
+    result = run_goal_task(env, water, "hot_water", water_store.manifest, water_store.model, water_store.support,
+                           seed=3)
+    assert env.slipped and env.released
+    assert result.metrics["success"], result.metrics["goals"]
+    grasps = sum(1 for a, b in zip(result.steps, result.steps[1:])
+                 if b.interactions["hand/cup"] and not a.interactions["hand/cup"])
+    presses = sum(1 for a, b in zip(result.steps, result.steps[1:])
+                  if b.interactions["dispense_button/tank"] and not a.interactions["dispense_button/tank"])
+    assert grasps >= 4 and presses >= 2  # the cup taken again after the slip; the button pressed again
+
+
+def test_leaving_out_a_skill_the_task_needs_is_no_plan(water, tmp_path):
+    logs = [f for f in expand_log_paths([water.resolve(water.sample_logs[0])]) if "press_dispense" not in f.name]
+    st = learn_store(water, logs, tmp_path / "store")
+    _, obs, info = start(water)
+    seq = Sequencer(water, st.manifest, st.model, st.support, task_goals(water, water.tasks["hot_water"], obs))
+    with pytest.raises(NoPlanError, match="no plan: nothing learned can raise cup.temp") as err:
+        seq.outline(obs, info["interactions"])
+    assert err.value.exit_code == 1
+
+
+def test_the_order_of_the_demonstrations_does_not_matter(water, water_store, tmp_path):
+    logs = list(expand_log_paths([water.resolve(water.sample_logs[0])]))
+    random.Random(4).shuffle(logs)
+    shuffled = learn_store(water, logs, tmp_path / "shuffled")
+    _, obs, info = start(water)
+    outlines = []
+    for st in (water_store, shuffled):
+        seq = Sequencer(water, st.manifest, st.model, st.support, task_goals(water, water.tasks["hot_water"], obs))
+        outlines.append([(leaf.why, leaf.target.round(9).tolist()) for leaf in seq.outline(obs, info["interactions"])])
+    assert outlines[0] == outlines[1] and len(outlines[0]) > 5
+
+
+def test_a_goal_that_cannot_be_stated_as_a_bound_is_refused(water):
+    with pytest.raises(Exception, match="cannot be planned for"):
+        goal_from_condition(parse_condition("cup.temp != 0.5"), water)
+    assert Goal("cup", ("x", "y"), "near", (0.0, 0.0), (0.01, 0.01)).holds({"cup": {"x": 0.005, "y": -0.01}})
