@@ -171,3 +171,249 @@ def flat_value_iteration(P: np.ndarray, R: np.ndarray, gamma: float, tol: float 
             break
     Q = expected + gamma * P @ V
     return Q.max(axis=0), Q.argmax(axis=0)
+
+
+# --- Interaction graphs (paper Sect. 4.2.1) ---------------------------------------------------------
+
+
+@dataclass
+class GraphEdge:
+    """An edge src -> dst of an interaction graph with its tabular models (Sect. 4): the active
+    transition T_ij[s_src, s_dst, s_dst'] and its reward, and the classifiers over (s_src, s_dst):
+    `activate[s_src, s_dst]` the probability that an inactive edge is active at the next step
+    (alpha_ij; booleans for a hard classifier), `deactivate[s_src, s_dst]` that an active one is not
+    (delta_ij). An always-active edge is activate = 1, deactivate = 0."""
+
+    src: int
+    dst: int
+    T: np.ndarray
+    R: np.ndarray
+    activate: np.ndarray
+    deactivate: np.ndarray
+
+
+@dataclass
+class GraphMDP:
+    """An interaction graph as a tabular MDP (paper Sect. 4.2.1). Object 0 is the robot:
+    `T[0]`, `R[0]` shaped (A, S0, S0), driven by the action. Object j >= 1: `T[j]`, `R[j]` its
+    passive dynamics T'_j shaped (S_j, S_j), what it does when no edge into it is active.
+
+    The joint state is (s_0, ..., s_{n-1}, I_1, ..., I_E), one activation bit per edge in edge
+    order, in C order (`sizes` = (S0, ..., S_{n-1}, 2, ..., 2)). One step from (s, I) under a:
+    the bits move first, each by its classifiers on the current states (DESIGN.md §3: the label at
+    t+1 says whether the edge drove t -> t+1) — Q_ij of the paper, 0 for a bit the classifiers do
+    not allow; then the objects move in index order, each by T_true: its passive dynamics if none
+    of its edges is active at t+1, else its active edges' transitions one after another in edge
+    order. An edge from a lower-numbered object is driven by that object's NEXT state (the timing
+    convention of chains), one from a higher-numbered object by its current state (it has not moved
+    yet this step) — so cycles such as cup -> tank -> cup are allowed. The reward is the sum of
+    the rewards of the transitions taken. With at most one active edge per object this is the
+    paper's T_* = prod T_true_ij Q_ij.
+    """
+
+    T: list[np.ndarray]
+    R: list[np.ndarray]
+    edges: list[GraphEdge]
+    objects: tuple[int, ...] = field(init=False)
+    actions: int = field(init=False)
+    expected: list[np.ndarray] = field(init=False, repr=False)       # per object: (A, S0) or (S_j,)
+    edge_expected: list[np.ndarray] = field(init=False, repr=False)  # per edge: (S_src, S_dst)
+
+    def __post_init__(self) -> None:
+        if not self.T or len(self.T) != len(self.R):
+            raise ValueError(f"need one reward per object: {len(self.T)} transitions, {len(self.R)} rewards")
+        self.T = [np.asarray(t, dtype=np.float64) for t in self.T]
+        self.R = [np.asarray(r, dtype=np.float64) for r in self.R]
+        self.actions = self.T[0].shape[0]
+        self.objects = tuple(int(t.shape[-1]) for t in self.T)
+        for j, (t, r) in enumerate(zip(self.T, self.R)):
+            want = (self.actions, self.objects[0], self.objects[0]) if j == 0 else (self.objects[j],) * 2
+            _check_table(f"T{j}", t, r, want)
+        n = len(self.objects)
+        for k, e in enumerate(self.edges):
+            if not (0 <= e.src < n and 1 <= e.dst < n) or e.src == e.dst:
+                raise ValueError(f"edge {k}: {e.src} -> {e.dst} must join two objects of 0..{n - 1}, "
+                                 "not into the robot (0) nor onto itself")
+            e.T, e.R = np.asarray(e.T, dtype=np.float64), np.asarray(e.R, dtype=np.float64)
+            _check_table(f"edge {k} T", e.T, e.R, (self.objects[e.src], self.objects[e.dst], self.objects[e.dst]))
+            for name in ("activate", "deactivate"):
+                x = np.asarray(getattr(e, name), dtype=np.float64)
+                if x.shape != (self.objects[e.src], self.objects[e.dst]) or (x < 0).any() or (x > 1).any():
+                    raise ValueError(f"edge {k} {name}: shape {x.shape}, expected "
+                                     f"{(self.objects[e.src], self.objects[e.dst])} with values in [0, 1]")
+                setattr(e, name, x)
+        self.expected = [(t * r).sum(axis=-1) for t, r in zip(self.T, self.R)]
+        self.edge_expected = [(e.T * e.R).sum(axis=-1) for e in self.edges]
+
+    @property
+    def sizes(self) -> tuple[int, ...]:
+        return self.objects + (2,) * len(self.edges)
+
+    @property
+    def joint_size(self) -> int:
+        return int(np.prod(self.sizes))
+
+    def active_edges(self, bits: Sequence[int], obj: int) -> list[int]:
+        """The edges into `obj` that are active under `bits`, in edge order."""
+        return [k for k, e in enumerate(self.edges) if e.dst == obj and bits[k]]
+
+
+def _check_table(name: str, t: np.ndarray, r: np.ndarray, want: tuple[int, ...]) -> None:
+    if t.shape != want or r.shape != want:
+        raise ValueError(f"{name} has shape {t.shape} and its reward {r.shape}, expected {want}")
+    if (t < 0).any() or not np.allclose(t.sum(axis=-1), 1.0, atol=1e-9):
+        raise ValueError(f"{name}: every row must be a distribution over its last axis")
+
+
+_LETTERS = "abcdefghijklmnopqrstuvwx"
+
+
+def _graph_backup(graph: GraphMDP, U: np.ndarray, bits: tuple[int, ...]) -> np.ndarray:
+    """For next bits I' = `bits`: sum over s' of P(s' | s, a, I') (r + U(s')), shaped (A, S0, ..., S_{n-1}).
+    U's axes are the objects' next states; contracting object j (from the last down to the robot)
+    replaces s_j' by s_j. The axis of an edge's source is the source's next state when the source
+    comes earlier (not yet contracted), its current state when it comes later (already contracted)
+    — exactly the graph's timing convention."""
+    n = len(graph.objects)
+    axes = _LETTERS[:n]
+    for j in range(n - 1, 0, -1):
+        active = graph.active_edges(bits, j)
+        out = axes.replace(axes[j], "z")
+        if not active:  # passive dynamics: sum_k T'[m, k] U[.., k, ..]
+            U = np.einsum(f"{axes},z{axes[j]}->{out}", U, graph.T[j], optimize=True)
+            U = U + _along(graph.expected[j], j, n)
+            continue
+        for k in reversed(active):  # the last transition applied is the first contracted
+            e = graph.edges[k]
+            s = axes[e.src]
+            U = np.einsum(f"{axes},{s}z{axes[j]}->{out}", U, e.T, optimize=True)
+            U = U + _along2(graph.edge_expected[k], e.src, j, n)
+    Q = np.einsum(f"{axes},yz{axes[0]}->y{axes.replace(axes[0], 'z')}", U, graph.T[0], optimize=True)
+    return Q + graph.expected[0].reshape(graph.actions, graph.objects[0], *([1] * (n - 1)))
+
+
+def _along(x: np.ndarray, axis: int, n: int) -> np.ndarray:
+    shape = [1] * n
+    shape[axis] = len(x)
+    return x.reshape(shape)
+
+
+def _along2(x: np.ndarray, a: int, b: int, n: int) -> np.ndarray:
+    """x[s_a, s_b] laid along axes a and b of an n-axis array."""
+    if a > b:
+        x, a, b = x.T, b, a
+    shape = [1] * n
+    shape[a], shape[b] = x.shape
+    return x.reshape(shape)
+
+
+def _bit_factor(graph: GraphMDP, bits: tuple[int, ...]) -> np.ndarray:
+    """Q_ij of the paper for next bits I' = `bits`: the probability, shaped (S0, ..., S_{n-1}, 2, ..., 2)
+    over the current (s, I), that every bit moves to I' under its classifiers."""
+    n, E = len(graph.objects), len(graph.edges)
+    F = np.ones(graph.objects + (1,) * E)
+    for k, (e, b) in enumerate(zip(graph.edges, bits)):
+        on = np.stack([e.activate, 1.0 - e.deactivate])          # P(I'=1 | I = 0, 1): (2, S_src, S_dst)
+        p = on if b else 1.0 - on
+        shape = [1] * (n + E)
+        shape[n + k] = 2
+        shape[e.src], shape[e.dst] = graph.objects[e.src], graph.objects[e.dst]
+        lay = p if e.src < e.dst else p.transpose(0, 2, 1)        # axes (I_k, s_low, s_high)
+        order = np.argsort([n + k, min(e.src, e.dst), max(e.src, e.dst)])
+        F = F * lay.transpose(order).reshape(shape)
+    return F
+
+
+def graph_q_values(graph: GraphMDP, V: np.ndarray, gamma: float) -> np.ndarray:
+    """Q(a, s, I) by one factored backup: for each of the 2^E next-bit patterns I', contract the objects
+    one at a time (as for chains) with the transitions I' selects, then weight by the probability of
+    I' under the classifiers and sum. Never builds the joint transition; memory ~ A x (joint states)."""
+    E = len(graph.edges)
+    V = np.asarray(V, dtype=np.float64).reshape(graph.sizes)
+    Q = np.zeros((graph.actions, *graph.sizes))
+    for bits in np.ndindex(*(2,) * E):
+        W = _graph_backup(graph, gamma * V[(Ellipsis, *bits)], bits)
+        Q += W.reshape(W.shape + (1,) * E) * _bit_factor(graph, bits)[None]
+    return Q
+
+
+def solve_graph(graph: GraphMDP, gamma: float = 0.95, tol: float = 1e-8, max_iter: int = 100_000,
+                progress: Callable[[int, float], None] | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Value iteration by factored backups (`graph_q_values`), with solve_chain's stopping bound.
+    Returns V and the greedy policy, both shaped graph.sizes = (S0, ..., S_{n-1}, 2, ..., 2)."""
+    return _iterate(lambda V: graph_q_values(graph, V, gamma), graph.sizes, gamma, tol, max_iter, progress)
+
+
+def _iterate(backup: Callable[[np.ndarray], np.ndarray], sizes: tuple[int, ...], gamma: float, tol: float,
+             max_iter: int, progress: Callable[[int, float], None] | None) -> tuple[np.ndarray, np.ndarray]:
+    if not 0.0 <= gamma < 1.0:
+        raise ValueError(f"gamma must be in [0, 1), got {gamma}")
+    V = np.zeros(sizes)
+    for k in range(1, max_iter + 1):
+        new = backup(V).max(axis=0)
+        change = float(np.abs(new - V).max())
+        V = new
+        if progress is not None:
+            progress(k, change)
+        if change == 0.0 or gamma * change / (1.0 - gamma) < tol:
+            break
+    Q = backup(V)
+    return Q.max(axis=0), Q.argmax(axis=0)
+
+
+def collapse_graph(graph: GraphMDP) -> tuple[np.ndarray, np.ndarray]:
+    """The flat MDP of a graph: P[a, x, x'] over joint states x = (s, I) in C order, built forward, state
+    by state (an independent route from the backward contraction of `graph_q_values`), and R[a, x, x']
+    the expected reward of (a, x) whatever x' (a composed transition's reward depends on its
+    intermediate state, so only its expectation is a function of x and a). For small graphs."""
+    n, E = len(graph.objects), len(graph.edges)
+    X = graph.joint_size
+    P = np.zeros((graph.actions, X, X))
+    r = np.zeros((graph.actions, X))
+    for x, state in enumerate(np.ndindex(*graph.sizes)):
+        s, I = state[:n], state[n:]
+        for bits in np.ndindex(*(2,) * E):
+            q = 1.0
+            for e, b, i in zip(graph.edges, bits, I):
+                on = e.activate[s[e.src], s[e.dst]] if i == 0 else 1.0 - e.deactivate[s[e.src], s[e.dst]]
+                q *= on if b else 1.0 - on
+            if q == 0.0:
+                continue
+            for a in range(graph.actions):
+                D = graph.T[0][a, s[0]]                   # distribution over s_0'
+                gain = graph.expected[0][a, s[0]]
+                for j in range(1, n):                     # D: axes s_0', ..., s_{j-1}'
+                    row, rew = _object_row(graph, bits, j, s)   # (sources.., S_j) over the next states it needs
+                    D = D[..., None] * row
+                    gain += float((D.sum(axis=-1) * rew).sum()) if rew.ndim else float(D.sum() * rew)
+                target = np.arange(D.size) * 2 ** E + (int(np.ravel_multi_index(bits, (2,) * E)) if E else 0)
+                np.add.at(P[a, x], target, q * D.ravel())
+                r[a, x] += q * gain
+    return P, np.repeat(r[:, :, None], X, axis=2)
+
+
+def _object_row(graph: GraphMDP, bits: tuple[int, ...], j: int, s: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """Object j's next-state distribution and the expected reward of getting there, laid over the next
+    states of objects 0..j-1 (axes that do not matter have length 1): (S_0'|1, ..., S_{j-1}'|1, S_j)."""
+    shape = [1] * j
+    active = graph.active_edges(bits, j)
+    if not active:
+        return graph.T[j][s[j]].reshape(shape + [-1]), np.asarray(graph.expected[j][s[j]])
+    row = np.zeros(graph.objects[j])
+    row[s[j]] = 1.0                                       # a point mass at s_j, moved edge by edge
+    row = row.reshape(shape + [-1])
+    rew = np.zeros(shape)
+    for k in active:
+        e = graph.edges[k]
+        if e.src < j:                                     # driven by the source's next state: a new axis
+            lay = [1] * (j + 1)
+            lay[e.src] = graph.objects[e.src]
+            lay[j] = graph.objects[j]
+            T = e.T.reshape([graph.objects[e.src] if i == e.src else 1 for i in range(j)] + [graph.objects[j]] * 2)
+            G = graph.edge_expected[k].reshape(lay)
+        else:                                             # by its current state: fixed
+            T = e.T[s[e.src]].reshape(shape + [graph.objects[j]] * 2)
+            G = graph.edge_expected[k][s[e.src]].reshape(shape + [-1])
+        rew = rew + (row * G).sum(axis=-1)
+        row = (row[..., :, None] * T).sum(axis=-2)
+    return row, rew
