@@ -99,6 +99,15 @@ class Task(_Strict):
         default_factory=list, description="variables (object.variable) that must end where they started")
     tolerance: float = Field(default=0.03, gt=0, description="how close return_to_start variables must be")
     max_steps: int | None = Field(default=None, gt=0)
+    # rewards of the collapsed MDP (`ichain plan --method collapsed`, paper Sect. 3.2.1)
+    region: dict[Name, dict[Name, tuple[float, float]]] | None = Field(
+        default=None, description="goal region: per object, per variable [low, high]; the task is done inside it")
+    step_cost: float = Field(default=1.0, ge=0, description="collapsed MDP: cost of each step outside the region")
+    goal_reward: float = Field(default=0.0, description="collapsed MDP: reward of each step that lands in the region")
+    discount: float = Field(default=0.95, ge=0, lt=1, description="collapsed MDP: the discount factor gamma")
+    bins: dict[str, int] = Field(
+        default_factory=dict, description="collapsed MDP grid: cells per variable, 'object.variable' (or "
+                                          "'command.variable') -> count; 10 for any variable not named")
 
 
 class Condition(typing.NamedTuple):
@@ -226,8 +235,22 @@ def _check_references(p: Pipeline) -> list[tuple[str, str]]:
 
     for tname, task in p.tasks.items():
         where = f"tasks.{tname}"
-        if task.track is None and not task.goal:
-            problems.append((where, "a task needs a track or a goal"))
+        if task.track is None and not task.goal and task.region is None:
+            problems.append((where, "a task needs a track, a goal or a region"))
+        for obj, bounds in (task.region or {}).items():
+            for var, (low, high) in bounds.items():
+                known_variable(f"{where}.region.{obj}.{var}", f"{obj}.{var}")
+                if not low < high:
+                    problems.append((f"{where}.region.{obj}.{var}", f"low {low:g} must be below high {high:g}"))
+        for qualified, count in task.bins.items():
+            if qualified.partition(".")[0] == "command":
+                if qualified.partition(".")[2] not in p.command:
+                    problems.append((f"{where}.bins.{qualified}", f"the command has no variable "
+                                     f"'{qualified.partition('.')[2]}' ({did_you_mean(qualified.partition('.')[2], p.command)})"))
+            else:
+                known_variable(f"{where}.bins.{qualified}", qualified)
+            if count < 1:
+                problems.append((f"{where}.bins.{qualified}", f"needs at least 1 cell, got {count}"))
         for j, text in enumerate(task.goal):
             try:
                 cond = parse_condition(text)

@@ -53,3 +53,10 @@ tasks:
   figure_eight:
     description: a self-crossing figure eight
     track: tracks/figure_eight.csv
+  reach_corner:
+    description: drive the car from the screen centre into the top-right corner (ichain plan --method collapsed)
+    region: {car: {x: [640, 800], y: [0, 120]}}
+    step_cost: 1
+    discount: 0.9
+    bins: {command.x: 5, command.y: 5, hand.x: 10, hand.y: 10, joystick.lr: 10, joystick.fb: 10, car.x: 20, car.y: 15}
+    max_steps: 60

@@ -10,6 +10,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import typer
 
+from ichain_cli.cli.collapsed import execute_collapsed, plan_collapsed
 from ichain_cli.cli.common import (JsonOption, emit_json, err_console, handles_errors, out_console,
                                    serve_until_interrupted)
 from ichain_cli.cli.learning import fit_store
@@ -17,7 +18,7 @@ from ichain_cli.cli.sim import resolve_simulator
 from ichain_cli.errors import StoreError, UsageError, did_you_mean
 from ichain_cli.execute import follow_track, load_track, record_run
 from ichain_cli.plan.follow import ChainController, Level, build_levels, chain_to, chain_top
-from ichain_cli.plan.planfile import Plan, check_plan_models, load_plan, plan_levels, save_plan
+from ichain_cli.plan.planfile import CollapsedPlan, Plan, check_plan_models, load_plan, plan_levels, save_plan
 from ichain_cli.spec import Pipeline, load_pipeline
 from ichain_cli.store.store import Store, open_store
 from ichain_cli.trace.target import RerunTarget, check_display, check_listening, parse_target
@@ -101,8 +102,14 @@ def plan(
     track: str = TrackOption,
     task: str = TaskOption,
     store: Path = StoreOption,
-    method: str = typer.Option("follow", "--method", help="follow: successive trajectory following (Algorithm 1)."),
+    method: str = typer.Option("follow", "--method", help="follow: successive trajectory following (Algorithm 1); "
+                                                          "collapsed: the optimal policy of the collapsed MDP."),
     out: Path = typer.Option(..., "--out", "-o", help="Plan file to write (JSON, schemas/plan.schema.json)."),
+    bins: list[str] = typer.Option([], "--bins", help="collapsed: grid cells per variable, e.g. car.x=20,car.y=15 "
+                                                      "(command.x for the robot command; default: the task's, else 10)."),
+    collapse_top: int = typer.Option(None, "--collapse-top", min=1, help="collapsed: solve only the top K levels and "
+                                     "follow the policy with the trajectory follower below them (Algorithm 2)."),
+    cache: Path = typer.Option(None, "--cache", help="collapsed: level-tensor cache (default: STORE/cache/levels)."),
     json_out: bool = JsonOption,
 ) -> None:
     """Make a trajectory-following plan file for a track.
@@ -111,11 +118,25 @@ def plan(
     one-step limits and the fingerprints of the models it relies on. `ichain execute --plan` runs it
     and refuses it once those models change.
 
+    With `--method collapsed` the task's goal region is rewarded in the collapsed MDP of the chain
+    (Sect. 3.2.1): level tensors from the learned models on a grid (cached by model fingerprint),
+    levels meeting the removal condition dropped, the top K levels solved by factored value
+    iteration; the policy goes beside the plan as PLAN.policy.npy.
+
     Example: ichain plan car_game --task square --store stores/car --out plans/square.json
+
+    Example: ichain plan car_game --task reach_corner --store stores/car --method collapsed --out plans/corner.json
     """
     spec = load_pipeline(pipeline)
+    if method == "collapsed":
+        if track is not None:
+            raise UsageError("--method collapsed plans for a --task with a goal region, not a --track", where="--track")
+        st, levels = open_chain(spec, store)
+        plan_collapsed(spec, task, st, levels, store, bins=bins, collapse_top=collapse_top, cache=cache, out=out,
+                       json_out=json_out, margin=MARGIN)
+        return
     if method != "follow":
-        raise UsageError(f"unknown method '{method}' (available: follow)", where="--method")
+        raise UsageError(f"unknown method '{method}' (available: follow, collapsed)", where="--method")
     track_path = resolve_track(spec, track, task)
     _, levels = open_chain(spec, store)
     waypoints = load_track(track_path, spec, levels[-1].obj)
@@ -161,6 +182,10 @@ def execute(
     The run streams to Rerun (`--rerun`; by default saved beside `--record` as an .rrd):
     world, state series, command, interactions, the planned next state per level, events.
 
+    A `--plan` from `--method collapsed` runs its policy instead: each step the discretised state's
+    action, realised down the chain; exit 1 if the goal region was not reached (within --steps and the
+    task's max_steps).
+
     Example: ichain execute car_game --task figure_eight --store stores/car --record runs/fig8.mcap
     """
     spec = load_pipeline(pipeline)
@@ -172,6 +197,12 @@ def execute(
         made = load_plan(plan_file)
         if made.pipeline != spec.name:
             raise UsageError(f"plan is for pipeline '{made.pipeline}', not '{spec.name}'", where=str(plan_file))
+        if isinstance(made, CollapsedPlan):
+            if rerun not in (None, "none"):
+                raise UsageError("--rerun is not available for collapsed plans yet", where="--rerun")
+            execute_collapsed(spec, made, plan_file, st, levels, sim=sim, seed=seed, steps=steps, record=record,
+                              json_out=json_out)
+            return
         check_plan_models(made, levels, str(plan_file))
         waypoints, track_name = np.array(made.waypoints), Path(made.track or plan_file).name
     else:

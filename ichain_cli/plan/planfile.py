@@ -1,13 +1,16 @@
-"""Plan files (schemas/plan.schema.json): a goal, the method, per-level step limits and model fingerprints."""
+"""Plan files (schemas/plan.schema.json): a goal, the method, per-level step limits and model fingerprints.
+
+Two kinds, told apart by `method`: `follow` (a track for Algorithm 1) and `collapsed` (a policy of the
+collapsed MDP, Sect. 3.2.1 and Algorithm 2, its array in a sidecar .npy whose sha256 the plan holds)."""
 
 from __future__ import annotations
 
 import json
 import os
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
 
 from ichain_cli.errors import PlanError
 from ichain_cli.plan.follow import Level
@@ -42,6 +45,63 @@ class Plan(BaseModel):
     store: str
 
 
+class PlanGrid(BaseModel):
+    """A grid of `ichain_cli.plan.discretize.Grid`: the bin edges of each variable, cells in C order."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    object: str = Field(description="a chain object, or 'command' for the robot command")
+    variables: list[str]
+    edges: list[list[float]]
+
+
+class PolicyFile(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    file: str = Field(description="the policy array (.npy, no pickle), relative to the plan file")
+    sha256: str
+    shape: list[int] = Field(description="one axis per solved level's cells; values index the action grid")
+
+
+class RemovedLevel(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    object: str
+    dependence: float = Field(description="mean total variation of its transition across its own state")
+
+
+class CollapsedPlan(BaseModel):
+    """A policy of the collapsed MDP (Sect. 3.2.1): the cell of each solved level -> an action, which is
+    a robot command, or — with --collapse-top below the chain's length — the state of the level below,
+    realised by trajectory following (Algorithm 2)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    format: Literal["ichain-plan/1"] = FORMAT
+    pipeline: str
+    method: Literal["collapsed"] = "collapsed"
+    task: str
+    chain: list[str] = Field(description="objects from the robot to the top of the chain")
+    levels: list[PlanLevel]
+    store: str
+    removed: list[RemovedLevel] = Field(description="levels dropped by the removal condition")
+    collapse_top: int = Field(description="how many of the remaining levels were solved jointly")
+    solved: list[PlanGrid] = Field(description="the solved levels' grids, bottom first: the policy's axes")
+    action: PlanGrid = Field(description="what the policy's values index")
+    follow: list[str] = Field(description="the chain the trajectory follower drives toward the action "
+                                          "(robot .. action object); empty when the action is the command")
+    margin: float
+    gamma: float
+    tol: float
+    sweeps: int
+    residual: float
+    policy: PolicyFile
+
+
+AnyPlan = Annotated[Plan | CollapsedPlan, Field(discriminator="method")]
+_ANY = TypeAdapter(AnyPlan)
+
+
 def plan_levels(levels: list[Level]) -> list[PlanLevel]:
     return [PlanLevel(object=lv.obj, edge=lv.edge,
                       step_limits={v: float(x) for v, x in zip(lv.variables, lv.limits)},
@@ -49,7 +109,7 @@ def plan_levels(levels: list[Level]) -> list[PlanLevel]:
                       inverse_sha256=lv.inverse.sha256 if lv.inverse is not None else None) for lv in levels]
 
 
-def check_plan_models(plan: Plan, levels: list[Level], shown: str) -> None:
+def check_plan_models(plan: Plan | CollapsedPlan, levels: list[Level], shown: str) -> None:
     """Refuse a plan whose models have changed since it was made."""
     for old, new in zip(plan.levels, plan_levels(levels)):
         if (old.forward_sha256, old.inverse_sha256) != (new.forward_sha256, new.inverse_sha256):
@@ -57,7 +117,7 @@ def check_plan_models(plan: Plan, levels: list[Level], shown: str) -> None:
                             hint="make the plan again with ichain plan")
 
 
-def save_plan(path: str | Path, plan: Plan) -> None:
+def save_plan(path: str | Path, plan: Plan | CollapsedPlan) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
@@ -65,10 +125,10 @@ def save_plan(path: str | Path, plan: Plan) -> None:
     os.replace(tmp, path)
 
 
-def load_plan(path: str | Path) -> Plan:
+def load_plan(path: str | Path) -> Plan | CollapsedPlan:
     path = Path(path)
     try:
-        return Plan.model_validate(json.loads(path.read_text(encoding="utf-8")))
+        return _ANY.validate_python(json.loads(path.read_text(encoding="utf-8")))
     except OSError as err:
         raise PlanError(f"cannot read plan: {err.strerror}", file=str(path)) from err
     except json.JSONDecodeError as err:
@@ -80,7 +140,7 @@ def load_plan(path: str | Path) -> Plan:
 
 
 def plan_json_schema() -> dict[str, Any]:
-    schema = Plan.model_json_schema()
+    schema = _ANY.json_schema()
     schema["$schema"] = "https://json-schema.org/draft/2020-12/schema"
     schema["$id"] = "ichain.plan"
     return schema

@@ -1,0 +1,191 @@
+"""`ichain plan --method collapsed` and `ichain execute --plan` of such a plan (paper Sect. 3.2.1, Algorithm 2)."""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from pathlib import Path
+
+import numpy as np
+import typer
+
+from ichain_cli.cli.common import emit_json, err_console, out_console
+from ichain_cli.cli.sim import resolve_simulator
+from ichain_cli.errors import PlanError, UsageError, did_you_mean
+from ichain_cli.execute import RunResult, record_run
+from ichain_cli.learn.fit import predict
+from ichain_cli.plan.collapsed import (
+    Collapsed,
+    TensorCache,
+    grids_for,
+    level_tables,
+    parse_bins,
+    run_policy,
+    solve,
+)
+from ichain_cli.plan.discretize import Grid
+from ichain_cli.plan.follow import ChainController, Level
+from ichain_cli.plan.planfile import (
+    CollapsedPlan,
+    PlanGrid,
+    PolicyFile,
+    RemovedLevel,
+    check_plan_models,
+    plan_levels,
+    save_plan,
+)
+from ichain_cli.spec import Pipeline
+from ichain_cli.store.store import Store
+
+
+def goal_task(spec: Pipeline, task: str | None) -> str:
+    if task is None:
+        raise UsageError("--method collapsed needs --task NAME (a task with a goal region)", where="--task")
+    if task not in spec.tasks:
+        raise UsageError(f"pipeline {spec.name} has no task '{task}' ({did_you_mean(task, spec.tasks)})", where="--task")
+    if spec.tasks[task].region is None:
+        with_region = [n for n, t in spec.tasks.items() if t.region is not None]
+        raise UsageError(f"task '{task}' has no goal region, which --method collapsed rewards",
+                         where="--task", hint="available: " + (", ".join(with_region) or "none") +
+                         "; add region: {object: {variable: [low, high]}} to a task")
+    return task
+
+
+def _grid(obj: str, g: Grid) -> PlanGrid:
+    return PlanGrid(object=obj, variables=list(g.variables), edges=[e.tolist() for e in g.edges])
+
+
+def _save_policy(out: Path, policy: np.ndarray) -> PolicyFile:
+    side = out.with_name(out.stem + ".policy.npy")
+    side.parent.mkdir(parents=True, exist_ok=True)
+    tmp = side.with_name(f".{side.name}.{os.getpid()}.tmp")
+    with open(tmp, "wb") as f:
+        np.save(f, np.ascontiguousarray(policy, dtype=np.int32), allow_pickle=False)
+    os.replace(tmp, side)
+    return PolicyFile(file=side.name, sha256=hashlib.sha256(side.read_bytes()).hexdigest(), shape=list(policy.shape))
+
+
+def load_policy(plan: CollapsedPlan, plan_file: Path) -> np.ndarray:
+    side = plan_file.parent / plan.policy.file
+    shown = str(side)
+    try:
+        data = side.read_bytes()
+    except OSError as err:
+        raise PlanError(f"cannot read the plan's policy: {err.strerror}", file=shown,
+                        hint="keep the .policy.npy beside its plan, or make the plan again") from err
+    if hashlib.sha256(data).hexdigest() != plan.policy.sha256:
+        raise PlanError("the policy file does not match its plan (sha256 mismatch)", file=shown,
+                        hint="make the plan again with ichain plan --method collapsed")
+    import io
+    try:
+        policy = np.load(io.BytesIO(data), allow_pickle=False)
+    except (ValueError, OSError, EOFError) as err:
+        raise PlanError(f"not a plain numpy array ({err})", file=shown) from err
+    if list(policy.shape) != plan.policy.shape:
+        raise PlanError(f"policy has shape {list(policy.shape)}, the plan says {plan.policy.shape}", file=shown)
+    return policy
+
+
+def plan_collapsed(spec: Pipeline, task: str | None, st: Store, levels: list[Level], store: Path, *,
+                   bins: list[str], collapse_top: int | None, cache: Path | None, out: Path, json_out: bool,
+                   margin: float) -> None:
+    """Build (or reuse) the level tensors, drop removable levels, solve the top K, save plan + policy."""
+    name = goal_task(spec, task)
+    counts = dict(spec.tasks[name].bins)
+    counts.update(parse_bins(spec, bins))
+    commands, grids = grids_for(spec, [lv.obj for lv in levels], counts)
+    cache_dir = cache if cache is not None else store / "cache" / "levels"
+    tables = level_tables(levels, commands, grids,
+                          lambda lv: (lambda X, e=lv.forward: predict(st.model(e), e, X)), TensorCache(cache_dir))
+    quiet = json_out
+    live = err_console.is_terminal and not quiet
+
+    def progress(k: int, residual: float, seconds: float) -> None:
+        if quiet:
+            return
+        text = f"sweep {k}: residual {residual:.3g}, {seconds:.2f} s"
+        if live:
+            status.update(text)
+        else:
+            err_console.print(text)
+
+    with err_console.status("solving the collapsed MDP", spinner="dots") if live else _null() as status:
+        made = solve(spec, name, tables, collapse_top=collapse_top, progress=progress)
+    task_spec = spec.tasks[name]
+    follow = [] if made.action_object == "command" else [lv.obj for lv in levels][: [lv.obj for lv in levels]
+                                                                                 .index(made.action_object) + 1]
+    plan = CollapsedPlan(
+        pipeline=spec.name, task=name, chain=[lv.obj for lv in levels], levels=plan_levels(levels), store=str(store),
+        removed=[RemovedLevel(object=o, dependence=d) for o, d in made.removed],
+        collapse_top=len(made.solved), solved=[_grid(t.obj, t.grid) for t in made.solved],
+        action=_grid(made.action_object, made.action_grid), follow=follow, margin=margin,
+        gamma=task_spec.discount, tol=1e-3, sweeps=made.sweeps, residual=made.residual,
+        policy=_save_policy(out, made.policy))
+    save_plan(out, plan)
+    _report(plan, made, out, cache_dir, json_out)
+
+
+class _null:
+    def __enter__(self) -> None:
+        return None
+
+    def __exit__(self, *exc: object) -> None:
+        return None
+
+
+def _report(plan: CollapsedPlan, made: Collapsed, out: Path, cache_dir: Path, json_out: bool) -> None:
+    joint = int(np.prod(plan.policy.shape))
+    if json_out:
+        emit_json({"plan": str(out), "policy_file": str(out.parent / plan.policy.file),
+                   **plan.model_dump(mode="json", exclude={"solved", "action"}),
+                   "joint_states": joint, "actions": made.action_grid.size, "seconds": made.seconds,
+                   "dependence": made.dependences, "cache": {"dir": str(cache_dir), "hits": made.cache_hits,
+                                                             "misses": made.cache_misses}})
+        return
+    for obj, dep in made.removed:
+        out_console.print(f"removed level {obj}: its transition hardly depends on its own state "
+                          f"(dependence {dep:.3f} <= 0.05, Sect. 3.2.1); the level below acts on the next one directly")
+    kept = [o for o in plan.chain if o not in {r.object for r in plan.removed}]
+    out_console.print(f"solved the top {plan.collapse_top} of {len(kept)} levels ({', '.join(kept)}): "
+                      f"{joint:,} joint states x {made.action_grid.size} actions ({plan.action.object}), "
+                      f"{made.sweeps} sweeps in {made.seconds:.2f} s, last residual {made.residual:.2g}")
+    if plan.follow:
+        out_console.print(f"  below it the trajectory follower drives {' -> '.join(plan.follow)} to the policy's "
+                          f"{plan.action.object} state (Algorithm 2)")
+    out_console.print(f"  level tensors: {made.cache_hits} from the cache, {made.cache_misses} computed ({cache_dir})")
+    out_console.print(f"wrote {out} and its policy {out.parent / plan.policy.file}")
+
+
+def execute_collapsed(spec: Pipeline, plan: CollapsedPlan, plan_file: Path, st: Store, levels: list[Level], *,
+                      sim: str | None, seed: int, steps: int | None, record: Path | None, json_out: bool) -> None:
+    """Run a collapsed plan: the policy at the discretised state each step, realised down the chain."""
+    check_plan_models(plan, levels, str(plan_file))
+    if plan.task not in spec.tasks:
+        raise PlanError(f"the plan's task '{plan.task}' is no longer in pipeline {spec.name}", file=str(plan_file))
+    task = spec.tasks[plan.task]
+    policy = load_policy(plan, plan_file)
+    grids = [Grid(tuple(g.variables), tuple(np.array(e) for e in g.edges)) for g in plan.solved]
+    action = Grid(tuple(plan.action.variables), tuple(np.array(e) for e in plan.action.edges))
+    controller = None
+    if plan.follow:
+        controller = ChainController(spec, levels[: len(plan.follow)], st.model, margin=plan.margin)
+    env, _ = resolve_simulator(sim or spec.simulator or spec.name, str(spec.source) if spec.source else None)
+    limit = min(steps or 1000, task.max_steps or steps or 1000)
+    run = run_policy(env, spec, task, policy, grids, [g.object for g in plan.solved], action, plan.action.object,
+                     controller, seed=seed, max_steps=limit)
+    if record is not None:
+        record_run(record, spec, RunResult(run.steps, np.zeros((0, 2)), run.metrics), seed,
+                   f"execute collapsed plan {plan_file.name} (task {plan.task})")
+    m = run.metrics
+    if json_out:
+        emit_json({"pipeline": spec.name, "task": plan.task, "plan": str(plan_file), "method": "collapsed",
+                   "store": str(st.root), "seed": seed, "record": str(record) if record else None,
+                   "removed": [r.object for r in plan.removed], "region": task.region, **m})
+    else:
+        where = ", ".join(f"{o}.{v} {x:.1f}" for o, vals in m["final"].items() for v, x in vals.items())
+        out_console.print(f"{plan.task}: {'reached the goal region' if m['success'] else 'did not reach the goal region'}"
+                          f" in {m['steps']} steps (ends at {where}), policy {m['compute_ms_per_step']:.2f} ms/step")
+        if record is not None:
+            err_console.print(f"recorded the run in {record}")
+    if not m["success"]:
+        raise typer.Exit(1)
