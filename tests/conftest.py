@@ -56,3 +56,16 @@ def foreign_log(path: Path, messages: Iterable[tuple[str, int, dict[str, Any]]],
             w.add_message(channels[topic], log_time=t, publish_time=t, data=json.dumps(msg).encode())
         w.finish()
     return path
+
+
+@pytest.fixture(scope="session")
+def learned_car_store(tmp_path_factory) -> Path:
+    """A store learned once per session from the car-game sample logs (`ichain learn car_game`); copy it
+    before changing it."""
+    from typer.testing import CliRunner
+
+    from ichain_cli.cli import app
+    store = tmp_path_factory.mktemp("car_learned") / "store"
+    result = CliRunner().invoke(app, ["learn", "car_game", "--store", str(store)])
+    assert result.exit_code == 0, result.output
+    return store
