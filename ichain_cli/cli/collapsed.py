@@ -152,6 +152,10 @@ def _report(plan: CollapsedPlan, made: Collapsed, out: Path, cache_dir: Path, js
     if plan.follow:
         out_console.print(f"  below it the trajectory follower drives {' -> '.join(plan.follow)} to the policy's "
                           f"{plan.action.object} state (Algorithm 2)")
+    floor = made.values.min()
+    if np.allclose(made.values[made.values < made.values.max() - 1e-9], floor, atol=10 * plan.tol) and floor < 0:
+        err_console.print("warning: the goal region is reached from no cell outside it — probably a cell is wider "
+                          "than what its object can move in one step (use more --bins)")
     out_console.print(f"  level tensors: {made.cache_hits} from the cache, {made.cache_misses} computed ({cache_dir})")
     out_console.print(f"wrote {out} and its policy {out.parent / plan.policy.file}")
 
