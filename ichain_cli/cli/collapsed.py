@@ -15,6 +15,7 @@ from ichain_cli.errors import PlanError, UsageError, did_you_mean
 from ichain_cli.execute import RunResult, record_run
 from ichain_cli.learn.fit import predict
 from ichain_cli.plan.collapsed import (
+    TOL,
     Collapsed,
     TensorCache,
     grids_for,
@@ -119,7 +120,7 @@ def plan_collapsed(spec: Pipeline, task: str | None, st: Store, levels: list[Lev
         removed=[RemovedLevel(object=o, dependence=d) for o, d in made.removed],
         collapse_top=len(made.solved), solved=[_grid(t.obj, t.grid) for t in made.solved],
         action=_grid(made.action_object, made.action_grid), follow=follow, margin=margin,
-        gamma=task_spec.discount, tol=1e-3, sweeps=made.sweeps, residual=made.residual,
+        gamma=task_spec.discount, tol=TOL, sweeps=made.sweeps, residual=made.residual,
         policy=_save_policy(out, made.policy))
     save_plan(out, plan)
     _report(plan, made, out, cache_dir, json_out)

@@ -22,8 +22,14 @@ def describe(p: Pipeline) -> dict[str, Any]:
         "interactions": [{"edge": e.name, "always_active": e.always_active} for e in p.interactions],
         "simulator": p.simulator,
         "sample_logs": [str(p.resolve(s)) for s in p.sample_logs],
-        "tasks": {t: ("track " + task.track) if task.track else "; ".join(task.goal) for t, task in p.tasks.items()},
+        "tasks": {t: ("track " + task.track) if task.track else "; ".join(task.goal) or _region(task.region)
+                  for t, task in p.tasks.items()},
     }
+
+
+def _region(region: dict[str, dict[str, tuple[float, float]]] | None) -> str:
+    return "region " + ", ".join(f"{o}.{v} in [{lo:g}, {hi:g}]" for o, b in (region or {}).items()
+                                 for v, (lo, hi) in b.items())
 
 
 @app.command("list")

@@ -32,6 +32,7 @@ from ichain_cli.spec import Pipeline, Task
 CACHE_FORMAT = "ichain-level-tensor/1"   # part of every cache key: bump it when level_tensor changes
 DEFAULT_BINS = 10
 REMOVAL_TOL = 0.05
+TOL = 1e-3              # value-iteration bound: |V - V*| < TOL
 
 
 def command_grid(p: Pipeline, bins: dict[str, int]) -> Grid:
@@ -194,7 +195,7 @@ class Collapsed:
 
 
 def solve(p: Pipeline, task_name: str, tables: list[LevelTable], *, collapse_top: int | None = None,
-          gamma: float | None = None, tol: float = 1e-3, remove: bool = True,
+          gamma: float | None = None, tol: float = TOL, remove: bool = True,
           progress: Callable[[int, float, float], None] | None = None) -> Collapsed:
     """Drop the levels meeting the removal condition (interior levels only: the robot acts, the top
     carries the goal), collapse the top `collapse_top` remaining levels (all by default) into one MDP
