@@ -13,7 +13,7 @@ from ichain_cli.record import demonstrations_of, record_demonstrations
 
 @handles_errors
 def record(
-    sim: str = typer.Argument(..., help="car_game, water_dispenser, a registered id (ichain/CarGame-v0) "
+    sim: str = typer.Argument(..., help="car_game, water_dispenser, microwave, a registered id (ichain/CarGame-v0) "
                                         "or package.module:Class of your own simulator."),
     out: Path = typer.Option(..., "--out", "-o", help="Folder to write the logs to (created if missing)."),
     episodes: int = typer.Option(5, "--episodes", "-n", min=1, help="Logs to write of EACH kind of demonstration."),
@@ -28,8 +28,8 @@ def record(
 
     car_game writes robot self-play logs (hand, joystick, command; no car) and human-driving logs
     (joystick, car; no hand), as the paper's Sect. 5.1 learned each chain level from a different source.
-    water_dispenser writes short unordered skill demonstrations (Sect. 5.2), labelled from the
-    simulator's ground truth. A simulator without demonstrators of its own gets random babbling.
+    water_dispenser and microwave write short unordered skill demonstrations (Sect. 5.2, Sect. 4),
+    labelled from the simulator's ground truth. A simulator without demonstrators of its own gets random babbling.
 
     Example: ichain record car_game --episodes 5 --out logs/car --seed 1
     """

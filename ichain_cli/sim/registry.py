@@ -12,10 +12,12 @@ from ichain_cli.errors import SimulatorError, did_you_mean
 BUILTIN: dict[str, str] = {
     "ichain/CarGame-v0": "ichain_cli.sim.car_game:CarGame",
     "ichain/WaterDispenser-v0": "ichain_cli.sim.water_dispenser:WaterDispenser",
+    "ichain/Microwave-v0": "ichain_cli.sim.microwave:Microwave",
 }
 BY_PIPELINE: dict[str, str] = {
     "car_game": "ichain/CarGame-v0",
     "water_dispenser": "ichain/WaterDispenser-v0",
+    "microwave": "ichain/Microwave-v0",
 }
 
 

@@ -127,4 +127,4 @@ def test_sim_check_and_record_a_user_simulator(tmp_path, monkeypatch):
     result = run("record", "usersim:Slider", "--pipeline", spec, "-n", "2", "--out", tmp_path, "--json")
     assert result.exit_code == 0 and len(json.loads(result.stdout)["logs"]) == 2
     listing = json.loads(run("sim", "list", "--json").stdout)["simulators"]
-    assert {s["id"] for s in listing} == {"ichain/CarGame-v0", "ichain/WaterDispenser-v0"}
+    assert {s["id"] for s in listing} == {"ichain/CarGame-v0", "ichain/WaterDispenser-v0", "ichain/Microwave-v0"}
