@@ -21,7 +21,7 @@ from ichain_cli.plan.follow import (
     build_levels,
     tracking_error,
 )
-from ichain_cli.plan.sequence import Goal, Sequencer, task_goals
+from ichain_cli.plan.sequence import Goal, NoPlanError, Sequencer, task_goals
 from ichain_cli.sim.demos import Step
 from ichain_cli.sim.protocol import call_simulator, check_info, check_observation
 from ichain_cli.spec import Pipeline
@@ -176,9 +176,16 @@ def run_task(env: gym.Env, p: Pipeline, sequencer: Sequencer, controller: Callab
     phase: str | None = None
     seen_events = 0
     done = False
+    failure: str | None = None
     for k in range(max_steps):
         start = time.perf_counter()
-        leaf = sequencer.decide(obs, dict(info["interactions"]))
+        try:
+            leaf = sequencer.decide(obs, dict(info["interactions"]))
+        except NoPlanError as err:  # stop here, keeping the run so far (recorded and traced like any other)
+            failure = err.message()
+            if observer is not None:
+                observer.on_event(failure)
+            break
         for text in sequencer.events[seen_events:]:
             if observer is not None:
                 observer.on_event(text)
@@ -212,7 +219,9 @@ def run_task(env: gym.Env, p: Pipeline, sequencer: Sequencer, controller: Callab
     metrics = {"steps": len(steps) - 1, "finished": done, **task_outcome(sequencer.goals, obs),
                "compute_ms_per_step": 1000 * float(np.mean(compute)) if compute else 0.0,
                "relaxed": sorted(sequencer.relaxed), "phases": phases}
-    return RunResult(steps, np.zeros((0, 2)), metrics)
+    if failure is not None:
+        metrics["success"] = False
+    return RunResult(steps, np.zeros((0, 2)), metrics, failure)
 
 
 def task_outcome(goals: list[Goal], end: dict[str, dict[str, Any]]) -> dict[str, Any]:

@@ -52,9 +52,11 @@ interactions:
   - {from: hand, to: door, description: "the closed hand grips the handle bar; the door follows it round the hinge"}
   # Coming off the button is a few dozen events a log set, straight back past the depth band or
   # sideways out of the 2 cm disc: thresholds a decision tree finds, where a polynomial fitted to so
-  # few leans on the depression (a pressing hand stays, a hand already easing off has 0).
+  # few leans on the depression (a pressing hand stays, a hand already easing off has 0). The toggle
+  # (running flips when the depth crosses 3 px) is a threshold too: a polynomial forward model keeps
+  # running as it was.
   - {from: hand, to: button, description: "the hand on the button pushes it in by its depth; past 3 px toggles on/off",
-     estimator: {deactivation: decision_tree}}
+     estimator: {forward: decision_tree, deactivation: decision_tree}}
   - {from: hand, to: knob, description: "the closed hand grips the knob's bar (wrist aligned); the level follows the roll"}
   - {from: hand, to: food, description: "grasped while inside the closed hand, released when it opens"}
   # The oven parts' edges are active on a conjunction of thresholds (food in the cavity's box, door

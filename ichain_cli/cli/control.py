@@ -284,7 +284,7 @@ def execute_goal_task(spec: Pipeline, task: str, st: Store, sim: str | None, see
     m = result.metrics
     if json_out:
         emit_json({"pipeline": spec.name, "task": task, "store": str(st.root), "seed": seed,
-                   "record": str(record) if record else None,
+                   "record": str(record) if record else None, "failure": result.failure,
                    "rerun": str(target.arg) if target.kind == "save" else str(target), **m})
     else:
         for row in m["goals"]:
@@ -296,6 +296,8 @@ def execute_goal_task(spec: Pipeline, task: str, st: Store, sim: str | None, see
                           f"controller {m['compute_ms_per_step']:.1f} ms/step", markup=False)
         if record is not None:
             err_console.print(f"recorded the run in {record}")
+    if result.failure is not None:
+        err_console.print(f"error: {result.failure}", markup=False)
     if trace is not None and trace.recording.target.kind == "serve":
         serve_until_interrupted(trace.recording.url, "the trace")
     if not m["success"]:

@@ -298,11 +298,11 @@ class _Fitter:
 
     def _support(self, role: str, X: np.ndarray, Y: np.ndarray) -> ArrayFile | None:
         """Where the model is known, up to MAX_SUPPORT training inputs: for a classifier, those at which
-        its edge did switch (on for activation, off for deactivation); for a forward model, its inputs.
+        its edge did switch (on for activation, off for deactivation); for a forward (or joint) model, its inputs.
         Planning trusts a model near these, not far from all data (polynomials extrapolate wildly)."""
         if role in CLASSIFIER_ROLES:
             rows = X[Y[:, 0] > 0.5]  # both classifiers say True when the switch happens (`on`/`off` at t+1)
-        elif role == "forward":
+        elif role in ("forward", "joint"):
             rows = X
         else:
             return None

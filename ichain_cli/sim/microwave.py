@@ -34,8 +34,6 @@ CAVITY_REST_Z = CAVITY_FLOOR_Z + FOOD_HALF_HEIGHT  # food standing on the cavity
 OVEN_Y = (-0.08, 0.25)                            # the whole oven, panel included
 OVEN_BACK_X = 0.78
 ROOF_Z = 0.28
-DOORWAY_Y = (0.0, 0.25)                           # the opening the door closes
-DOORWAY_Z = (0.05, 0.25)
 # The door turns about a vertical hinge on the cavity's left edge, 3 cm in front of the face (where
 # its handle bar stands out); angle 0 is shut, opening swings the free edge toward the robot.
 HINGE_XY = (0.52, 0.25)
@@ -43,7 +41,6 @@ DOOR_RADIUS = 0.23                                # hinge to handle bar, in the 
 HANDLE_Z = 0.15
 DOOR_MAX_RAD = 1.6
 DOOR_SHUT_RAD = 0.05                              # at most this open: shut, the oven can heat
-DOOR_PASS_RAD = 1.2                               # at least this open: the hand (and food) fit through
 HANDLE_RADIUS = 0.02                              # closed hand this close (xy) to the handle bar: gripping it
 HANDLE_HALF_LENGTH = 0.03                         # ... and within this of its middle in z
 BUTTON_YZ = (-0.04, 0.20)
@@ -169,8 +166,9 @@ class Microwave(InteractionEnv):
 
     - hand->door: the closed hand grips the handle bar (within 2 cm of it in xy, 3 cm in z); the door
       angle then follows the hand's new position round the hinge, clipped to [0, 1.6] rad. A door let
-      go stays where it is. While the door is open less than 1.2 rad the hand cannot pass through the
-      doorway into the cavity: "the door must be open to place and retrieve food".
+      go stays where it is. The door does not stop the hand: in the paper's graph (Fig. 3) the door acts
+      on the food's temperature only, and a constraint outside the graph could not be learned from it
+      (the demonstrations open it before reaching in all the same, as an operator would).
     - hand->button: the hand on the button (within 2 cm of it across the panel, from 2 cm in front of
       its face to 3 cm in) pushes it in by its depth (4 mm a pixel, 0..6); pushed past 3 from 3 or less, the
       oven's on/off state toggles. A button let go springs back out.
@@ -241,14 +239,12 @@ class Microwave(InteractionEnv):
         active = interaction_rules(old)  # decided by the configuration at t, before anything moves
         s = old.copy()
 
-        # Robot hand: toward the commanded target at a bounded speed, with noise; a door not open
-        # far enough stops it at the doorway.
+        # Robot hand: toward the commanded target at a bounded speed, with noise.
         move = np.array([command["x"], command["y"], command["z"]]) - old.hand
         dist = float(np.linalg.norm(move))
         if dist > HAND_MAX_STEP_M:
             move *= HAND_MAX_STEP_M / dist
         s.hand = self._clip_hand(old.hand + move + self.np_random.normal(0.0, HAND_NOISE_M * self.noise_scale, 3))
-        s.hand = self._doorway(old.hand, s.hand, old.door)
         turn = float(np.clip(command["theta"] - old.hand_theta, -HAND_MAX_STEP_RAD, HAND_MAX_STEP_RAD))
         s.hand_theta = float(np.clip(old.hand_theta + turn + self.np_random.normal(0.0, HAND_NOISE_RAD * self.noise_scale),
                                      *self._hand_ranges["theta"]))
@@ -303,16 +299,6 @@ class Microwave(InteractionEnv):
     def _clip_hand(self, p: np.ndarray) -> np.ndarray:
         r = self._hand_ranges
         return np.clip(p, [r["x"][0], r["y"][0], r["z"][0]], [r["x"][1], r["y"][1], r["z"][1]])
-
-    @staticmethod
-    def _doorway(old: np.ndarray, new: np.ndarray, door: float) -> np.ndarray:
-        """The hand's new position, stopped in front of the doorway if the door (at t) is not open enough."""
-        through = (float(old[0]) < FRONT_X <= float(new[0]) and DOORWAY_Y[0] <= float(new[1]) <= DOORWAY_Y[1]
-                   and DOORWAY_Z[0] <= float(new[2]) <= DOORWAY_Z[1])
-        if door < DOOR_PASS_RAD and through:
-            new = new.copy()
-            new[0] = FRONT_X - 0.001
-        return new
 
     def _make_observation(self) -> Obs:
         s = self._state

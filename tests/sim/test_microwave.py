@@ -20,7 +20,6 @@ from ichain_cli.sim.microwave import (
     DOOR_RADIUS,
     FOOD_REST_Z,
     FOOD_START,
-    FRONT_X,
     HANDLE_Z,
     HINGE_XY,
     KNOB_XYZ,
@@ -115,17 +114,13 @@ def test_gripped_door_follows_the_hand_round_the_hinge_and_stays_when_let_go(exa
     assert all(obs["door"]["angle"] == 0.0 and not info["interactions"]["hand/door"] for obs, info in steps)
 
 
-def test_the_hand_passes_the_doorway_only_with_the_door_open(exact: Microwave) -> None:
+def test_the_door_does_not_stop_the_hand(exact: Microwave) -> None:
+    """Outside the graph: the door acts on the food's temperature only (Fig. 3)."""
     outside, inside = (0.50, 0.12, 0.12), (0.62, 0.12, 0.12)
-    for door, reached in [(0.0, False), (1.0, False), (1.3, True)]:
+    for door in (0.0, 1.3):
         exact.reset(seed=0, options={"state": {"hand": hand_at(outside), "door": {"angle": door}}})
         run(exact, command(inside), 3)
-        x = exact.true_state.hand[0]
-        assert (x == pytest.approx(inside[0])) if reached else (x < FRONT_X), door
-    # Beside the doorway (in front of the panel) the hand goes where it is sent.
-    exact.reset(seed=0, options={"state": {"hand": hand_at((0.5, -0.05, 0.3))}})
-    run(exact, command((0.6, -0.05, 0.3)), 3)
-    assert exact.true_state.hand[0] == pytest.approx(0.6)
+        assert exact.true_state.hand[0] == pytest.approx(inside[0])
 
 
 def test_button_depression_follows_the_depth_and_pushing_past_3_toggles_the_oven(exact: Microwave) -> None:
