@@ -238,6 +238,21 @@ def task_outcome(goals: list[Goal], end: dict[str, dict[str, Any]]) -> dict[str,
     return {"success": all(r["holds"] for r in rows), "goals": rows}
 
 
+def outline_goal_task(env: gym.Env, p: Pipeline, task: str, manifest: Manifest, load: Callable[[ModelEntry], Any],
+                      support: Callable[[ModelEntry], np.ndarray | None], *, seed: int = 0
+                      ) -> tuple[list[Goal], list[dict[str, Any]]]:
+    """The task's goals and its interaction sequence as regressed from the start state of `seed` (observed
+    from a reset; nothing is stepped): one entry per step, each need expanded once. NoPlanError when
+    nothing learned reaches a goal."""
+    obs, info = call_simulator(env.reset, "reset", seed=seed, options={"state": p.tasks[task].reset_state(seed)})
+    check_observation(p, obs, "reset")
+    check_info(p, info, "reset")
+    goals = task_goals(p, p.tasks[task], obs)
+    leaves = Sequencer(p, manifest, load, support, goals).outline(obs, dict(info["interactions"]))
+    return goals, [{"do": leaf.why[-1], "for": leaf.why[0].removeprefix("goal "), "why": leaf.why[::-1]}
+                   for leaf in leaves]
+
+
 def run_goal_task(env: gym.Env, p: Pipeline, task: str, manifest: Manifest, load: Callable[[ModelEntry], Any],
                   support: Callable[[ModelEntry], np.ndarray | None], *, seed: int = 0, max_steps: int | None = None,
                   observer: TaskObserver | None = None) -> RunResult:

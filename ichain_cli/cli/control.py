@@ -11,17 +11,49 @@ import numpy as np
 import typer
 
 from ichain_cli.cli.collapsed import execute_collapsed, plan_collapsed
-from ichain_cli.cli.common import (JsonOption, emit_json, err_console, handles_errors, out_console,
-                                   serve_until_interrupted)
+from ichain_cli.cli.common import (
+    JsonOption,
+    emit_json,
+    err_console,
+    handles_errors,
+    out_console,
+    serve_until_interrupted,
+)
 from ichain_cli.cli.learning import fit_store
 from ichain_cli.cli.sim import resolve_simulator
-from ichain_cli.errors import StoreError, UsageError, did_you_mean
-from ichain_cli.execute import follow_track, load_track, record_run, run_goal_task
-from ichain_cli.plan.follow import ChainController, Level, build_levels, chain_to, chain_top
-from ichain_cli.plan.planfile import CollapsedPlan, Plan, check_plan_models, load_plan, plan_levels, save_plan
+from ichain_cli.errors import PlanError, StoreError, UsageError, did_you_mean
+from ichain_cli.execute import (
+    follow_track,
+    load_track,
+    outline_goal_task,
+    record_run,
+    run_goal_task,
+)
+from ichain_cli.plan.follow import (
+    ChainController,
+    Level,
+    build_levels,
+    chain_to,
+    chain_top,
+)
+from ichain_cli.plan.planfile import (
+    CollapsedPlan,
+    Plan,
+    PlanStep,
+    SequencePlan,
+    check_plan_models,
+    load_plan,
+    plan_levels,
+    save_plan,
+)
 from ichain_cli.spec import Pipeline, load_pipeline
 from ichain_cli.store.store import Store, open_store
-from ichain_cli.trace.target import RerunTarget, check_display, check_listening, parse_target
+from ichain_cli.trace.target import (
+    RerunTarget,
+    check_display,
+    check_listening,
+    parse_target,
+)
 
 if TYPE_CHECKING:
     from ichain_cli.trace.sink import ExecutionTrace
@@ -114,8 +146,10 @@ def plan(
     track: str = TrackOption,
     task: str = TaskOption,
     store: Path = StoreOption,
-    method: str = typer.Option("follow", "--method", help="follow: successive trajectory following (Algorithm 1); "
-                                                          "collapsed: the optimal policy of the collapsed MDP."),
+    method: str = typer.Option(None, "--method", help="follow: successive trajectory following (Algorithm 1), the "
+                               "default for tracks; collapsed: the optimal policy of the collapsed MDP; sequence: "
+                               "a goal task's interaction sequence (Sect. 4.2.2), the default for goal tasks."),
+    seed: int = typer.Option(0, "--seed", help="sequence: the simulator reset whose start state is planned from."),
     out: Path = typer.Option(..., "--out", "-o", help="Plan file to write (JSON, schemas/plan.schema.json)."),
     bins: list[str] = typer.Option([], "--bins", help="collapsed: grid cells per variable, e.g. car.x=20,car.y=15 "
                                                       "(command.x for the robot command; default: the task's, else 10)."),
@@ -137,9 +171,22 @@ def plan(
 
     Example: ichain plan car_game --task square --store stores/car --out plans/square.json
 
+    A goal task (`goal:` in the pipeline) gets its interaction sequence: the regression from each unmet
+    goal through the learned effects, from the start state a reset of the simulator shows (nothing is
+    stepped) — what is switched on, moved and driven, and for what. Exit 1 with "no plan: ..." when
+    nothing learned can reach a goal. `ichain execute --plan` runs the task, re-deriving each step
+    from what it observes.
+
     Example: ichain plan car_game --task reach_corner --store stores/car --method collapsed --out plans/corner.json
+
+    Example: ichain plan water_dispenser --task hot_water --store stores/water --out plans/hot_water.json
     """
     spec = load_pipeline(pipeline)
+    if method is None:
+        method = "sequence" if task in spec.tasks and spec.tasks[task].goal and track is None else "follow"
+    if method == "sequence":
+        plan_sequence(spec, task, open_graph_store(spec, store), seed, out, json_out)
+        return
     if method == "collapsed":
         if track is not None:
             raise UsageError("--method collapsed plans for a --task with a goal region, not a --track", where="--track")
@@ -148,7 +195,7 @@ def plan(
                        json_out=json_out, margin=MARGIN)
         return
     if method != "follow":
-        raise UsageError(f"unknown method '{method}' (available: follow, collapsed)", where="--method")
+        raise UsageError(f"unknown method '{method}' (available: follow, collapsed, sequence)", where="--method")
     track_path = resolve_track(spec, track, task)
     _, levels = open_chain(spec, store)
     waypoints = load_track(track_path, spec, levels[-1].obj)
@@ -216,6 +263,17 @@ def execute(
             raise UsageError("give --track or --task, not both", where="--track/--task")
         execute_goal_task(spec, task, open_graph_store(spec, store), sim, seed, steps, record, target, json_out)
         return
+    if plan_file is not None and track is None and task is None:
+        made = load_plan(plan_file)
+        if isinstance(made, SequencePlan):
+            if made.pipeline != spec.name:
+                raise UsageError(f"plan is for pipeline '{made.pipeline}', not '{spec.name}'", where=str(plan_file))
+            st = open_graph_store(spec, store)
+            if made.store_fingerprint != st.manifest.checksum:
+                raise PlanError("the store changed since the plan was made", file=str(plan_file),
+                                hint="make the plan again with ichain plan")
+            execute_goal_task(spec, made.task, st, sim, seed, steps, record, target, json_out)
+            return
     st, levels = open_chain(spec, store)
     if plan_file is not None:
         if track is not None or task is not None:
@@ -265,6 +323,27 @@ def open_graph_store(spec: Pipeline, store: Path) -> Store:
     if st.manifest.pipeline != spec.name:
         raise StoreError(f"store holds pipeline '{st.manifest.pipeline}', not '{spec.name}'", file=str(store))
     return st
+
+
+def plan_sequence(spec: Pipeline, task: str | None, st: Store, seed: int, out: Path, json_out: bool) -> None:
+    """`ichain plan --task` for a goal task: its interaction sequence, regressed from the start state."""
+    if task is None or task not in spec.tasks or not spec.tasks[task].goal:
+        goal_tasks = [n for n, t in spec.tasks.items() if t.goal]
+        raise UsageError(f"--method sequence needs a goal task ({did_you_mean(task or '', goal_tasks)})",
+                         where="--task")
+    env, _ = resolve_simulator(spec.simulator or spec.name, str(spec.source) if spec.source else None)
+    goals, steps = outline_goal_task(env, spec, task, st.manifest, st.model, st.support, seed=seed)
+    made = SequencePlan(pipeline=spec.name, task=task, seed=seed, store=str(st.root),
+                        store_fingerprint=st.manifest.checksum, goals=[g.text() for g in goals],
+                        steps=[PlanStep.model_validate(s) for s in steps])
+    save_plan(out, made)
+    if json_out:
+        emit_json({"plan": str(out), **made.model_dump(mode="json", by_alias=True)})
+        return
+    out_console.print(f"wrote {out}: {task} in {len(steps)} steps from the start of seed {seed}", markup=False)
+    for k, step in enumerate(made.steps, 1):
+        purpose = f"to {step.why[1]}" if len(step.why) > 2 else f"for {step.for_}"
+        out_console.print(f"  {k:>2}. {step.do:<46} {purpose}", markup=False)
 
 
 def execute_goal_task(spec: Pipeline, task: str, st: Store, sim: str | None, seed: int, steps: int | None,

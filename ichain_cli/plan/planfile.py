@@ -98,7 +98,34 @@ class CollapsedPlan(BaseModel):
     policy: PolicyFile
 
 
-AnyPlan = Annotated[Plan | CollapsedPlan, Field(discriminator="method")]
+class PlanStep(BaseModel):
+    """One step of a goal task's interaction sequence, with the regression that asks for it."""
+
+    model_config = ConfigDict(extra="forbid", populate_by_name=True)
+
+    do: str = Field(description="what the robot does: switch an edge on or off, move an object, drive an effect")
+    for_: str = Field(alias="for", description="the task goal it serves")
+    why: list[str] = Field(description="the regression from that goal down to this step")
+
+
+class SequencePlan(BaseModel):
+    """A goal task's interaction sequence (Sect. 4.2.2), regressed from its goals through the learned
+    effects from the start state; execution re-derives each step from what it observes."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    format: Literal["ichain-plan/1"] = FORMAT
+    pipeline: str
+    method: Literal["sequence"] = "sequence"
+    task: str
+    seed: int = Field(description="the reset the start state was observed from")
+    store: str
+    store_fingerprint: str | None = Field(description="the checksum of the store's manifest")
+    goals: list[str]
+    steps: list[PlanStep]
+
+
+AnyPlan = Annotated[Plan | CollapsedPlan | SequencePlan, Field(discriminator="method")]
 _ANY = TypeAdapter(AnyPlan)
 
 
@@ -117,15 +144,15 @@ def check_plan_models(plan: Plan | CollapsedPlan, levels: list[Level], shown: st
                             hint="make the plan again with ichain plan")
 
 
-def save_plan(path: str | Path, plan: Plan | CollapsedPlan) -> None:
+def save_plan(path: str | Path, plan: Plan | CollapsedPlan | SequencePlan) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(plan.model_dump(mode="json"), indent=2) + "\n")
+    tmp.write_text(json.dumps(plan.model_dump(mode="json", by_alias=True), indent=2) + "\n")
     os.replace(tmp, path)
 
 
-def load_plan(path: str | Path) -> Plan | CollapsedPlan:
+def load_plan(path: str | Path) -> Plan | CollapsedPlan | SequencePlan:
     path = Path(path)
     try:
         return _ANY.validate_python(json.loads(path.read_text(encoding="utf-8")))

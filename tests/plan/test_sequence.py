@@ -177,3 +177,31 @@ def test_a_goal_that_cannot_be_stated_as_a_bound_is_refused(water):
     with pytest.raises(Exception, match="cannot be planned for"):
         goal_from_condition(parse_condition("cup.temp != 0.5"), water)
     assert Goal("cup", ("x", "y"), "near", (0.0, 0.0), (0.01, 0.01)).holds({"cup": {"x": 0.005, "y": -0.01}})
+
+
+def test_plan_then_execute_a_goal_task_and_no_plan_is_exit_1(water, water_store, tmp_path):
+    from typer.testing import CliRunner
+
+    from ichain_cli.cli import app
+
+    runner = CliRunner()
+    plan = tmp_path / "hot.json"
+    made = runner.invoke(app, ["plan", "water_dispenser", "--task", "hot_water", "--store", str(water_store.root),
+                               "--out", str(plan), "--json"])
+    assert made.exit_code == 0, made.output
+    import json
+
+    steps = json.loads(plan.read_text())["steps"]
+    assert steps[0]["do"] == "switch on hand/cup" and steps[-1]["do"] == "wait"
+    assert any("switch on dispense_button/tank" in s["why"] for s in steps)
+    ran = runner.invoke(app, ["execute", "water_dispenser", "--plan", str(plan), "--store", str(water_store.root),
+                              "--seed", "5", "--record", str(tmp_path / "run.mcap"), "--json"])
+    assert ran.exit_code == 0, ran.output
+    out = json.loads(ran.stdout)
+    assert out["success"] and out["steps"] <= 1000 and (tmp_path / "run.mcap").is_file()
+    logs = [f for f in expand_log_paths([water.resolve(water.sample_logs[0])]) if "press_dispense" not in f.name]
+    st = learn_store(water, logs, tmp_path / "partial")
+    none = runner.invoke(app, ["plan", "water_dispenser", "--task", "hot_water", "--store", str(st.root),
+                               "--out", str(tmp_path / "none.json")])
+    assert none.exit_code == 1 and "no plan: nothing learned can raise cup.temp" in none.output
+    assert "Traceback" not in none.output and not (tmp_path / "none.json").exists()
