@@ -29,7 +29,7 @@ import numpy as np
 
 from ichain_cli.errors import PlanError
 from ichain_cli.learn.fit import predict
-from ichain_cli.plan.skills import _bounds, _scale, find_switch
+from ichain_cli.plan.skills import _bounds, _scale, find_switch, typical_switch
 from ichain_cli.spec import Condition, Pipeline, Task, Variable
 from ichain_cli.store.manifest import Manifest, ModelEntry
 
@@ -38,6 +38,8 @@ MAX_DEPTH = 12
 EFFECT_SHARE = 0.3     # an effect row moves the variable at least this share of the best row's change
 SENSITIVE = 0.6        # a predecessor variable matters if setting it where the edge idles keeps less of the effect
 MARGIN = 0.05         # a state this far (share of the range) outside where an effect was seen is outside it
+SWITCH_TOL = 0.005      # the robot within this share of each variable's range of a switching target is there
+SWITCH_STEPS = 3        # ... and standing there this many steps without the switch, the target is wrong
 STALL_STEPS = 6        # driving a goal this many steps without progress: it is as reached as it gets
 
 
@@ -58,6 +60,7 @@ class Goal:
     tol: tuple[float, ...] = ()
     label: str | None = None    # how the task states it; a goal the planner derived has none
     returns: bool = False       # where the object must end: its start
+    aim: float | None = None    # for a bound read off an effect: the value the effect was seen with
 
     def holds(self, obs: Obs) -> bool:
         now = [float(obs[self.obj][v]) for v in self.vars]
@@ -122,15 +125,20 @@ def _width(var: Variable) -> float:
 
 @dataclass
 class Effect:
-    """What edge `edge` was seen to do to `var` of its successor in `direction`, on its forward model's support."""
+    """What a forward model was seen to do to `var` of its successor in `direction`, on its support: one
+    edge's model, or the joint model of several edges active at once (Eq. 4: the parents' states side by
+    side, e.g. an oven heating only with its door shut, running, at a power level)."""
 
-    edge: str
+    name: str               # the edge, or the joint model's key ("door+button+knob/food")
+    edges: tuple[str, ...]  # the edges that must be active together
+    parents: tuple[str, ...]
+    entry: ModelEntry
     var: str
     direction: float
-    rows: np.ndarray        # support rows (s_j(t), s_i(t+1)) where the model moves var that way
+    rows: np.ndarray        # support rows (s_j(t), s_parent(t+1)...) where the model moves var that way
     gains: np.ndarray       # the change beyond passive, per row (in the direction)
-    reference: np.ndarray   # the predecessor's state where the edge is on but does nothing (median)
-    spread: np.ndarray      # the span of each predecessor variable over the whole support
+    reference: np.ndarray   # the parents' states where the edges are on but do nothing (median)
+    spread: np.ndarray      # the span of each parent variable over the whole support
 
     @property
     def best(self) -> np.ndarray:
@@ -191,8 +199,9 @@ class Sequencer:
         return name if name in self.p.edges and self.model(name, "forward") and self.model(name, "inverse") else None
 
     def movable(self, obj: str) -> list[str]:
-        """Variables of `obj` the robot moves both ways through its edge (a cup's pose; not its water, which
-        only pours out): what an activation may ask the robot to set."""
+        """Variables of `obj` the robot sets through its edge: what an activation may ask it to set (a cup's
+        pose, a button's depression). Not what it only ever moves one way and stays so (a cup's water, which
+        only pours out): that is used up, not set."""
         edge = self.robot_edge(obj)
         if edge is None:
             return []
@@ -200,7 +209,9 @@ class Sequencer:
         S = self.support(entry)
         if S is None or not len(S):
             return []
+        n = len(self.names(obj))
         pred = predict(self.load(entry), entry, S)
+        stays = self.passive_next(obj, S[:, :n]) if obj in self.manifest.passive else S[:, :n]
         out = []
         for k, (v, var) in enumerate(zip(self.names(obj), self.types(obj))):
             column = f"{obj}.{v}[t+1]"
@@ -210,19 +221,36 @@ class Sequencer:
             noise = float(np.sqrt(entry.noise_covariance[o][o])) if entry.noise_covariance else 0.0
             change = pred[:, o] - S[:, k]
             eps = max(2.0 * noise, 0.01 * _width(var))
-            if (change > eps).sum() >= 3 and (change < -eps).sum() >= 3:
+            up, down = int((change > eps).sum()), int((change < -eps).sum())
+            lasting = float(np.mean(np.abs(stays[:, k] - S[:, k]) <= eps)) > 0.5
+            if (up >= 3 and down >= 3) or (up + down >= 3 and not lasting):
                 out.append(v)
         return out
 
-    def effect(self, edge: str, var: str, direction: float) -> Effect | None:
-        """Where the edge's forward model moves `var` of its successor in `direction` beyond the passive
-        dynamics, by more than twice its noise, on its support; None if nowhere."""
-        key = (edge, var, direction)
+    def effects(self, obj: str, var: str, direction: float) -> list[Effect]:
+        """Every learned way to move `obj.var` in `direction`, best first: the forward model of each incoming
+        edge, or where none moves it, each joint model of several incoming edges at once (Eq. 4) — the
+        fewest interactions that do it."""
+        single = [self.effect(e.name, (e.name,), (e.from_,), self.model(e.name, "forward"), var, direction)
+                  for e in self.p.interactions if e.to == obj]
+        found = [e for e in single if e is not None]
+        if not found:  # several interactions at once only where no single one will do
+            for key, entry in self.manifest.joint.items():
+                parents, _, succ = key.partition("/")
+                if succ == obj:
+                    names = tuple(parents.split("+"))
+                    found.append(self.effect(key, tuple(f"{o}/{obj}" for o in names), names, entry, var, direction))
+        return sorted((e for e in found if e is not None), key=lambda e: -float(e.gains.max()))
+
+    def effect(self, name: str, edges: tuple[str, ...], parents: tuple[str, ...], entry: ModelEntry | None,
+               var: str, direction: float) -> Effect | None:
+        """Where a forward model moves `var` of its successor in `direction` beyond the passive dynamics, by
+        more than twice its noise, on its support; None if nowhere."""
+        key = (name, var, direction)
         if key in self._effects:
             return self._effects[key]
         self._effects[key] = None
-        entry = self.model(edge, "forward")
-        succ = self.p.edges[edge].to
+        succ = self.p.edges[edges[0]].to
         column = f"{succ}.{var}[t+1]"
         S = self.support(entry) if entry else None
         if entry is None or S is None or not len(S) or column not in entry.outputs:
@@ -236,54 +264,81 @@ class Sequencer:
             return None
         rows = gains > max(floor, EFFECT_SHARE * gains.max())
         idle = S[~rows, n:] if (~rows).any() else S[:, n:]
-        self._effects[key] = Effect(edge, var, direction, S[rows], gains[rows], np.median(idle, axis=0),
-                                    np.ptp(S[:, n:], axis=0))
+        self._effects[key] = Effect(name, edges, parents, entry, var, direction, S[rows], gains[rows],
+                                    np.median(idle, axis=0), np.ptp(S[:, n:], axis=0))
         return self._effects[key]
 
     def gain(self, eff: Effect, X: np.ndarray) -> np.ndarray:
-        entry = self.model(eff.edge, "forward")
-        succ = self.p.edges[eff.edge].to
+        succ = self.p.edges[eff.edges[0]].to
         n = len(self.names(succ))
-        out = entry.outputs.index(f"{succ}.{eff.var}[t+1]")
+        out = eff.entry.outputs.index(f"{succ}.{eff.var}[t+1]")
         k = self.names(succ).index(eff.var)
-        return eff.direction * (predict(self.load(entry), entry, X)[:, out] - self.passive_next(succ, X[:, :n])[:, k])
+        return eff.direction * (predict(self.load(eff.entry), eff.entry, X)[:, out]
+                                - self.passive_next(succ, X[:, :n])[:, k])
+
+    def blocks(self, eff: Effect) -> list[tuple[str, int]]:
+        """Each parent with the column its state starts at in the effect's rows."""
+        start = len(self.names(self.p.edges[eff.edges[0]].to))
+        out = []
+        for parent in eff.parents:
+            out.append((parent, start))
+            start += len(self.names(parent))
+        return out
+
+    def best_row(self, eff: Effect, obs: Obs) -> np.ndarray:
+        """The effect row to aim at: the best one; when the robot acts, the strong one seen nearest the
+        successor's state now (what the robot does depends on where the successor is: a knob at level 0 is
+        turned a detent up by the roll that took it from 0 to 1)."""
+        if self.p.robot not in eff.parents:
+            return eff.best
+        succ = self.p.edges[eff.edges[0]].to
+        n = len(self.names(succ))
+        strong = eff.gains >= 0.5 * eff.gains.max()
+        d = (((eff.rows[:, :n] - self.state(obs, succ)) / _scale(self.types(succ))) ** 2).sum(axis=1)
+        return eff.rows[strong][int(np.argmin(d[strong]))]
 
     def predecessor_goals(self, eff: Effect, obs: Obs) -> list[tuple[Goal, bool]]:
-        """The predecessor's state the effect needs, variable by variable, each as a goal and whether it
+        """The predecessors' state the effect needs, variable by variable, each as a goal and whether it
         lasts on its own (the passive dynamics keep it: a tank's heat) or must be driven while the effect
         goes on (a button held down). A variable is needed if the best effect row loses most of its change
         with it where the edge idles (the dispensing tank's flow), or if the effect was only ever seen with
         it in a narrow part of its span and it is outside that now (dispensing was only seen from a hot
         tank: the model cannot know that a cold one makes cold water, the data can only say what worked)."""
-        src, succ = self.p.edges[eff.edge].from_, self.p.edges[eff.edge].to
+        succ = self.p.edges[eff.edges[0]].to
         n = len(self.names(succ))
-        best = eff.best
+        best = self.best_row(eff, obs)
         full = float(self.gain(eff, best[None, :])[0])
-        now = self.state(obs, src)
-        # the robot sets its state directly, and what it moves is placed by the activation: for those, only
-        # what the model says matters counts
-        boxed = set() if src == self.p.robot else set(self.names(src)) - set(self.movable(src))
         out = []
-        for k, (v, var) in enumerate(zip(self.names(src), self.types(src))):
-            target, idle = best[n + k], eff.reference[k]
-            lo, hi = float(eff.rows[:, n + k].min()), float(eff.rows[:, n + k].max())
-            tol = max(0.25 * (hi - lo), 0.02 * _width(var), 0.5 if var.type in ("bool", "int") else 0.0)
-            X = best.copy()
-            X[n + k] = idle
-            if abs(idle - target) > 1e-9 and float(self.gain(eff, X[None, :])[0]) < SENSITIVE * full:
-                if var.type == "bool":
-                    goal = Goal(src, (v,), "near", (target,), (0.5,))
-                elif target > idle:
-                    goal = Goal(src, (v,), ">=", (target - tol,))
+        for src, start in self.blocks(eff):
+            now = self.state(obs, src)
+            # the robot sets its state directly, and what it moves is placed by the activation: for those,
+            # only what the model says matters counts
+            boxed = set() if src == self.p.robot else set(self.names(src)) - set(self.movable(src))
+            for k, (v, var) in enumerate(zip(self.names(src), self.types(src))):
+                c = start + k
+                # what the robot does is judged against what it does now; another object's state against
+                # where the edge idles
+                target, idle = best[c], now[k] if src == self.p.robot else eff.reference[c - n]
+                lo, hi = float(eff.rows[:, c].min()), float(eff.rows[:, c].max())
+                tol = max(0.25 * (hi - lo), 0.02 * _width(var), 0.5 if var.type in ("bool", "int") else 0.0)
+                X = best.copy()
+                X[c] = idle
+                if abs(idle - target) > 1e-9 and float(self.gain(eff, X[None, :])[0]) < SENSITIVE * full:
+                    if var.type == "bool":
+                        goal = Goal(src, (v,), "near", (target,), (0.5,), aim=target)
+                    elif target > idle:
+                        goal = Goal(src, (v,), ">=", (target - tol,), aim=target)
+                    else:
+                        goal = Goal(src, (v,), "<=", (target + tol,), aim=target)
                 else:
-                    goal = Goal(src, (v,), "<=", (target + tol,))
-            else:
-                # the predecessor's state at t+1 has already made its own step (a tank a sixteenth emptier)
-                margin = max(MARGIN * _width(var), self._one_step(src, v))
-                if v not in boxed or not (hi - lo < 0.25 * eff.spread[k] and (now[k] < lo - margin or now[k] > hi + margin)):
-                    continue
-                goal = Goal(src, (v,), ">=", (lo - margin,)) if now[k] < lo else Goal(src, (v,), "<=", (hi + margin,))
-            out.append((goal, src != self.p.robot and self._lasts(src, best[n:], k, tol)))
+                    # the predecessor's state at t+1 has already made its own step (a tank a sixteenth emptier)
+                    margin = max(MARGIN * _width(var), self._one_step(src, v))
+                    if v not in boxed or not (hi - lo < 0.25 * eff.spread[c - n]
+                                              and (now[k] < lo - margin or now[k] > hi + margin)):
+                        continue
+                    goal = Goal(src, (v,), ">=", (lo - margin,)) if now[k] < lo \
+                        else Goal(src, (v,), "<=", (hi + margin,))
+                out.append((goal, src != self.p.robot and self._lasts(src, best[start:start + len(now)], k, tol)))
         return out
 
     def _one_step(self, obj: str, var: str) -> float:
@@ -303,7 +358,7 @@ class Sequencer:
         """The successor's own state the effect was seen in, where the current one is outside it (by more
         than MARGIN of the variable's range): heating was only ever seen with water in the tank.
         Variables the robot sets to switch the edge on (the cup's pose) are the activation's business."""
-        succ = self.p.edges[eff.edge].to
+        succ = self.p.edges[eff.edges[0]].to
         skip = set(exempt) | set(self.movable(succ))
         out = []
         for k, (v, var) in enumerate(zip(self.names(succ), self.types(succ))):
@@ -339,6 +394,7 @@ class Sequencer:
         finally:
             steps.close()  # the rest of the regression is for later steps
         self._track(obs)
+        self._watch_switch(leaf, obs)
         return leaf
 
     def outline(self, obs: Obs, active: dict[str, bool]) -> list[Leaf]:
@@ -367,10 +423,12 @@ class Sequencer:
                 continue
             value = float(obs[goal.obj][goal.vars[0]]) * (1.0 if goal.op == ">=" else -1.0)
             eps = 2e-3 * _width(self.p.objects[goal.obj].variables[goal.vars[0]])
-            best, since = self._progress.get(key, (-np.inf, self.step))
+            best, idle = self._progress.get(key, (-np.inf, 0))  # idle: steps driven since the best value
             if value > best + eps:
-                self._progress[key] = (value, self.step)
-            elif self.step - since >= STALL_STEPS:
+                self._progress[key] = (value, 0)
+                continue
+            self._progress[key] = (best, idle + 1)
+            if idle + 1 >= STALL_STEPS:
                 self.relaxed.add(key)
                 self.events.append(f"{goal.text()}: no progress for {STALL_STEPS} steps, as reached as it gets "
                                    f"({goal.vars[0]} = {obs[goal.obj][goal.vars[0]]:.3g})")
@@ -402,6 +460,12 @@ class Sequencer:
                 target[names.index(v)] = x
             yield Leaf((robot,), target, why)
             return
+        if goal.op == "near" and len(goal.vars) == 1 \
+                and self.p.objects[goal.obj].variables[goal.vars[0]].type in ("bool", "int"):
+            # a discrete value is reached by crossing toward it (the oven switched off by a press)
+            value, now = goal.values[0], float(obs[goal.obj][goal.vars[0]])
+            goal = Goal(goal.obj, goal.vars, ">=" if value > now else "<=",
+                        (value - 0.5 if value > now else value + 0.5,), label=goal.label)
         if goal.op == "near":
             edge = self.robot_edge(goal.obj)
             if edge is None:
@@ -422,12 +486,10 @@ class Sequencer:
                 yield Leaf((robot,), self.state(obs, robot), why + [f"wait: {goal.obj} gets there by itself"])
                 return
         var, direction = goal.vars[0], 1.0 if goal.op == ">=" else -1.0
-        options = [eff for e in self.p.interactions if e.to == goal.obj
-                   if (eff := self.effect(e.name, var, direction)) is not None]
+        options = self.effects(goal.obj, var, direction)
         if not options:
             raise NoPlanError(f"no plan: nothing learned can {'raise' if direction > 0 else 'lower'} "
                               f"{goal.obj}.{var}", file=self.p.name, hint=" <- ".join(why[::-1]))
-        options.sort(key=lambda e: -float(e.gains.max()))
         failures = []
         for eff in options:
             try:
@@ -438,9 +500,9 @@ class Sequencer:
         raise failures[0]
 
     def use(self, eff: Effect, goal: Goal, obs: Obs, depth: int, why: list[str]) -> Iterator[Leaf]:
-        """Produce `goal` with edge `eff.edge`: its lasting needs, the successor's, the switch, then drive it."""
-        src = self.p.edges[eff.edge].from_
-        why = why + [f"{'raise' if eff.direction > 0 else 'lower'} {goal.obj}.{eff.var} by {eff.edge}"]
+        """Produce `goal` by the effect: its lasting needs, the successor's, the switches, then drive it."""
+        robot = self.p.robot
+        why = why + [f"{'raise' if eff.direction > 0 else 'lower'} {goal.obj}.{eff.var} by {eff.name}"]
         needs = self.predecessor_goals(eff, obs)
         for need, lasts in needs:
             if lasts and not self.holds(need, obs):
@@ -448,24 +510,20 @@ class Sequencer:
         for need in self.successor_goals(eff, obs, goal.vars):
             if not self.holds(need, obs):
                 yield from self.achieve(need, obs, depth + 1, why)
-        if not self.active.get(eff.edge, False):
-            yield from self.activate(eff.edge, obs, depth + 1, why)
-        if src == self.p.robot:
-            self._drives(goal)
-            target = self.state(obs, src)
-            n = len(self.names(goal.obj))
-            for need, _ in needs:
-                k = self.names(src).index(need.vars[0])
-                target[k] = eff.best[n + k]
-            yield Leaf((src,), target, why)
-            return
-        drive = [need for need, lasts in needs if not lasts]
+        for edge in eff.edges:
+            if not self.active.get(edge, False):
+                yield from self.activate(edge, obs, depth + 1, why)
+        drive = [need for need, lasts in needs if not lasts and need.obj != robot]
         for need in drive:
             if not self.holds(need, obs):
                 yield from self.achieve(need, obs, depth + 1, why)
         self._drives(goal)
-        if not drive:  # the edge does it by itself once on: wait, holding the robot still
-            yield Leaf((self.p.robot,), self.state(obs, self.p.robot), why + ["wait"])
+        if robot in eff.parents:  # the robot is one of the causes: it does what the demonstration did
+            start = dict(self.blocks(eff))[robot]
+            yield Leaf((robot,), self.best_row(eff, obs)[start:start + len(self.names(robot))].copy(), why)
+            return
+        if not drive:  # the edges do it by themselves once on: wait, holding the robot still
+            yield Leaf((robot,), self.state(obs, robot), why + ["wait"])
             return
         yield from self.achieve(drive[0], obs, depth + 1, why, force=True)
 
@@ -487,34 +545,37 @@ class Sequencer:
                               hint=" <- ".join(why[::-1]))
         classify = self._classifier(entry)
         if src == robot:
-            for other in self.p.interactions:
-                if other.from_ == robot and other.name != edge and self.active.get(other.name, False):
-                    yield from self.deactivate(other.name, obs, depth + 1, why)
-            target = find_switch(classify, self.state(obs, src), self.state(obs, dst), self.types(src), True,
-                                 support=self.support(entry), successor=self.types(dst))
+            target = self._robot_switch(edge, True, classify, self.support(entry), obs)
             if target is None:
                 raise NoPlanError(f"no plan: no state the demonstrations switched {edge} on in is near", file=self.p.name,
                                   hint=" <- ".join(why[::-1]))
+            for other in self.p.interactions:
+                if other.from_ == robot and other.name != edge and self.active.get(other.name, False):
+                    yield from self.deactivate(other.name, obs, depth + 1, why, toward=target)
             yield Leaf((robot,), target, why, edge=edge, want=True)
             return
-        for obj in (src, dst):
-            movable = self.movable(obj)
-            if not movable:
-                continue
-            found = self._switch_by_moving(classify, self.support(entry), src, dst, obj, movable, obs)
-            if found is not None:
-                names = self.names(obj)
-                tol = tuple(0.01 * _width(self.p.objects[obj].variables[v]) for v in movable)
-                target = Goal(obj, tuple(movable), "near", tuple(float(found[names.index(v)]) for v in movable),
-                              tuple(max(t, 0.5) if self.p.objects[obj].variables[v].type == "int" else t
-                                    for t, v in zip(tol, movable)))
-                yield from self.achieve(target, obs, depth + 1, why)
-                return
+        for assume in (False, True):  # first by moving one of them as the other is, then as it was seen
+            for obj in (src, dst):
+                movable = self.movable(obj)
+                found = self._switch_by_moving(classify, self.support(entry), src, dst, obj, movable, obs,
+                                               assume) if movable else None
+                if found is not None:
+                    goals = self._switch_goals(classify, src, dst, obj, movable, found, obs)
+                    if all(self.holds(g, obs) for g in goals):  # there, and still off: go as far as it was seen
+                        goals = self._switch_goals(classify, src, dst, obj, movable, found, obs, least=False)
+                    if all(self.holds(g, obs) for g in goals):  # and further: the classifier's border is off
+                        goals = self._beyond(obj, movable, found, obs) or goals
+                    for target in goals:
+                        if not self.holds(target, obs):
+                            yield from self.achieve(target, obs, depth + 1, why)
+                    return
         raise NoPlanError(f"no plan: nothing learned can switch on {edge}", file=self.p.name, hint=" <- ".join(why[::-1]))
 
-    def deactivate(self, edge: str, obs: Obs, depth: int, why: list[str]) -> Iterator[Leaf]:
+    def deactivate(self, edge: str, obs: Obs, depth: int, why: list[str], toward: np.ndarray | None = None
+                   ) -> Iterator[Leaf]:
         """Switch the robot's edge `edge` off (Sect. 4.2.2: before the next one goes on): where the
-        demonstrations let go — first bringing what it holds to such a place if it is nowhere near one."""
+        demonstrations let go — first bringing what it holds to such a place if it is nowhere near one.
+        Going on `toward` the next target afterwards, the way there must not switch it on again."""
         dst = self.p.edges[edge].to
         robot = self.p.robot
         why = why + [f"switch off {edge}"]
@@ -524,8 +585,7 @@ class Sequencer:
                               hint=" <- ".join(why[::-1]))
         support = self.support(entry)
         s_i, s_j = self.state(obs, robot), self.state(obs, dst)
-        target = find_switch(self._classifier(entry), s_i, s_j, self.types(robot), True, support=support,
-                             successor=self.types(dst))
+        target = self._robot_switch(edge, False, self._classifier(entry), support, obs, toward=toward)
         if target is not None:
             yield Leaf((robot,), target, why, edge=edge, want=False)
             return
@@ -546,41 +606,175 @@ class Sequencer:
         d = np.sqrt((((support[:, :n] - s_i) / _scale(self.types(robot))) ** 2).sum(axis=1))
         yield Leaf((robot,), support[int(np.argmin(d)), :n].copy(), why, edge=edge, want=False)
 
+    def _robot_switch(self, edge: str, want: bool, classify: Callable[[np.ndarray], np.ndarray],
+                      support: np.ndarray | None, obs: Obs, toward: np.ndarray | None = None) -> np.ndarray | None:
+        """Where the robot switches its edge on (or off): the classifier's accept region searched from here
+        (find_switch) — unless the robot already stood there and nothing switched (a classifier's border
+        drawn from few examples can be off), then the nearest state a demonstration switched it in, one
+        not yet tried. Switching off on the way `toward` another target: the nearest state from which the
+        straight way there does not pass back into the edge's region (by its activation classifier)."""
+        robot, dst = self.p.robot, self.p.edges[edge].to
+        s_i, s_j = self.state(obs, robot), self.state(obs, dst)
+        scale = _scale(self.types(robot))
+        tried = self._tried.get((edge, want), [])
+
+        def untried(x: np.ndarray) -> bool:
+            return all(np.max(np.abs(x - t) / scale) > SWITCH_TOL for t in tried)
+
+        movable = self.movable(dst)
+        relevant = np.array([v in movable for v in self.names(dst)]) if movable else None
+        target = find_switch(classify, s_i, s_j, self.types(robot), True, support=support, successor=self.types(dst),
+                             relevant=relevant)
+        rows = support[:, :len(s_i)] if support is not None and len(support) else np.zeros((0, len(s_i)))
+        # the state found for this very situation first; then the demonstrated relation between the two
+        # objects (typical_switch) even where the classifier, fitted on few switches, doubts it; the
+        # demonstrations' own states last
+        typical = typical_switch(support, s_j, len(s_i), _scale(self.types(dst)), relevant=relevant) \
+            if support is not None and len(support) else None
+        firsts = [(c, rank) for c, rank in ((target, 0.0), (typical, 0.5)) if c is not None]
+        candidates = [c for c, _ in firsts] + list(rows)
+        ranks = [rank for _, rank in firsts] + [1.0] * len(rows)
+        cost = [float(np.sqrt((((c - s_i) / scale) ** 2).sum())) + rank for c, rank in zip(candidates, ranks)]
+        back_in = self._model_classifier(edge, "activation") if toward is not None else None
+        if back_in is not None:
+            way = np.linspace(0.0, 1.0, 12)[1:, None]
+            for k, c in enumerate(candidates):
+                path = c + way * (toward - c)
+                joint = np.hstack([path, np.repeat(s_j[None, :], len(path), 0)])
+                cost[k] += 10.0 if back_in(joint).any() else 0.0
+        for k in np.argsort(cost, kind="stable"):
+            if untried(candidates[k]):
+                return np.array(candidates[k], dtype=float)
+        return None
+
+    def _model_classifier(self, edge: str, role: str) -> Callable[[np.ndarray], np.ndarray] | None:
+        entry = self.model(edge, role)
+        return self._classifier(entry) if entry is not None else None
+
+    def _watch_switch(self, leaf: Leaf, obs: Obs) -> None:
+        """A switching skill whose robot stands at its target for SWITCH_STEPS without the switch: that
+        target does not work; the next is sought elsewhere."""
+        if leaf.edge is None:
+            self._at_target = 0
+            return
+        scale = _scale(self.types(self.p.robot))
+        if np.max(np.abs(self.state(obs, self.p.robot) - leaf.target) / scale) <= SWITCH_TOL:
+            self._at_target += 1
+        else:
+            self._at_target = 0
+        if self._at_target >= SWITCH_STEPS:
+            self._tried.setdefault((leaf.edge, bool(leaf.want)), []).append(leaf.target.copy())
+            self.events.append(f"switching {leaf.edge} {'on' if leaf.want else 'off'} did not happen at the "
+                               "state found; trying another the demonstrations switched it in")
+            self._at_target = 0
+
     def _classifier(self, entry: ModelEntry) -> Callable[[np.ndarray], np.ndarray]:
         model = self.load(entry)
         return lambda X: np.asarray(predict(model, entry, X)).reshape(len(X), -1)[:, 0] > 0.5
 
+    def _switch_goals(self, classify: Callable[[np.ndarray], np.ndarray], src: str, dst: str, obj: str,
+                      movable: list[str], found: np.ndarray, obs: Obs, least: bool = True) -> list[Goal]:
+        """Goals that bring `obj` to the switching state `found`: its continuous variables together (a
+        pose), and each discrete one the classifier needs there (moved back to where it is now, the edge
+        no longer switches) as a bound to cross (the oven's on/off: pressed until it is on) — a unit past
+        the least change the classifier switches at, or with `least` off the state found."""
+        names, now = self.names(obj), self.state(obs, obj)
+        other = self.state(obs, dst if obj == src else src)
+
+        def switches(x: np.ndarray) -> bool:
+            joint = np.concatenate([x, other] if obj == src else [other, x])[None, :]
+            return bool(np.asarray(classify(joint))[0])
+
+        # A discrete variable the switch does not need is left alone (the depth of a button that toggles the
+        # oven on); a pose is taken whole, since a classifier fitted on few switches may split on one
+        # coordinate alone and so accept places no demonstration switched in.
+        smooth = [v for v in movable if self.p.objects[obj].variables[v].type == "float"]
+        discrete = []
+        for v in movable:
+            if v in smooth:
+                continue
+            k = names.index(v)
+            x = found.copy()
+            x[k] = now[k]
+            if not switches(x):
+                discrete.append(v)
+        goals = []
+        if smooth:
+            goals.append(Goal(obj, tuple(smooth), "near", tuple(float(found[names.index(v)]) for v in smooth),
+                              tuple(0.01 * _width(self.p.objects[obj].variables[v]) for v in smooth)))
+        for v in discrete:
+            # the least change that switches: a button pressed just past where it acts
+            k = names.index(v)
+            step = 1.0 if found[k] > now[k] else -1.0
+            value = found[k]
+            for x in np.arange(now[k] + step, found[k] + step / 2, step) if least else ():
+                trial = found.copy()
+                trial[k] = x
+                if switches(trial):  # and a unit past it: a border drawn from few switches is not exact
+                    low, high = self.p.objects[obj].variables[v].range or (-np.inf, np.inf)
+                    value = float(np.clip(x + step, low, high))
+                    break
+            goals.append(Goal(obj, (v,), ">=", (value - 0.5,)) if step > 0 else Goal(obj, (v,), "<=", (value + 0.5,)))
+        return goals
+
+    def _beyond(self, obj: str, movable: list[str], found: np.ndarray, obs: Obs) -> list[Goal]:
+        """A unit further than now toward `found`, for each discrete variable of `obj` that is not there yet:
+        where the robot stands where the classifier says the edge switches, and it does not."""
+        now = self.state(obs, obj)
+        out = []
+        for v in movable:
+            k = self.names(obj).index(v)
+            if self.p.objects[obj].variables[v].type != "float" and found[k] != now[k]:
+                out.append(Goal(obj, (v,), ">=", (now[k] + 0.5,)) if found[k] > now[k]
+                           else Goal(obj, (v,), "<=", (now[k] - 0.5,)))
+        return out
+
     def _switch_by_moving(self, classify: Callable[[np.ndarray], np.ndarray], support: np.ndarray | None,
-                          src: str, dst: str, obj: str, movable: list[str], obs: Obs) -> np.ndarray | None:
+                          src: str, dst: str, obj: str, movable: list[str], obs: Obs, assume: bool
+                          ) -> np.ndarray | None:
         """A state of `obj` (changing only its `movable` variables) that the classifier switches the edge in,
-        with the other object as it is: find_switch with the two objects' roles swapped when the one to
-        move is the successor. The other object cannot be moved, so the support counts by `obj`'s part
-        only (a depression the demonstrations switched heating on with, whatever the tank held)."""
+        with the other object as it is — or, with `assume` and if the robot can move the other one too,
+        as the demonstrations had it when they switched the edge (the food in the oven, for the oven's
+        button to act on it): find_switch with the two objects' roles swapped when the one to move is the
+        successor. The support counts by `obj`'s part only (a depression the demonstrations switched
+        heating on with, whatever the tank held)."""
         other = dst if obj == src else src
         n_src = len(self.names(src))
         fixed = [v not in movable for v in self.names(obj)]
-        s_obj, s_other = self.state(obs, obj), self.state(obs, other)
+        s_obj, s_now = self.state(obs, obj), self.state(obs, other)
         n_obj = len(s_obj)
-        if support is not None:
-            support = support.copy()
+        tries = [s_now]
+        other_movable = self.movable(other)
+        if assume:
+            if support is None or not len(support) or not other_movable:
+                return None
+            part = support[:, n_src:] if obj == src else support[:, :n_src]
+            idx = [self.names(other).index(v) for v in other_movable]
+            d = (((part[:, idx] - s_now[idx]) / _scale(self.types(other))[idx]) ** 2).sum(axis=1)
+            seen = s_now.copy()
+            seen[idx] = part[int(np.argmin(d)), idx]
+            tries = [seen]
+        for s_other in tries:
+            rows = None
+            if support is not None:
+                mine = support[:, :n_src] if obj == src else support[:, n_src:]
+                rows = np.hstack([mine, np.repeat(s_other[None, :], len(support), 0)])
             if obj == src:
-                support[:, n_src:] = s_other
+                found = find_switch(classify, s_obj, s_other, self.types(src), True, fixed=fixed, support=rows,
+                                    successor=self.types(dst))
             else:
-                support = np.hstack([support[:, n_src:], np.repeat(s_other[None, :], len(support), 0)])
-        if obj == src:
-            return find_switch(classify, s_obj, s_other, self.types(src), True, fixed=fixed, support=support,
-                               successor=self.types(dst))
-
-        def classify_swapped(X: np.ndarray) -> np.ndarray:
-            return classify(np.hstack([X[:, n_obj:], X[:, :n_obj]]))
-
-        return find_switch(classify_swapped, s_obj, s_other, self.types(obj), True, fixed=fixed, support=support,
-                           successor=self.types(other))
+                found = find_switch(lambda X: classify(np.hstack([X[:, n_obj:], X[:, :n_obj]])), s_obj, s_other,
+                                    self.types(obj), True, fixed=fixed, support=rows, successor=self.types(other))
+            if found is not None:
+                return found
+        return None
 
     def __post_init__(self) -> None:
         self._goal_by_key: dict[str, Goal] = {}
         self._path: list[Goal] = []
         self._outlined: set[str] | None = None
+        self._tried: dict[tuple[str, bool], list[np.ndarray]] = {}
+        self._at_target = 0
         self.active: dict[str, bool] = {}
 
 

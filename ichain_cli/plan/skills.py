@@ -40,7 +40,8 @@ def _typed(X: np.ndarray, variables: list[Variable]) -> np.ndarray:
 def find_switch(classify: Classify, s_i: np.ndarray, s_j: np.ndarray, variables: list[Variable], want: bool, *,
                 fixed: list[bool] | None = None, support: np.ndarray | None = None,
                 successor: list[Variable] | None = None, support_radius: float = 0.01,
-                candidates: int = 4096, rounds: int = 4, seed: int = 0) -> np.ndarray | None:
+                candidates: int = 4096, rounds: int = 4, seed: int = 0, relevant: np.ndarray | None = None
+                ) -> np.ndarray | None:
     """The predecessor state nearest to `s_i` at which the edge's classifier answers `want` with the
     successor at `s_j` — True for both an activation and a deactivation classifier, which say True
     where the edge switches on, resp. off (paper Sect. 4.1): the target of an activation (or
@@ -78,7 +79,7 @@ def find_switch(classify: Classify, s_i: np.ndarray, s_j: np.ndarray, variables:
         return cands[ok], np.sqrt((((cands[ok] - s_i) / scale) ** 2).sum(axis=1))
 
     if support is not None and successor is not None and len(support):
-        typical = typical_switch(support, s_j, len(variables), _scale(successor))
+        typical = typical_switch(support, s_j, len(variables), _scale(successor), relevant=relevant)
         if typical is not None:
             typical = _typed(np.clip(np.where(keep, s_i, typical), low, high)[None, :], variables)
             joint = np.hstack([typical, s_j[None, :]])
@@ -105,17 +106,21 @@ def find_switch(classify: Classify, s_i: np.ndarray, s_j: np.ndarray, variables:
     return best
 
 
-def typical_switch(support: np.ndarray, s_j: np.ndarray, n_i: int, successor_scale: np.ndarray, k: int = 8
-                   ) -> np.ndarray | None:
+def typical_switch(support: np.ndarray, s_j: np.ndarray, n_i: int, successor_scale: np.ndarray, k: int = 8,
+                   relevant: np.ndarray | None = None) -> np.ndarray | None:
     """The predecessor state at which the demonstrations switched the edge, for a successor at `s_j`:
     a local linear fit, over the `k` support rows whose successor state is nearest `s_j`, of the
     predecessor's state on the successor's. A button: where the hand pressed it. A cup: where the hand
     took it — at a cup position between demonstrated ones too, as the fit carries the relation between
-    the two objects' frames. None when `s_j` is far (more than 0.2 of the ranges) from every one."""
+    the two objects' frames. None when `s_j` is far (more than 0.2 of the ranges) from every one.
+    `relevant` (a mask over the successor's variables) restricts the fit to those: a hot dish is
+    taken where a cold one was, by where it stands."""
     S = np.asarray(support, dtype=float)
     if not len(S):
         return None
     succ = (S[:, n_i:] - np.asarray(s_j, dtype=float)) / successor_scale
+    if relevant is not None and np.any(relevant):  # only where the successor is, not what else it holds
+        succ = succ[:, np.asarray(relevant, dtype=bool)]
     dist = np.sqrt((succ ** 2).sum(axis=1))
     if dist.min() > 0.2:
         return None

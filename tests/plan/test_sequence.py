@@ -65,8 +65,11 @@ def test_what_each_learned_effect_needs_is_read_off_the_data(water, water_store)
     _, obs, _ = start(water)
     seq = Sequencer(water, water_store.manifest, water_store.model, water_store.support, [])
 
+    def find(edge, var, direction):
+        return next((e for e in seq.effects(edge.split("/")[1], var, direction) if e.name == edge), None)
+
     def needs(edge, var, direction):
-        eff = seq.effect(edge, var, direction)
+        eff = find(edge, var, direction)
         assert eff is not None, (edge, var)
         return ({(g.obj, g.vars[0], g.op): (g.values[0], lasts) for g, lasts in seq.predecessor_goals(eff, obs)},
                 {(g.obj, g.vars[0], g.op): g.values[0] for g in seq.successor_goals(eff, obs, (var,))})
@@ -80,8 +83,9 @@ def test_what_each_learned_effect_needs_is_read_off_the_data(water, water_store)
     pred, _ = needs("cup/tank", "water", +1.0)
     assert list(pred) == [("cup", "dwater", "<=")] and not pred[("cup", "dwater", "<=")][1]
     pred, _ = needs("hand/cup", "dwater", -1.0)
-    assert list(pred) == [("hand", "theta", ">=")] and pred[("hand", "theta", ">=")][0] > 0.8  # tilted past 0.8 rad
-    assert seq.effect("dispense_button/tank", "temp", +1.0) is None  # dispensing never heats
+    # tilted past 0.8 rad, holding it (the hand is open at the start)
+    assert set(pred) == {("hand", "theta", ">="), ("hand", "closed", "near")} and pred[("hand", "theta", ">=")][0] > 0.8
+    assert find("dispense_button/tank", "temp", +1.0) is None  # dispensing never heats
     assert seq.movable("cup") == ["x", "y", "z", "theta", "dwater"]  # not water: that only pours out
 
 
@@ -205,3 +209,46 @@ def test_plan_then_execute_a_goal_task_and_no_plan_is_exit_1(water, water_store,
                                "--out", str(tmp_path / "none.json")])
     assert none.exit_code == 1 and "no plan: nothing learned can raise cup.temp" in none.output
     assert "Traceback" not in none.output and not (tmp_path / "none.json").exists()
+
+
+@pytest.fixture(scope="module")
+def microwave_store(tmp_path_factory) -> Store:
+    p = load_pipeline("microwave")
+    return learn_store(p, [p.resolve(p.sample_logs[0])], tmp_path_factory.mktemp("microwave") / "store")
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_the_same_planner_heats_food_in_the_microwave(microwave_store, seed):
+    """Issue #6's third domain, from its own unordered demonstrations: the food heats only with the door
+    shut, the oven running and the knob turned at once (a joint model, Eq. 4), then must come back out."""
+    p = load_pipeline("microwave")
+    result = run_goal_task(make_simulator("microwave"), p, "heat_food", microwave_store.manifest,
+                           microwave_store.model, microwave_store.support, seed=seed)
+    assert result.metrics["success"], (result.failure, result.metrics["goals"])
+    assert result.metrics["steps"] <= 1000
+    last = result.steps[-1].obs
+    assert last["food"]["temp"] >= 0.8 and last["door"]["angle"] <= 0.05 and not last["button"]["running"]
+    used = {step for ph in result.metrics["phases"] for step in ph["why"]}
+    assert "raise food.temp by door+button+knob/food" in used
+    assert {"switch on door/food", "switch on button/food", "switch on knob/food"} <= used
+
+
+def test_the_planner_names_no_domain():
+    """Nothing domain-specific outside pipelines/ and the simulators: no object of any built-in pipeline is
+    named in the planner's code (docstrings and comments aside)."""
+    import ast
+    from pathlib import Path
+
+    import ichain_cli.plan as plan_pkg
+    from ichain_cli.resources import builtin_pipelines
+
+    names = {o for spec in builtin_pipelines() for o in load_pipeline(spec).objects}
+    for source in ("sequence.py", "skills.py"):
+        path = Path(plan_pkg.__file__).parent / source
+        tree = ast.parse(path.read_text())
+        docstrings = {id(n.body[0].value) for n in ast.walk(tree)
+                      if isinstance(n, (ast.Module, ast.FunctionDef, ast.ClassDef)) and n.body
+                      and isinstance(n.body[0], ast.Expr) and isinstance(n.body[0].value, ast.Constant)}
+        words = {n.value for n in ast.walk(tree) if isinstance(n, ast.Constant) and isinstance(n.value, str)
+                 and id(n) not in docstrings} | {n.id for n in ast.walk(tree) if isinstance(n, ast.Name)}
+        assert not {w for w in words for o in names if o in w.split("/") or o == w}, source
