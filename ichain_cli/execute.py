@@ -76,6 +76,28 @@ class StepObserver(Protocol):
     def on_step(self, k: int, step: Step, planned: dict[str, np.ndarray] | None) -> None: ...
 
 
+def take_step(env: gym.Env, p: Pipeline, k: int, obs: dict[str, dict[str, Any]], info: dict[str, Any],
+              command: dict[str, Any], planned: dict[str, np.ndarray] | None, steps: list[Step],
+              observer: StepObserver | None) -> tuple[dict[str, dict[str, Any]], dict[str, Any], bool]:
+    """Control step k: record the state it starts from with its command, show it to the observer, step the
+    simulator and check what it answers. Returns the next observation, info and whether the episode ended."""
+    steps.append(Step(float(info["time"]), obs, dict(info["interactions"]), command))
+    if observer is not None:
+        observer.on_step(k, steps[-1], planned)
+    obs, _, terminated, truncated, info = call_simulator(env.step, f"step {k + 1}", command)
+    check_observation(p, obs, f"step {k + 1}")
+    check_info(p, info, f"step {k + 1}")
+    return obs, info, bool(terminated or truncated)
+
+
+def last_step(k: int, obs: dict[str, dict[str, Any]], info: dict[str, Any], steps: list[Step],
+              observer: StepObserver | None) -> None:
+    """The state a run ends in, recorded with no command."""
+    steps.append(Step(float(info["time"]), obs, dict(info["interactions"]), None))
+    if observer is not None:
+        observer.on_step(k, steps[-1], None)
+
+
 def follow_track(env: gym.Env, p: Pipeline, controller: ChainController, waypoints: np.ndarray, *,
                  seed: int = 0, max_steps: int = 1000, observer: StepObserver | None = None) -> RunResult:
     """Drive the top object of the controller's chain along `waypoints` (Algorithm 1 each step)."""
@@ -101,18 +123,11 @@ def follow_track(env: gym.Env, p: Pipeline, controller: ChainController, waypoin
         full_goal[xy] = goal
         command, planned = controller.command(obs, full_goal)
         compute.append(time.perf_counter() - start)
-        steps.append(Step(float(info["time"]), obs, dict(info["interactions"]), command))
-        if observer is not None:
-            observer.on_step(k, steps[-1], planned)
-        obs, _, terminated, truncated, info = call_simulator(env.step, f"step {k + 1}", command)
-        check_observation(p, obs, f"step {k + 1}")
-        check_info(p, info, f"step {k + 1}")
+        obs, info, ended = take_step(env, p, k, obs, info, command, planned, steps, observer)
         executed.append(controller.state(obs, top)[xy])
-        if terminated or truncated:
+        if ended:
             break
-    steps.append(Step(float(info["time"]), obs, dict(info["interactions"]), None))
-    if observer is not None:
-        observer.on_step(len(steps) - 1, steps[-1], None)
+    last_step(len(steps), obs, info, steps, observer)
     path = np.array(executed)
     mean, worst = tracking_error(path, tracker.dense)
     metrics = {"steps": len(steps) - 1, "success": bool(done), "mean_error_px": mean, "max_error_px": worst,
@@ -142,13 +157,8 @@ def run_skill(env: gym.Env, p: Pipeline, controller: ChainController, obs: dict[
         if bool(info["interactions"].get(edge, False)) == want:
             return SkillResult(steps, True, obs, info)
         command, planned = controller.command(obs, target)
-        steps.append(Step(float(info["time"]), obs, dict(info["interactions"]), command))
-        if observer is not None:
-            observer.on_step(first_step + k, steps[-1], planned)
-        obs, _, terminated, truncated, info = call_simulator(env.step, f"step {first_step + k + 1}", command)
-        check_observation(p, obs, f"step {first_step + k + 1}")
-        check_info(p, info, f"step {first_step + k + 1}")
-        if terminated or truncated:
+        obs, info, ended = take_step(env, p, first_step + k, obs, info, command, planned, steps, observer)
+        if ended:
             break
     return SkillResult(steps, bool(info["interactions"].get(edge, False)) == want, obs, info)
 
@@ -205,17 +215,10 @@ def run_task(env: gym.Env, p: Pipeline, sequencer: Sequencer, controller: Callab
                 if p.command[var].type == "bool" and var in obs[p.robot]:
                     command[var] = bool(obs[p.robot][var])
         compute.append(time.perf_counter() - start)
-        steps.append(Step(float(info["time"]), obs, dict(info["interactions"]), command))
-        if observer is not None:
-            observer.on_step(k, steps[-1], planned)
-        obs, _, terminated, truncated, info = call_simulator(env.step, f"step {k + 1}", command)
-        check_observation(p, obs, f"step {k + 1}")
-        check_info(p, info, f"step {k + 1}")
-        if terminated or truncated:
+        obs, info, ended = take_step(env, p, k, obs, info, command, planned, steps, observer)
+        if ended:
             break
-    steps.append(Step(float(info["time"]), obs, dict(info["interactions"]), None))
-    if observer is not None:
-        observer.on_step(len(steps) - 1, steps[-1], None)
+    last_step(len(steps), obs, info, steps, observer)
     metrics = {"steps": len(steps) - 1, "finished": done, **task_outcome(sequencer.goals, obs),
                "compute_ms_per_step": 1000 * float(np.mean(compute)) if compute else 0.0,
                "relaxed": sorted(sequencer.relaxed), "phases": phases}

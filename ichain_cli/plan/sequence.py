@@ -5,7 +5,9 @@ control step, the sequencer regresses from the first unmet goal through the lear
 thing the robot can do now:
 
 - a goal on a variable is produced by an incoming edge whose learned forward model moves it that way
-  (the "inverse with interaction choice": water rising in the cup means tank->cup dispensing);
+  (the "inverse with interaction choice": water rising in the cup means tank->cup dispensing), or
+  where no single edge does, by a joint model of several at once (Eq. 4: an oven heats with its door
+  shut, running, at a power level);
 - using an edge needs (1) the predecessor's lasting state that the effect was seen with (a hot tank),
   (2) the successor's own state it was seen with (an empty cup, water in the tank before heating),
   (3) the edge switched on — an activation skill (Sect. 4.2.2), after the robot's other interaction is
@@ -29,8 +31,8 @@ import numpy as np
 
 from ichain_cli.errors import PlanError
 from ichain_cli.learn.fit import predict
-from ichain_cli.plan.skills import _bounds, _scale, find_switch, typical_switch
-from ichain_cli.spec import Condition, Pipeline, Task, Variable
+from ichain_cli.plan.skills import _scale, find_switch, typical_switch
+from ichain_cli.spec import Condition, Pipeline, Task, Variable, parse_condition
 from ichain_cli.store.manifest import Manifest, ModelEntry
 
 Obs = dict[str, dict[str, Any]]
@@ -104,7 +106,7 @@ def task_goals(p: Pipeline, task: Task, start: Obs) -> list[Goal]:
     """The task's goals in the order they are pursued: conditions on objects (the spec's order), then where
     things must end up (`return_to_start`, at their starting values), then the robot's own state, which it
     sets last and directly."""
-    conditions = [goal_from_condition(c, p) for c in (parse(t) for t in task.goal)]
+    conditions = [goal_from_condition(parse_condition(t), p) for t in task.goal]
     back: dict[str, list[str]] = {}
     for qualified in task.return_to_start:
         obj, var = qualified.split(".", 1)
@@ -112,11 +114,6 @@ def task_goals(p: Pipeline, task: Task, start: Obs) -> list[Goal]:
     returns = [Goal(obj, tuple(vs), "near", tuple(float(start[obj][v]) for v in vs), (task.tolerance,) * len(vs),
                     label=f"{obj} back where it started ({', '.join(vs)})", returns=True) for obj, vs in back.items()]
     return ([g for g in conditions if g.obj != p.robot] + returns + [g for g in conditions if g.obj == p.robot])
-
-
-def parse(text: str) -> Condition:
-    from ichain_cli.spec import parse_condition
-    return parse_condition(text)
 
 
 def _width(var: Variable) -> float:
@@ -539,10 +536,7 @@ class Sequencer:
         src, dst = self.p.edges[edge].from_, self.p.edges[edge].to
         robot = self.p.robot
         why = why + [f"switch on {edge}"]
-        entry = self.model(edge, "activation")
-        if entry is None:
-            raise NoPlanError(f"no plan: nothing learned says when {edge} switches on", file=self.p.name,
-                              hint=" <- ".join(why[::-1]))
+        entry = self._switching_model(edge, "activation", why)
         classify = self._classifier(entry)
         if src == robot:
             target = self._robot_switch(edge, True, classify, self.support(entry), obs)
@@ -579,10 +573,7 @@ class Sequencer:
         dst = self.p.edges[edge].to
         robot = self.p.robot
         why = why + [f"switch off {edge}"]
-        entry = self.model(edge, "deactivation")
-        if entry is None:
-            raise NoPlanError(f"no plan: nothing learned says when {edge} switches off", file=self.p.name,
-                              hint=" <- ".join(why[::-1]))
+        entry = self._switching_model(edge, "deactivation", why)
         support = self.support(entry)
         s_i, s_j = self.state(obs, robot), self.state(obs, dst)
         target = self._robot_switch(edge, False, self._classifier(entry), support, obs, toward=toward)
@@ -667,6 +658,13 @@ class Sequencer:
             self.events.append(f"switching {leaf.edge} {'on' if leaf.want else 'off'} did not happen at the "
                                "state found; trying another the demonstrations switched it in")
             self._at_target = 0
+
+    def _switching_model(self, edge: str, role: str, why: list[str]) -> ModelEntry:
+        entry = self.model(edge, role)
+        if entry is None:
+            raise NoPlanError(f"no plan: nothing learned says when {edge} switches {'on' if role == 'activation' else 'off'}",
+                              file=self.p.name, hint=" <- ".join(why[::-1]))
+        return entry
 
     def _classifier(self, entry: ModelEntry) -> Callable[[np.ndarray], np.ndarray]:
         model = self.load(entry)
@@ -776,8 +774,3 @@ class Sequencer:
         self._tried: dict[tuple[str, bool], list[np.ndarray]] = {}
         self._at_target = 0
         self.active: dict[str, bool] = {}
-
-
-def check_bounds(p: Pipeline, obj: str, target: np.ndarray) -> np.ndarray:
-    low, high = _bounds(list(p.objects[obj].variables.values()))
-    return np.clip(target, low, high)
