@@ -13,7 +13,7 @@ import gymnasium as gym
 import numpy as np
 import pandas as pd
 
-from ichain_cli.errors import TrackError
+from ichain_cli.errors import SimulatorError, TrackError
 from ichain_cli.logs.writer import write_steps
 from ichain_cli.plan.follow import (
     ChainController,
@@ -67,6 +67,7 @@ class RunResult:
     executed: np.ndarray
     metrics: dict[str, Any] = field(default_factory=dict)
     failure: str | None = None
+    failure_code: int = 1   # the exit code the failure calls for (that of its IchainError)
 
 
 class StepObserver(Protocol):
@@ -78,13 +79,15 @@ class StepObserver(Protocol):
 
 def take_step(env: gym.Env, p: Pipeline, k: int, obs: dict[str, dict[str, Any]], info: dict[str, Any],
               command: dict[str, Any], planned: dict[str, np.ndarray] | None, steps: list[Step],
-              observer: StepObserver | None) -> tuple[dict[str, dict[str, Any]], dict[str, Any], bool]:
+              observer: StepObserver | None, timeout: float | None = None
+              ) -> tuple[dict[str, dict[str, Any]], dict[str, Any], bool]:
     """Control step k: record the state it starts from with its command, show it to the observer, step the
-    simulator and check what it answers. Returns the next observation, info and whether the episode ended."""
+    simulator (within `timeout` seconds) and check what it answers. Returns the next observation, info
+    and whether the episode ended; a SimulatorError if the simulator raised, hung or answered badly."""
     steps.append(Step(float(info["time"]), obs, dict(info["interactions"]), command))
     if observer is not None:
         observer.on_step(k, steps[-1], planned)
-    obs, _, terminated, truncated, info = call_simulator(env.step, f"step {k + 1}", command)
+    obs, _, terminated, truncated, info = call_simulator(env.step, f"step {k + 1}", command, timeout=timeout)
     check_observation(p, obs, f"step {k + 1}")
     check_info(p, info, f"step {k + 1}")
     return obs, info, bool(terminated or truncated)
@@ -99,8 +102,11 @@ def last_step(k: int, obs: dict[str, dict[str, Any]], info: dict[str, Any], step
 
 
 def follow_track(env: gym.Env, p: Pipeline, controller: ChainController, waypoints: np.ndarray, *,
-                 seed: int = 0, max_steps: int = 1000, observer: StepObserver | None = None) -> RunResult:
-    """Drive the top object of the controller's chain along `waypoints` (Algorithm 1 each step)."""
+                 seed: int = 0, max_steps: int = 1000, observer: StepObserver | None = None,
+                 step_timeout: float | None = None) -> RunResult:
+    """Drive the top object of the controller's chain along `waypoints` (Algorithm 1 each step). A simulator
+    that fails midway (raises, hangs past `step_timeout`, answers badly) ends the run there: the steps so
+    far are kept, with the failure."""
     top = controller.levels[-1]
     if not {"x", "y"} <= set(top.variables):
         raise TrackError(f"a track moves x and y, and '{top.obj}' has {top.variables}", file=p.name)
@@ -114,6 +120,8 @@ def follow_track(env: gym.Env, p: Pipeline, controller: ChainController, waypoin
     executed = [controller.state(obs, top)[xy]]
     compute: list[float] = []
     done = False
+    failure: str | None = None
+    failure_code = 1
     for k in range(max_steps):
         start = time.perf_counter()
         goal, done = tracker.target(executed[-1])
@@ -123,7 +131,12 @@ def follow_track(env: gym.Env, p: Pipeline, controller: ChainController, waypoin
         full_goal[xy] = goal
         command, planned = controller.command(obs, full_goal)
         compute.append(time.perf_counter() - start)
-        obs, info, ended = take_step(env, p, k, obs, info, command, planned, steps, observer)
+        try:
+            obs, info, ended = take_step(env, p, k, obs, info, command, planned, steps, observer, step_timeout)
+        except SimulatorError as err:
+            failure, failure_code, done = err.message(), err.exit_code, False
+            steps.pop()  # its command never took effect: the run ends in the state it was issued from
+            break
         executed.append(controller.state(obs, top)[xy])
         if ended:
             break
@@ -134,7 +147,7 @@ def follow_track(env: gym.Env, p: Pipeline, controller: ChainController, waypoin
                "coverage": tracker.progress / tracker.length if tracker.length else 1.0,
                "compute_ms_per_step": 1000 * float(np.mean(compute)) if compute else 0.0,
                "path_length": tracker.length}
-    return RunResult(steps, path, metrics)
+    return RunResult(steps, path, metrics, failure, failure_code)
 
 
 @dataclass
@@ -176,10 +189,11 @@ class TaskObserver(StepObserver, Protocol):
 
 def run_task(env: gym.Env, p: Pipeline, sequencer: Sequencer, controller: Callable[[tuple[str, ...]], ChainController],
              obs: dict[str, dict[str, Any]], info: dict[str, Any], *, max_steps: int = 1000,
-             observer: TaskObserver | None = None) -> RunResult:
+             observer: TaskObserver | None = None, step_timeout: float | None = None) -> RunResult:
     """Run a goal task from a reset state: each step the sequencer regresses from the goals to one thing the
     robot does now (paper Sect. 4.2.2), which the chain controller of that leaf turns into the command.
-    Stops when every goal holds, or after `max_steps`."""
+    Stops when every goal holds, after `max_steps`, or where nothing learned goes on or the simulator
+    fails (the steps so far kept, with the failure)."""
     steps: list[Step] = []
     compute: list[float] = []
     phases: list[dict[str, Any]] = []
@@ -187,12 +201,13 @@ def run_task(env: gym.Env, p: Pipeline, sequencer: Sequencer, controller: Callab
     seen_events = 0
     done = False
     failure: str | None = None
+    failure_code = 1
     for k in range(max_steps):
         start = time.perf_counter()
         try:
             leaf = sequencer.decide(obs, dict(info["interactions"]))
         except NoPlanError as err:  # stop here, keeping the run so far (recorded and traced like any other)
-            failure = err.message()
+            failure, failure_code = err.message(), err.exit_code
             if observer is not None:
                 observer.on_event(failure)
             break
@@ -215,7 +230,14 @@ def run_task(env: gym.Env, p: Pipeline, sequencer: Sequencer, controller: Callab
                 if p.command[var].type == "bool" and var in obs[p.robot]:
                     command[var] = bool(obs[p.robot][var])
         compute.append(time.perf_counter() - start)
-        obs, info, ended = take_step(env, p, k, obs, info, command, planned, steps, observer)
+        try:
+            obs, info, ended = take_step(env, p, k, obs, info, command, planned, steps, observer, step_timeout)
+        except SimulatorError as err:
+            failure, failure_code = err.message(), err.exit_code
+            if observer is not None:
+                observer.on_event(failure)
+            steps.pop()  # its command never took effect: the run ends in the state it was issued from
+            break
         if ended:
             break
     last_step(len(steps), obs, info, steps, observer)
@@ -224,7 +246,7 @@ def run_task(env: gym.Env, p: Pipeline, sequencer: Sequencer, controller: Callab
                "relaxed": sorted(sequencer.relaxed), "phases": phases}
     if failure is not None:
         metrics["success"] = False
-    return RunResult(steps, np.zeros((0, 2)), metrics, failure)
+    return RunResult(steps, np.zeros((0, 2)), metrics, failure, failure_code)
 
 
 def task_outcome(goals: list[Goal], end: dict[str, dict[str, Any]]) -> dict[str, Any]:
@@ -258,7 +280,7 @@ def outline_goal_task(env: gym.Env, p: Pipeline, task: str, manifest: Manifest, 
 
 def run_goal_task(env: gym.Env, p: Pipeline, task: str, manifest: Manifest, load: Callable[[ModelEntry], Any],
                   support: Callable[[ModelEntry], np.ndarray | None], *, seed: int = 0, max_steps: int | None = None,
-                  observer: TaskObserver | None = None) -> RunResult:
+                  observer: TaskObserver | None = None, step_timeout: float | None = None) -> RunResult:
     """Reset to the task's start for `seed` (its `initial` state with the `randomise` draws), sequence the
     task with the store's models (Sect. 4.2.2) and run it."""
     spec = p.tasks[task]
@@ -274,4 +296,4 @@ def run_goal_task(env: gym.Env, p: Pipeline, task: str, manifest: Manifest, load
         return controllers[chain]
 
     return run_task(env, p, sequencer, controller, obs, info, max_steps=max_steps or spec.max_steps or 1000,
-                    observer=observer)
+                    observer=observer, step_timeout=step_timeout)

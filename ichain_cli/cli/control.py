@@ -227,6 +227,8 @@ def execute(
                                                            "(default: the task's max_steps, else 1000)."),
     record: Path = typer.Option(None, "--record", help="Write the run as an ichain-log/1 log (learnable)."),
     rerun: str = RerunOption,
+    step_timeout: float = typer.Option(None, "--step-timeout", min=0.001, help="Give up on a simulator step that "
+                                       "has not returned after this many seconds (the run so far is kept)."),
     json_out: bool = JsonOption,
 ) -> None:
     """Follow a track, or reach a task's goal, against a simulator with the learned models; record the run.
@@ -261,7 +263,8 @@ def execute(
     if task is not None and task in spec.tasks and spec.tasks[task].goal and plan_file is None:
         if track is not None:
             raise UsageError("give --track or --task, not both", where="--track/--task")
-        execute_goal_task(spec, task, open_graph_store(spec, store), sim, seed, steps, record, target, json_out)
+        execute_goal_task(spec, task, open_graph_store(spec, store), sim, seed, steps, record, target, json_out,
+                          step_timeout)
         return
     if plan_file is not None and track is None and task is None:
         made = load_plan(plan_file)
@@ -272,7 +275,7 @@ def execute(
             if made.store_fingerprint != st.manifest.checksum:
                 raise PlanError("the store changed since the plan was made", file=str(plan_file),
                                 hint="make the plan again with ichain plan")
-            execute_goal_task(spec, made.task, st, sim, seed, steps, record, target, json_out)
+            execute_goal_task(spec, made.task, st, sim, seed, steps, record, target, json_out, step_timeout)
             return
     st, levels = open_chain(spec, store)
     if plan_file is not None:
@@ -295,27 +298,32 @@ def execute(
     env, _ = resolve_simulator(sim or spec.simulator or spec.name, str(spec.source) if spec.source else None)
     controller = ChainController(spec, levels, st.model, margin=MARGIN)
     with traced_track(target, spec, st, levels, waypoints, seed=seed, name=f"execute {track_name} seed {seed}") as trace:
-        result = follow_track(env, spec, controller, waypoints, seed=seed, max_steps=steps or 1000, observer=trace)
+        result = follow_track(env, spec, controller, waypoints, seed=seed, max_steps=steps or 1000, observer=trace,
+                              step_timeout=step_timeout)
         if trace is not None:
+            if result.failure is not None:
+                trace.on_event(result.failure)
             trace.finish(result.metrics)
     if record is not None:
         record_run(record, spec, result, seed, f"execute {track_name} with {store}")
     m = result.metrics
     if json_out:
         emit_json({"pipeline": spec.name, "track": track_name, "store": str(store), "seed": seed,
-                   "record": str(record) if record else None,
+                   "record": str(record) if record else None, "failure": result.failure,
                    "rerun": str(target.arg) if target.kind == "save" else str(target), **m})
     else:
         out_console.print(f"{track_name}: {m['steps']} steps, mean error {m['mean_error_px']:.3f} px "
                           f"(max {m['max_error_px']:.2f}), coverage {100 * m['coverage']:.1f} %, "
                           f"controller {m['compute_ms_per_step']:.2f} ms/step"
-                          + ("" if m["success"] else f" — not finished within {steps or 1000} steps"))
+                          + ("" if m["success"] or result.failure else f" — not finished within {steps or 1000} steps"))
         if record is not None:
             err_console.print(f"recorded the run in {record}")
+    if result.failure is not None:
+        err_console.print(f"error: {result.failure}", markup=False)
     if trace is not None and trace.recording.target.kind == "serve":
         serve_until_interrupted(trace.recording.url, "the trace")
     if not m["success"]:
-        raise typer.Exit(1)
+        raise typer.Exit(result.failure_code if result.failure else 1)
 
 
 def open_graph_store(spec: Pipeline, store: Path) -> Store:
@@ -347,7 +355,8 @@ def plan_sequence(spec: Pipeline, task: str | None, st: Store, seed: int, out: P
 
 
 def execute_goal_task(spec: Pipeline, task: str, st: Store, sim: str | None, seed: int, steps: int | None,
-                      record: Path | None, target: RerunTarget, json_out: bool) -> None:
+                      record: Path | None, target: RerunTarget, json_out: bool, step_timeout: float | None = None
+                      ) -> None:
     """`ichain execute --task` for a goal task: sequence it with the store's models against the simulator."""
     env, _ = resolve_simulator(sim or spec.simulator or spec.name, str(spec.source) if spec.source else None)
     name = f"execute {task} seed {seed}"
@@ -355,7 +364,7 @@ def execute_goal_task(spec: Pipeline, task: str, st: Store, sim: str | None, see
     with traced(target, spec, st, variables, seed=seed, name=name,
                 start=f"start: {name}, goal: " + "; ".join(spec.tasks[task].goal)) as trace:
         result = run_goal_task(env, spec, task, st.manifest, st.model, st.support, seed=seed, max_steps=steps,
-                               observer=trace)
+                               observer=trace, step_timeout=step_timeout)
         if trace is not None:
             trace.finish(result.metrics)
     if record is not None:
@@ -380,7 +389,7 @@ def execute_goal_task(spec: Pipeline, task: str, st: Store, sim: str | None, see
     if trace is not None and trace.recording.target.kind == "serve":
         serve_until_interrupted(trace.recording.url, "the trace")
     if not m["success"]:
-        raise typer.Exit(1)
+        raise typer.Exit(result.failure_code if result.failure else 1)
 
 
 PAPER_ERRORS_PX = (0.790, 1.248, 1.866)  # Sect. 5.1, its three "complex trajectories"

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+import queue
+import threading
 from typing import Any
 
 import gymnasium as gym
@@ -102,14 +104,36 @@ def check_info(p: Pipeline, info: Any, where: str) -> None:
         raise SimulatorError(f'info["time"] = {t!r} is not a number of seconds', where=where)
 
 
-def call_simulator(fn: Any, where: str, *args: Any, **kwargs: Any) -> Any:
-    """Call into a simulator, turning whatever it raises into a SimulatorError that says where."""
+def call_simulator(fn: Any, where: str, *args: Any, timeout: float | None = None, **kwargs: Any) -> Any:
+    """Call into a simulator, turning whatever it raises into a SimulatorError that says where; with
+    `timeout` (seconds), a call that has not returned by then is a SimulatorError too (the call is left
+    running in a daemon thread: Python cannot stop it, but the run need not wait for it)."""
+    if timeout is None:
+        try:
+            return fn(*args, **kwargs)
+        except SimulatorError:
+            raise
+        except Exception as err:  # user simulators may raise anything
+            raise SimulatorError(f"{type(err).__name__}: {err}", where=where) from err
+    box: queue.Queue[tuple[bool, Any]] = queue.Queue(maxsize=1)
+
+    def run() -> None:
+        try:
+            box.put((True, fn(*args, **kwargs)))
+        except BaseException as err:  # handed to the caller, which translates it below
+            box.put((False, err))
+
+    threading.Thread(target=run, name=f"simulator {where}", daemon=True).start()
     try:
-        return fn(*args, **kwargs)
-    except SimulatorError:
-        raise
-    except Exception as err:  # user simulators may raise anything
-        raise SimulatorError(f"{type(err).__name__}: {err}", where=where) from err
+        ok, value = box.get(timeout=timeout)
+    except queue.Empty:
+        raise SimulatorError(f"the simulator did not answer within {timeout:g} s", where=where,
+                             hint="is it stuck? raise --step-timeout if its steps are just slow") from None
+    if ok:
+        return value
+    if isinstance(value, SimulatorError):
+        raise value
+    raise SimulatorError(f"{type(value).__name__}: {value}", where=where) from value
 
 
 def check_simulator(env: gym.Env, p: Pipeline, *, steps: int = 5, seed: int = 0) -> None:

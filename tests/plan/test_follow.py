@@ -258,3 +258,24 @@ def test_the_learned_joystick_level_meets_the_removal_condition_and_the_car_leve
                                      Grid.from_spec(car, dst, bins[1]), np.sqrt(np.diag(entry.noise_covariance)))
     assert removable(tensors["hand/joystick"]) and dependence(tensors["hand/joystick"]) < 0.02
     assert not removable(tensors["joystick/car"]) and dependence(tensors["joystick/car"]) > 0.9
+
+
+@pytest.mark.parametrize("sim, message", [("faultsim:RaisingCar", "RuntimeError: motor driver lost"),
+                                          ("faultsim:NanCar", "observation['car']['x'] = nan is not finite"),
+                                          ("faultsim:HangingCar", "did not answer within 0.5 s")])
+def test_a_simulator_failing_midway_stops_the_run_and_keeps_it(tmp_path, monkeypatch, car_store, sim, message):
+    """Issue #8: a simulator that raises, answers NaN or hangs past --step-timeout: execute stops, the
+    recorded run and the trace so far are kept (and readable), exit 2 naming the step."""
+    from ichain_cli.logs.reader import read_episode
+
+    monkeypatch.syspath_prepend(str(FIXTURES))
+    record = tmp_path / "run.mcap"
+    result = runner.invoke(app, ["execute", "car_game", "--task", "circle", "--store", str(car_store), "--sim", sim,
+                                 "--record", str(record), "--step-timeout", "0.5"])
+    assert result.exit_code == 2, result.output
+    errors = [ln for ln in result.stderr.splitlines() if ln.startswith("error:")]
+    assert len(errors) == 1 and errors[0].startswith("error: step 6: ") and message in errors[0], result.stderr
+    assert "Traceback" not in result.output
+    episode = read_episode(record, load_pipeline("car_game"))
+    assert episode.n_transitions == 5  # the five steps that happened, the sixth never took effect
+    assert record.with_suffix(".rrd").is_file()
