@@ -52,6 +52,9 @@ def emit_json(payload: dict[str, Any]) -> None:
 
 
 JsonOption = typer.Option(False, "--json", help="Print one JSON object on stdout instead of human output.")
+RecoverOption = typer.Option(
+    False, "--recover", help="Read what a damaged log still holds (chunk by chunk past a damaged chunk; up to the "
+                             "damage in a file without footer) and say how many messages were kept and lost.")
 
 
 def progress_bar(quiet: bool) -> Progress:

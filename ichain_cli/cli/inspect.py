@@ -12,7 +12,7 @@ from typing import Any
 
 import typer
 
-from ichain_cli.cli.common import (JsonOption, emit_json, err_console, handles_errors, out_console, progress_bar,
+from ichain_cli.cli.common import (JsonOption, RecoverOption, emit_json, err_console, handles_errors, out_console, progress_bar,
                                    serve_until_interrupted)
 from ichain_cli.cli.learning import read_segments
 from ichain_cli.errors import UsageError
@@ -38,6 +38,7 @@ def inspect(
     serve: bool = typer.Option(False, "--serve", help="Serve over gRPC for a viewer elsewhere; Ctrl-C to stop."),
     pipeline: str = typer.Option(None, "--pipeline", "-p", help="Pipeline spec of the logs or store (YAML path or "
                                                                 "built-in name; default: the one they name)."),
+    recover: bool = RecoverOption,
     json_out: bool = JsonOption,
 ) -> None:
     """Show demonstration logs, model stores and saved traces in Rerun.
@@ -85,13 +86,14 @@ def inspect(
     mode = "save" if save is not None else "serve" if serve else "spawn"
     if mode == "spawn":
         check_display("--spawn" if spawn else "inspect")
-    items = _items(kinds, pipeline, json_out)
+    items = _items(kinds, pipeline, json_out, recover)
     sent = _send(items, mode, save)
     _report({"save": str(save) if save else None, "recordings": sent}, json_out,
             f"wrote {save}: " + ", ".join(f"{r['kind']} {r['path']}" for r in sent) if save else None)
 
 
-def _items(kinds: list[tuple[Path, str]], pipeline: str | None, quiet: bool) -> list[tuple[str, Path, Pipeline, Any]]:
+def _items(kinds: list[tuple[Path, str]], pipeline: str | None, quiet: bool, recover: bool = False
+           ) -> list[tuple[str, Path, Pipeline, Any]]:
     """(kind, path, pipeline, what to send) per recording, read and checked before anything is sent."""
     items: list[tuple[str, Path, Pipeline, Any]] = []
     for path, kind in kinds:
@@ -111,11 +113,14 @@ def _items(kinds: list[tuple[Path, str]], pipeline: str | None, quiet: bool) -> 
             items.append(("store", path, spec, (st, views)))
             continue
         for log in expand_log_paths([path]):
-            named = (read_raw(log).metadata or {}).get("pipeline", "")
+            named = (read_raw(log, recover=recover).metadata or {}).get("pipeline", "")
             if not (pipeline or named):
                 raise UsageError("the log names no pipeline", where=str(log), hint="give one with --pipeline")
             spec = load_pipeline(pipeline or named)
-            items.append(("log", log, spec, read_episode(log, spec)))
+            episode = read_episode(log, spec, recover=recover)
+            if episode.recovery is not None and not quiet:
+                err_console.print(f"{log}: {episode.recovery.text()}", markup=False)
+            items.append(("log", log, spec, episode))
     return items
 
 

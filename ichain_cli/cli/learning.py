@@ -9,7 +9,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from ichain_cli.cli.common import JsonOption, emit_json, handles_errors, out_console, progress_bar
+from ichain_cli.cli.common import JsonOption, RecoverOption, emit_json, err_console, handles_errors, out_console, progress_bar
 from ichain_cli.errors import StoreError, UsageError
 from ichain_cli.learn.evaluate import evaluate as evaluate_models
 from ichain_cli.learn.fit import LearnResult
@@ -23,7 +23,8 @@ from ichain_cli.store.store import Store, library_versions, open_store, save_sto
 store_app = typer.Typer(rich_markup_mode="markdown", help="Model stores: what a store holds.", no_args_is_help=True)
 
 
-def read_segments(spec: Pipeline, logs: list[str] | None, quiet: bool) -> tuple[Segments, list[Path]]:
+def read_segments(spec: Pipeline, logs: list[str] | None, quiet: bool, recover: bool = False
+                  ) -> tuple[Segments, list[Path]]:
     """Read the logs (default: the pipeline's sample logs) with a progress bar, and segment them."""
     if not logs:
         if not spec.sample_logs:
@@ -34,8 +35,11 @@ def read_segments(spec: Pipeline, logs: list[str] | None, quiet: bool) -> tuple[
     with progress_bar(quiet) as bar:
         task = bar.add_task("reading logs", total=len(paths))
         for path in paths:
-            episodes.append(read_episode(path, spec))
+            episodes.append(read_episode(path, spec, recover=recover))
             bar.advance(task)
+    for ep in episodes:
+        if ep.recovery is not None and not quiet:
+            err_console.print(f"{ep.path}: {ep.recovery.text()}", markup=False)
     return segment(spec, episodes), paths
 
 
@@ -66,8 +70,8 @@ def _edge_row(name: str, e: EdgeEntry) -> list[str]:
             "reused" if e.reused else ("fitted" if e.models else "missing: " + "; ".join(e.missing.values()))]
 
 
-def fit_store(spec: Pipeline, logs: list[str] | None, store: Path, *, refit: bool, quiet: bool
-              ) -> tuple[Store, LearnResult, list[Path]]:
+def fit_store(spec: Pipeline, logs: list[str] | None, store: Path, *, refit: bool, quiet: bool,
+              recover: bool = False) -> tuple[Store, LearnResult, list[Path]]:
     """Read, segment, fit (reusing what the store already holds) and save: the work of `ichain learn`."""
     previous = None
     if (store / "manifest.json").exists() and not refit:
@@ -75,7 +79,7 @@ def fit_store(spec: Pipeline, logs: list[str] | None, store: Path, *, refit: boo
         if previous.manifest.pipeline != spec.name:
             raise StoreError(f"store holds pipeline '{previous.manifest.pipeline}', not '{spec.name}'",
                              file=str(store), hint="use another --store, or --refit to replace it")
-    seg, paths = read_segments(spec, logs, quiet)
+    seg, paths = read_segments(spec, logs, quiet, recover)
     total = sum(1 + 1 + (e.activation is not None) * 2 for e in seg.edges.values()) + len(seg.passive) + len(seg.joint)
     with progress_bar(quiet) as bar:
         task = bar.add_task("fitting", total=total)
@@ -93,6 +97,7 @@ def learn(
     logs: list[str] = typer.Argument(None, help="Logs or folders (default: the pipeline's sample logs)."),
     store: Path = typer.Option(..., "--store", "-s", help="Model store folder (created or updated)."),
     refit: bool = typer.Option(False, "--refit", help="Refit every model, even those whose data is unchanged."),
+    recover: bool = RecoverOption,
     json_out: bool = JsonOption,
 ) -> None:
     """Segment the logs by interaction and fit every edge's models into a model store.
@@ -106,7 +111,7 @@ def learn(
     Example: ichain learn car_game --store stores/car
     """
     spec = load_pipeline(pipeline)
-    saved, result, paths = fit_store(spec, logs, store, refit=refit, quiet=json_out)
+    saved, result, paths = fit_store(spec, logs, store, refit=refit, quiet=json_out, recover=recover)
     m = saved.manifest
     if json_out:
         emit_json({"store": str(store), "pipeline": spec.name, "logs": len(paths),

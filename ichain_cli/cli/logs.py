@@ -6,7 +6,7 @@ from typing import Any
 
 import typer
 
-from ichain_cli.cli.common import JsonOption, emit_json, err_console, handles_errors, out_console
+from ichain_cli.cli.common import JsonOption, RecoverOption, emit_json, err_console, handles_errors, out_console
 from ichain_cli.errors import LogError
 from ichain_cli.logs.reader import check_log, episode_from_raw, expand_log_paths, read_raw
 from ichain_cli.logs.summary import summarize
@@ -20,6 +20,7 @@ SHOWN_PROBLEMS = 10
 @handles_errors
 def info(
     logs: list[str] = typer.Argument(..., help="Log files or folders of *.mcap."),
+    recover: bool = RecoverOption,
     json_out: bool = JsonOption,
 ) -> None:
     """Show what each log holds; needs no pipeline.
@@ -33,7 +34,8 @@ def info(
     failed = 0
     for path in expand_log_paths(logs):
         try:
-            summaries.append(summarize(read_raw(path)))
+            raw = read_raw(path, recover=recover)
+            summaries.append({**summarize(raw), "recovered": raw.recovery.text() if raw.recovery else None})
         except LogError as err:
             failed += 1
             summaries.append({"path": str(path), "error": str(err)})
@@ -52,6 +54,8 @@ def _print_info(s: dict[str, Any]) -> None:
         return
     p = out_console.print
     p(f"[bold]{s['path']}[/]  {s['size_bytes'] / 1024:.1f} KiB, {s['messages']} messages, {s['duration_s']:.2f} s")
+    if s.get("recovered"):
+        p(f"  {s['recovered']}", markup=False)
     p(f"  pipeline {s['pipeline']}  source {s['source']}  format {s['format']}"
       + (f"  seed {s['seed']}" if s["seed"] is not None else ""))
     if s["description"]:
@@ -71,6 +75,7 @@ def _print_info(s: dict[str, Any]) -> None:
 def validate(
     pipeline: str = typer.Argument(..., help="Pipeline spec (YAML path or built-in name)."),
     logs: list[str] = typer.Argument(..., help="Log files or folders of *.mcap."),
+    recover: bool = RecoverOption,
     json_out: bool = JsonOption,
 ) -> None:
     """Check every message of each log against its schema and the pipeline.
@@ -85,9 +90,12 @@ def validate(
     for path in expand_log_paths(logs):
         result: dict[str, Any] = {"path": str(path), "problems": [], "gaps": [], "transitions": None}
         try:
-            raw = read_raw(path)
+            raw = read_raw(path, recover=recover)
             result["problems"] = [{"what": q.what, "where": q.where, "hint": q.hint, "fatal": q.fatal}
                                   for q in check_log(raw, spec)]
+            if raw.recovery is not None:  # damaged, though what is left is checked too
+                result["problems"].insert(0, {"what": raw.recovery.text(), "where": None, "fatal": False,
+                                              "hint": "the file is damaged; the rest of this list is about what was read"})
             if not any(q["fatal"] for q in result["problems"]):
                 ep = episode_from_raw(raw, spec)
                 result["transitions"] = ep.n_transitions

@@ -2,19 +2,22 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import struct
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 import numpy as np
 import pandas as pd
 import zstandard
 from mcap.exceptions import McapError
-from mcap.reader import make_reader
+from mcap.reader import SeekingReader, make_reader
+from mcap.records import Channel, Header, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader
 
 from ichain_cli.errors import LogError, did_you_mean
 from ichain_cli.logs.schemas import (
@@ -53,6 +56,20 @@ class Topic:
         return len(self.times_ns)
 
 
+@dataclass(frozen=True)
+class Recovery:
+    """What `--recover` salvaged from a damaged log: messages kept, lost (None when the file no longer
+    says how many it held), and what was wrong."""
+
+    damage: str
+    kept: int
+    lost: int | None
+
+    def text(self) -> str:
+        lost = f"{self.lost} lost" if self.lost is not None else "how many were lost is unknown (no summary)"
+        return f"recovered {self.kept} messages, {lost} ({self.damage})"
+
+
 @dataclass
 class RawLog:
     """Everything ichain reads from one MCAP file, before any pipeline is applied."""
@@ -62,6 +79,7 @@ class RawLog:
     topics: dict[str, Topic]
     problems: list[Problem]
     library: str = ""
+    recovery: Recovery | None = None
 
     @property
     def state_topics(self) -> dict[str, Topic]:
@@ -117,6 +135,7 @@ class Episode:
     has_command: bool
     period_ns: int
     gaps: tuple[Gap, ...] = ()
+    recovery: Recovery | None = None   # what `recover` salvaged, when the file was damaged
 
     @property
     def times_s(self) -> np.ndarray:
@@ -136,8 +155,12 @@ class Episode:
 
 # -- reading the file ----------------------------------------------------------------------
 
-def read_raw(path: str | Path) -> RawLog:
-    """Decode every ichain topic of an MCAP file, with CRC validation; raise LogError if it cannot be read."""
+def read_raw(path: str | Path, *, recover: bool = False) -> RawLog:
+    """Decode every ichain topic of an MCAP file, with CRC validation; raise LogError if it cannot be read.
+
+    With `recover`, a damaged file gives what can still be read instead (its `recovery` says how much):
+    with a summary, chunk by chunk, skipping damaged ones; without (a recorder that died before writing
+    the footer), the records in file order up to the damage."""
     path = Path(path)
     shown = str(path)
     try:
@@ -148,39 +171,103 @@ def read_raw(path: str | Path) -> RawLog:
         f.close()
         raise LogError("empty file, not an MCAP log", file=shown)
     f.seek(0)
-    topics: dict[str, Topic] = {}
-    problems: list[Problem] = []
-    metadata: dict[str, str] | None = None
-    library = ""
+    raw = RawLog(path, None, {}, [])
     with f:
         try:
             reader = make_reader(f, validate_crcs=True)
-            header = reader.get_header()
-            library = header.library
+            raw.library = reader.get_header().library
             for record in reader.iter_metadata():
                 if record.name == METADATA_NAME:
-                    metadata = dict(record.metadata)
+                    raw.metadata = dict(record.metadata)
             for schema, channel, message in reader.iter_messages(log_time_order=False):
-                topic = topics.get(channel.topic)
-                if topic is None:
-                    topic = topics[channel.topic] = Topic(
-                        channel.topic, schema.name if schema else "", schema.encoding if schema else "",
-                        channel.message_encoding)
-                if not channel.topic.startswith("/ichain/"):
-                    topic.times_ns.append(message.log_time)
-                    topic.messages.append(None)
-                    continue
-                try:
-                    decoded = json.loads(message.data)
-                except (UnicodeDecodeError, json.JSONDecodeError) as err:
-                    problems.append(Problem(f"message is not JSON ({err})",
-                                            where=f"{channel.topic} at {message.log_time} ns"))
-                    continue
-                topic.times_ns.append(message.log_time)
-                topic.messages.append(decoded)
-        except (McapError, zstandard.ZstdError, ValueError, RuntimeError, EOFError, struct.error, OSError) as err:
-            raise _translate(err, shown) from err
-    return RawLog(path, metadata, topics, problems, library)
+                _take(raw, schema, channel, message)
+        except READ_ERRORS as err:
+            failure = _translate(err, shown)
+            if not recover or failure.what.startswith("not an MCAP"):
+                raise failure from err
+            return _salvage(f, path, failure.what)
+    return raw
+
+
+READ_ERRORS = (McapError, zstandard.ZstdError, ValueError, RuntimeError, EOFError, struct.error, OSError)
+
+
+def _take(raw: RawLog, schema: Any, channel: Any, message: Any) -> None:
+    """One message into its topic (decoded if it is ichain's; a message that is not JSON is a problem)."""
+    topic = raw.topics.get(channel.topic)
+    if topic is None:
+        topic = raw.topics[channel.topic] = Topic(channel.topic, schema.name if schema else "",
+                                                  schema.encoding if schema else "", channel.message_encoding)
+    if not channel.topic.startswith("/ichain/"):
+        topic.times_ns.append(message.log_time)
+        topic.messages.append(None)
+        return
+    try:
+        decoded = json.loads(message.data)
+    except (UnicodeDecodeError, json.JSONDecodeError) as err:
+        raw.problems.append(Problem(f"message is not JSON ({err})", where=f"{channel.topic} at {message.log_time} ns"))
+        return
+    topic.times_ns.append(message.log_time)
+    topic.messages.append(decoded)
+
+
+def _salvage(f: IO[bytes], path: Path, damage: str) -> RawLog:
+    raw = RawLog(path, None, {}, [])
+    schemas: dict[int, Any] = {}
+    channels: dict[int, Any] = {}
+    summary = None
+    try:
+        f.seek(0)
+        seeking = SeekingReader(f, validate_crcs=True)
+        summary = seeking.get_summary()
+        raw.library = seeking.get_header().library
+        for record in seeking.iter_metadata():
+            if record.name == METADATA_NAME:
+                raw.metadata = dict(record.metadata)
+    except READ_ERRORS:
+        summary = None
+    kept = 0
+    if summary is not None and summary.chunk_indexes:
+        schemas, channels = dict(summary.schemas), dict(summary.channels)
+        for index in summary.chunk_indexes:  # chunk by chunk: a damaged one costs only its own messages
+            end = index.chunk_start_offset + index.chunk_length
+            f.seek(index.chunk_start_offset)
+            batch = []
+            try:
+                for record in StreamReader(f, skip_magic=True, emit_chunks=False, validate_crcs=True).records:
+                    if f.tell() > end:
+                        break
+                    if isinstance(record, Message):
+                        batch.append(record)
+            except READ_ERRORS:
+                continue
+            for message in batch:
+                channel = channels.get(message.channel_id)
+                if channel is not None:
+                    _take(raw, schemas.get(channel.schema_id), channel, message)
+                    kept += 1
+        total = summary.statistics.message_count if summary.statistics else None
+        raw.recovery = Recovery(damage, kept, None if total is None else max(total - kept, 0))
+        return raw
+    f.seek(0)
+    try:  # no summary: the records in file order, up to the damage
+        for record in StreamReader(f, emit_chunks=False, validate_crcs=True).records:
+            if isinstance(record, Header):
+                raw.library = record.library
+            elif isinstance(record, Schema):
+                schemas[record.id] = record
+            elif isinstance(record, Channel):
+                channels[record.id] = record
+            elif isinstance(record, Metadata) and record.name == METADATA_NAME:
+                raw.metadata = dict(record.metadata)
+            elif isinstance(record, Message) and record.channel_id in channels:
+                channel = channels[record.channel_id]
+                _take(raw, schemas.get(channel.schema_id), channel, record)
+                kept += 1
+    except READ_ERRORS:
+        pass
+    raw.recovery = Recovery(damage, kept, None)
+    return raw
 
 
 def _translate(err: Exception, shown: str) -> LogError:
@@ -375,9 +462,11 @@ def _gaps(topics: list[Topic], period: int, first: int, last: int) -> Iterator[G
 
 # -- convenience ---------------------------------------------------------------------------
 
-def read_episode(path: str | Path, p: Pipeline) -> Episode:
+def read_episode(path: str | Path, p: Pipeline, *, recover: bool = False) -> Episode:
     """Read one ichain-log/1 file as an Episode of pipeline `p`."""
-    return episode_from_raw(read_raw(path), p)
+    raw = read_raw(path, recover=recover)
+    episode = episode_from_raw(raw, p)
+    return dataclasses.replace(episode, recovery=raw.recovery) if raw.recovery else episode
 
 
 def expand_log_paths(args: Iterable[str | Path]) -> list[Path]:

@@ -241,3 +241,65 @@ def test_truncated_and_damaged(tmp_path, car):
     (tmp_path / "dmg.mcap").write_bytes(bytes(damaged))
     msg = _error(tmp_path / "dmg.mcap", car)
     assert "damaged chunk" in msg
+
+
+def _many_chunks(tmp_path, n=300):
+    """A car-game log of n joystick and car messages, written by the mcap library in ~1 KiB chunks."""
+    msgs = []
+    for k in range(n):
+        msgs.append(("/ichain/state/joystick", grid(k), {"lr": 0.1, "fb": 0.0}))
+        msgs.append(("/ichain/state/car", grid(k), {"x": 400.0 + k, "y": 300.0}))
+    return foreign_log(tmp_path / "many.mcap", msgs, chunk_size=1024), 2 * n
+
+
+def test_recover_reads_past_a_damaged_chunk_and_up_to_a_missing_footer(tmp_path, car):
+    """Issue #8: a log with one damaged chunk, or cut short before its footer, is refused with one line;
+    with recover, what can be read is kept and the report says how much was lost."""
+    path, total = _many_chunks(tmp_path)
+    with open(path, "rb") as f:
+        indexes = make_reader(f).get_summary().chunk_indexes
+    assert len(indexes) > 5
+    data = bytearray(path.read_bytes())
+    hit = indexes[len(indexes) // 2]
+    for i in range(hit.chunk_start_offset + hit.chunk_length // 2, hit.chunk_start_offset + hit.chunk_length // 2 + 20):
+        data[i] ^= 0xFF
+    damaged = tmp_path / "damaged.mcap"
+    damaged.write_bytes(bytes(data))
+    with pytest.raises(LogError, match="damaged chunk"):
+        read_raw(damaged)
+    raw = read_raw(damaged, recover=True)
+    kept = sum(t.count for t in raw.topics.values())
+    assert raw.recovery.kept == kept and raw.recovery.lost == total - kept and 0 < raw.recovery.lost < total / 4
+    assert read_episode(damaged, car, recover=True).n_transitions > 100  # and it still resamples
+
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(path.read_bytes()[: indexes[3].chunk_start_offset + 10])  # inside the fourth chunk
+    with pytest.raises(LogError, match="no valid footer|ends early"):
+        read_raw(cut)
+    raw = read_raw(cut, recover=True)
+    assert raw.recovery.lost is None and raw.metadata is not None
+    assert sum(t.count for t in raw.topics.values()) == raw.recovery.kept > 0  # the first three chunks
+    with pytest.raises(LogError, match="bad magic"):  # not an MCAP at all: nothing to recover
+        bad = tmp_path / "text.mcap"
+        bad.write_text("not a log\n" * 10)
+        read_raw(bad, recover=True)
+
+
+def test_recover_on_the_command_line(tmp_path):
+    from typer.testing import CliRunner
+
+    from ichain_cli.cli import app
+
+    path, _ = _many_chunks(tmp_path)
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(path.read_bytes()[: len(path.read_bytes()) * 2 // 3])
+    runner = CliRunner()
+    refused = runner.invoke(app, ["logs", "info", str(cut)])
+    assert refused.exit_code == 2 and refused.stderr.count("\n") == 1 and "Traceback" not in refused.output
+    info = runner.invoke(app, ["logs", "info", str(cut), "--recover"])
+    assert info.exit_code == 0 and "recovered" in info.output
+    validated = runner.invoke(app, ["logs", "validate", "car_game", str(cut), "--recover", "--json"])
+    assert validated.exit_code == 2  # damaged, even if readable
+    import json
+
+    assert json.loads(validated.stdout)["logs"][0]["problems"][0]["what"].startswith("recovered ")
