@@ -18,7 +18,7 @@ from ichain_cli.learn.segment import Segments, segment
 from ichain_cli.logs.reader import expand_log_paths, read_episode
 from ichain_cli.spec import Pipeline, load_pipeline
 from ichain_cli.store.manifest import EdgeEntry, ModelEntry
-from ichain_cli.store.store import Store, library_versions, open_store, save_store
+from ichain_cli.store.store import Store, library_versions, open_store, save_store, store_lock
 
 store_app = typer.Typer(rich_markup_mode="markdown", help="Model stores: what a store holds.", no_args_is_help=True)
 
@@ -72,7 +72,14 @@ def _edge_row(name: str, e: EdgeEntry) -> list[str]:
 
 def fit_store(spec: Pipeline, logs: list[str] | None, store: Path, *, refit: bool, quiet: bool,
               recover: bool = False) -> tuple[Store, LearnResult, list[Path]]:
-    """Read, segment, fit (reusing what the store already holds) and save: the work of `ichain learn`."""
+    """Read, segment, fit (reusing what the store already holds) and save: the work of `ichain learn`.
+    The store is held for the whole of it: a second learner on the same store waits."""
+    with store_lock(store, on_wait=lambda: err_console.print(f"waiting for another ichain learn on {store} ...")):
+        return _fit_store(spec, logs, store, refit=refit, quiet=quiet, recover=recover)
+
+
+def _fit_store(spec: Pipeline, logs: list[str] | None, store: Path, *, refit: bool, quiet: bool,
+               recover: bool) -> tuple[Store, LearnResult, list[Path]]:
     previous = None
     if (store / "manifest.json").exists() and not refit:
         previous = open_store(store)

@@ -11,12 +11,15 @@ the next save removes.
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import hashlib
 import io
 import json
 import os
 import platform
 from pathlib import Path
+from collections.abc import Callable, Iterator
 from typing import Any
 
 import numpy as np
@@ -33,6 +36,7 @@ from ichain_cli.store.manifest import FORMAT, Manifest, ModelEntry
 MANIFEST = "manifest.json"
 MODELS = "models"
 DATA = "data"
+LOCK = ".lock"
 
 
 def library_versions() -> dict[str, str]:
@@ -168,6 +172,26 @@ def load_array(data: bytes, shown: str) -> np.ndarray:
 def blob_path(digest: str, kind: str) -> str:
     """Where a content-addressed file lives in the store: models/<sha256>.skops or data/<sha256>.npy."""
     return f"{MODELS}/{digest}.skops" if kind == "model" else f"{DATA}/{digest}.npy"
+
+
+@contextlib.contextmanager
+def store_lock(root: str | Path, on_wait: Callable[[], None] | None = None) -> Iterator[None]:
+    """Hold the store for one writer: a second `ichain learn` on the same store waits for the first (its
+    cleanup of unreferenced files would otherwise delete what the other just wrote). An advisory lock
+    on STORE/.lock, released by the OS if the holder dies."""
+    root = Path(root)
+    root.mkdir(parents=True, exist_ok=True)
+    with open(root / LOCK, "a+b") as f:
+        try:
+            fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            if on_wait is not None:
+                on_wait()
+            fcntl.flock(f.fileno(), fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(f.fileno(), fcntl.LOCK_UN)
 
 
 def save_store(root: str | Path, manifest: Manifest, blobs: dict[str, bytes]) -> Store:

@@ -20,6 +20,7 @@ from ichain_cli.record import record_demonstrations
 from ichain_cli.sim.registry import make_simulator
 from ichain_cli.spec import load_pipeline
 from ichain_cli.store.allowlist import ALLOWED_TYPES
+from ichain_cli.resources import data_dir
 from ichain_cli.store.store import MANIFEST, manifest_checksum, open_store, save_store
 
 
@@ -224,3 +225,42 @@ def test_classifier_support_is_a_plain_checked_array(tmp_path):
     with pytest.raises(StoreError, match=r"support file was changed.*") as err:
         open_store(store.root).support(act)
     assert str(path) in str(err.value)
+
+
+def _learn(store, *logs):
+    import subprocess
+    import sys
+
+    return subprocess.Popen([sys.executable, "-m", "ichain_cli", "learn", "car_game", *map(str, logs), "--store",
+                             str(store), "--json"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+
+
+def test_a_learn_killed_at_any_moment_leaves_the_old_store_or_the_new(tmp_path):
+    """Issue #8: kill `ichain learn` midway (SIGKILL, no cleanup) at several moments; the store then loads,
+    verifies, and is the one from before or the one after, never a mix."""
+    import time
+
+    logs = sorted((data_dir("sample_logs") / "car_game").glob("*.mcap"))
+    store = tmp_path / "store"
+    assert _learn(store, *logs[:2], logs[5]).wait() == 0
+    old = open_store(store).manifest.checksum
+    assert _learn(tmp_path / "new", *logs).wait() == 0
+    new = open_store(tmp_path / "new").manifest.checksum
+    for delay in (0.3, 1.0, 2.0, 3.5, 5.0):
+        proc = _learn(store, *logs)
+        time.sleep(delay)
+        proc.kill()
+        proc.wait()
+        st = open_store(store)
+        st.verify()
+        assert st.manifest.checksum in (old, new), delay
+
+
+def test_two_learns_on_one_store_at_once_both_finish_and_it_loads(tmp_path):
+    logs = sorted((data_dir("sample_logs") / "car_game").glob("*.mcap"))
+    store = tmp_path / "store"
+    first, second = _learn(store, *logs[:3], *logs[5:7]), _learn(store, *logs)
+    assert first.wait() == 0 and second.wait() == 0, (first.stderr.read(), second.stderr.read())
+    st = open_store(store)
+    st.verify()
+    assert len(st.manifest.edges) == 3
