@@ -15,7 +15,7 @@ import numpy as np
 import pandas as pd
 import zstandard
 from mcap.exceptions import McapError
-from mcap.reader import SeekingReader, make_reader
+from mcap.reader import SeekingReader
 from mcap.records import Channel, Header, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 
@@ -170,11 +170,12 @@ def read_raw(path: str | Path, *, recover: bool = False) -> RawLog:
     if f.seek(0, 2) == 0:
         f.close()
         raise LogError("empty file, not an MCAP log", file=shown)
+    size = f.seek(0, 2)
     f.seek(0)
     raw = RawLog(path, None, {}, [])
     with f:
         try:
-            reader = make_reader(f, validate_crcs=True)
+            reader = SeekingReader(f, validate_crcs=True, record_size_limit=size)
             raw.library = reader.get_header().library
             for record in reader.iter_metadata():
                 if record.name == METADATA_NAME:
@@ -185,11 +186,13 @@ def read_raw(path: str | Path, *, recover: bool = False) -> RawLog:
             failure = _translate(err, shown)
             if not recover or failure.what.startswith("not an MCAP"):
                 raise failure from err
-            return _salvage(f, path, failure.what)
+            return _salvage(f, path, failure.what, size)
     return raw
 
 
-READ_ERRORS = (McapError, zstandard.ZstdError, ValueError, RuntimeError, EOFError, struct.error, OSError)
+# A damaged length field can ask for any amount of memory: records are limited to the file's size, and
+# a chunk that still claims too much to decompress is damage like any other.
+READ_ERRORS = (McapError, zstandard.ZstdError, ValueError, RuntimeError, EOFError, struct.error, OSError, MemoryError)
 
 
 def _take(raw: RawLog, schema: Any, channel: Any, message: Any) -> None:
@@ -211,14 +214,14 @@ def _take(raw: RawLog, schema: Any, channel: Any, message: Any) -> None:
     topic.messages.append(decoded)
 
 
-def _salvage(f: IO[bytes], path: Path, damage: str) -> RawLog:
+def _salvage(f: IO[bytes], path: Path, damage: str, size: int) -> RawLog:
     raw = RawLog(path, None, {}, [])
     schemas: dict[int, Any] = {}
     channels: dict[int, Any] = {}
     summary = None
     try:
         f.seek(0)
-        seeking = SeekingReader(f, validate_crcs=True)
+        seeking = SeekingReader(f, validate_crcs=True, record_size_limit=size)
         summary = seeking.get_summary()
         raw.library = seeking.get_header().library
         for record in seeking.iter_metadata():
@@ -234,7 +237,8 @@ def _salvage(f: IO[bytes], path: Path, damage: str) -> RawLog:
             f.seek(index.chunk_start_offset)
             batch = []
             try:
-                for record in StreamReader(f, skip_magic=True, emit_chunks=False, validate_crcs=True).records:
+                for record in StreamReader(f, skip_magic=True, emit_chunks=False, validate_crcs=True,
+                                           record_size_limit=size).records:
                     if f.tell() > end:
                         break
                     if isinstance(record, Message):
@@ -251,7 +255,7 @@ def _salvage(f: IO[bytes], path: Path, damage: str) -> RawLog:
         return raw
     f.seek(0)
     try:  # no summary: the records in file order, up to the damage
-        for record in StreamReader(f, emit_chunks=False, validate_crcs=True).records:
+        for record in StreamReader(f, emit_chunks=False, validate_crcs=True, record_size_limit=size).records:
             if isinstance(record, Header):
                 raw.library = record.library
             elif isinstance(record, Schema):
@@ -279,7 +283,7 @@ def _translate(err: Exception, shown: str) -> LogError:
     if name == "RecordLengthLimitExceeded":
         return LogError("truncated or unfinished MCAP file (no valid footer)", file=shown,
                         hint="was the recorder stopped before it finished the file?")
-    if name in ("CRCValidationError", "ZstdError"):
+    if name in ("CRCValidationError", "ZstdError", "MemoryError"):
         return LogError(f"damaged chunk: {err}", file=shown, hint="part of the file is corrupt")
     return LogError(f"cannot read MCAP: {name}: {err}", file=shown)
 
