@@ -192,7 +192,8 @@ def read_raw(path: str | Path, *, recover: bool = False) -> RawLog:
 
 # A damaged length field can ask for any amount of memory: records are limited to the file's size, and
 # a chunk that still claims too much to decompress is damage like any other.
-READ_ERRORS = (McapError, zstandard.ZstdError, ValueError, RuntimeError, EOFError, struct.error, OSError, MemoryError)
+READ_ERRORS = (McapError, zstandard.ZstdError, ValueError, RuntimeError, EOFError, struct.error, OSError, MemoryError,
+               ArithmeticError, LookupError)
 
 
 def _take(raw: RawLog, schema: Any, channel: Any, message: Any) -> None:
@@ -234,6 +235,8 @@ def _salvage(f: IO[bytes], path: Path, damage: str, size: int) -> RawLog:
         schemas, channels = dict(summary.schemas), dict(summary.channels)
         for index in summary.chunk_indexes:  # chunk by chunk: a damaged one costs only its own messages
             end = index.chunk_start_offset + index.chunk_length
+            if not 0 <= index.chunk_start_offset < size:  # a damaged summary points anywhere
+                continue
             f.seek(index.chunk_start_offset)
             batch = []
             try:
@@ -283,7 +286,7 @@ def _translate(err: Exception, shown: str) -> LogError:
     if name == "RecordLengthLimitExceeded":
         return LogError("truncated or unfinished MCAP file (no valid footer)", file=shown,
                         hint="was the recorder stopped before it finished the file?")
-    if name in ("CRCValidationError", "ZstdError", "MemoryError"):
+    if name in ("CRCValidationError", "ZstdError", "MemoryError", "OverflowError"):
         return LogError(f"damaged chunk: {err}", file=shown, hint="part of the file is corrupt")
     return LogError(f"cannot read MCAP: {name}: {err}", file=shown)
 
