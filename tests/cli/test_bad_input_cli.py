@@ -1,0 +1,80 @@
+"""The README's table of bad inputs, through the command line: one line, exit 2, no traceback — and with
+--debug the traceback (issue #8)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from mcap.reader import make_reader
+from typer.testing import CliRunner
+
+from conftest import SEC, foreign_log
+from ichain_cli.cli import app
+
+runner = CliRunner()
+P = SEC // 3
+
+
+def _stick(n: int = 5) -> list:
+    return [("/ichain/state/joystick", k * P, {"lr": 0.0, "fb": 0.0}) for k in range(n)]
+
+
+def _log(tmp: Path, name: str) -> Path:
+    """One broken log of each row of the table."""
+    path = tmp / f"{name}.mcap"
+    good = [*_stick(400), *[("/ichain/state/car", k * P, {"x": 400.0, "y": 300.0}) for k in range(400)]]
+    if name == "empty":
+        path.write_bytes(b"")
+    elif name == "not_mcap":
+        path.write_text("hello, this is not a log\n" * 20)
+    elif name in ("truncated", "damaged_chunk"):
+        good_path = foreign_log(tmp / "good.mcap", good, chunk_size=2048)
+        data = bytearray(good_path.read_bytes())
+        if name == "truncated":
+            data = data[: len(data) // 2]
+        else:
+            with open(good_path, "rb") as f:
+                chunks = make_reader(f).get_summary().chunk_indexes
+            hit = chunks[len(chunks) // 2]
+            middle = hit.chunk_start_offset + hit.chunk_length // 2
+            for i in range(middle, middle + 20):
+                data[i] ^= 0xFF
+        path.write_bytes(bytes(data))
+    elif name == "wrong_schema":
+        foreign_log(path, _stick(), schema_names={"/ichain/state/joystick": "Joystick"})
+    elif name == "no_metadata":
+        foreign_log(path, _stick(), metadata={})
+    elif name == "missing_field":
+        foreign_log(path, [("/ichain/state/joystick", 0, {"lr": 0.0})])
+    elif name == "nan":
+        foreign_log(path, [("/ichain/state/joystick", 0, {"lr": float("nan"), "fb": 0.0})])
+    elif name == "times":
+        foreign_log(path, [("/ichain/state/joystick", t, {"lr": 0.0, "fb": 0.0}) for t in (0, P, P, 3 * P)])
+    elif name == "unknown_object":
+        foreign_log(path, _stick() + [("/ichain/state/carr", 0, {"x": 1.0, "y": 1.0})])
+    elif name == "always_active_label":
+        foreign_log(path, _stick() + [("/ichain/interaction/hand/joystick", 0, {"active": True})])
+    elif name == "other_pipeline":
+        foreign_log(path, _stick(), pipeline="water_dispenser")
+    return path
+
+
+ROWS = {"empty": "empty file", "not_mcap": "not an MCAP file", "truncated": "no valid footer",
+        "damaged_chunk": "damaged chunk", "wrong_schema": "expected 'ichain.state.joystick'",
+        "no_metadata": "metadata format", "missing_field": "missing field", "nan": "is not finite",
+        "times": "does not increase", "unknown_object": "did you mean 'car'", "always_active_label": "always-active",
+        "other_pipeline": "not 'car_game'"}
+
+
+@pytest.mark.parametrize("name", sorted(ROWS))
+def test_each_bad_log_is_one_line_exit_2_and_debug_shows_the_traceback(tmp_path, name):
+    path = _log(tmp_path, name)
+    result = runner.invoke(app, ["learn", "car_game", str(path), "--store", str(tmp_path / "s")])
+    assert result.exit_code == 2, result.output
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and str(path) in lines[0] and ROWS[name] in lines[0]
+    assert "Traceback" not in result.output
+    debug = runner.invoke(app, ["--debug", "learn", "car_game", str(path), "--store", str(tmp_path / "s")])
+    assert debug.exit_code != 0 and "Traceback" in debug.stderr + str(debug.exc_info)
+    assert not (tmp_path / "s" / "manifest.json").exists()  # nothing half-learned was saved
