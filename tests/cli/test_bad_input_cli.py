@@ -6,10 +6,10 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+from conftest import SEC, foreign_log
 from mcap.reader import make_reader
 from typer.testing import CliRunner
 
-from conftest import SEC, foreign_log
 from ichain_cli.cli import app
 
 runner = CliRunner()

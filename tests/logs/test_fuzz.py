@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import json
 
+from conftest import SEC, foreign_log
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from conftest import SEC, foreign_log
 from ichain_cli.errors import LogError
 from ichain_cli.logs.reader import check_log, episode_from_raw, read_raw
 from ichain_cli.spec import load_pipeline
@@ -62,7 +62,7 @@ def test_fields_mutated(tmp_path_factory, field, value, at, topic, time_ns):
     for k in range(40):
         msgs.append(("/ichain/state/joystick", k * SEC // 3, {"lr": 0.1, "fb": -0.2}))
         msgs.append(("/ichain/state/car", k * SEC // 3, {"x": 400.0 + k, "y": 300.0}))
-    name, t, msg = msgs[at]
+    _, t, msg = msgs[at]
     msgs[at] = (topic, time_ns if time_ns >= 0 else t, {**msg, field: value})
     try:
         json.dumps(msgs[at][2])

@@ -9,18 +9,18 @@ import zipfile
 import numpy as np
 import pytest
 import skops.io as sio
-
 from conftest import FIXTURES
+
 from ichain_cli.errors import StoreError
 from ichain_cli.learn.estimators import classifier, regressor
 from ichain_cli.learn.fit import learn, predict
 from ichain_cli.learn.segment import segment
 from ichain_cli.logs.reader import iter_episodes
 from ichain_cli.record import record_demonstrations
+from ichain_cli.resources import data_dir
 from ichain_cli.sim.registry import make_simulator
 from ichain_cli.spec import load_pipeline
 from ichain_cli.store.allowlist import ALLOWED_TYPES
-from ichain_cli.resources import data_dir
 from ichain_cli.store.store import MANIFEST, manifest_checksum, open_store, save_store
 
 
