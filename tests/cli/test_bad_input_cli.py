@@ -78,3 +78,16 @@ def test_each_bad_log_is_one_line_exit_2_and_debug_shows_the_traceback(tmp_path,
     debug = runner.invoke(app, ["--debug", "learn", "car_game", str(path), "--store", str(tmp_path / "s")])
     assert debug.exit_code != 0 and "Traceback" in debug.stderr + str(debug.exc_info)
     assert not (tmp_path / "s" / "manifest.json").exists()  # nothing half-learned was saved
+
+
+@pytest.mark.parametrize("name", sorted(ROWS))
+def test_each_bad_log_in_the_other_commands_that_read_logs(tmp_path, name):
+    path = _log(tmp_path, name)
+    for args in (["logs", "validate", "car_game", str(path)], ["logs", "info", str(path)],
+                 ["inspect", str(path), "--pipeline", "car_game", "--save", str(tmp_path / "x.rrd")]):
+        result = runner.invoke(app, args)
+        assert "Traceback" not in result.output, args
+        assert result.exception is None or isinstance(result.exception, SystemExit), (args, result.exception)
+        if args[1] == "validate" or name not in ("wrong_schema", "no_metadata", "missing_field", "nan", "times",
+                                                  "unknown_object", "always_active_label", "other_pipeline"):
+            assert result.exit_code == 2, (args, result.output)  # info reads any MCAP; validate knows the pipeline
