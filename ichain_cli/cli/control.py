@@ -23,6 +23,7 @@ from ichain_cli.cli.learning import fit_store
 from ichain_cli.cli.sim import resolve_simulator
 from ichain_cli.errors import PlanError, StoreError, UsageError, did_you_mean
 from ichain_cli.execute import (
+    RunResult,
     follow_track,
     load_track,
     outline_goal_task,
@@ -316,13 +317,19 @@ def execute(
                           f"(max {m['max_error_px']:.2f}), coverage {100 * m['coverage']:.1f} %, "
                           f"controller {m['compute_ms_per_step']:.2f} ms/step"
                           + ("" if m["success"] or result.failure else f" — not finished within {steps or 1000} steps"))
-        if record is not None:
-            err_console.print(f"recorded the run in {record}")
+    end_run(result, record, trace, json_out)
+
+
+def end_run(result: RunResult, record: Path | None, trace: ExecutionTrace | None, json_out: bool) -> None:
+    """After a run is reported: where it was recorded, its failure, a served trace kept up; exit 1 (or the
+    failure's code) unless it succeeded."""
+    if record is not None and not json_out:
+        err_console.print(f"recorded the run in {record}")
     if result.failure is not None:
         err_console.print(f"error: {result.failure}", markup=False)
     if trace is not None and trace.recording.target.kind == "serve":
         serve_until_interrupted(trace.recording.url, "the trace")
-    if not m["success"]:
+    if not result.metrics["success"]:
         raise typer.Exit(result.failure_code if result.failure else 1)
 
 
@@ -382,14 +389,7 @@ def execute_goal_task(spec: Pipeline, task: str, st: Store, sim: str | None, see
                               markup=False)
         out_console.print(f"{task}: {'succeeded' if m['success'] else 'failed'} in {m['steps']} steps, "
                           f"controller {m['compute_ms_per_step']:.1f} ms/step", markup=False)
-        if record is not None:
-            err_console.print(f"recorded the run in {record}")
-    if result.failure is not None:
-        err_console.print(f"error: {result.failure}", markup=False)
-    if trace is not None and trace.recording.target.kind == "serve":
-        serve_until_interrupted(trace.recording.url, "the trace")
-    if not m["success"]:
-        raise typer.Exit(result.failure_code if result.failure else 1)
+    end_run(result, record, trace, json_out)
 
 
 PAPER_ERRORS_PX = (0.790, 1.248, 1.866)  # Sect. 5.1, its three "complex trajectories"

@@ -127,20 +127,7 @@ def solve_chain(chain: ChainMDP, gamma: float = 0.95, tol: float = 1e-8, max_ite
     """Value iteration by factored backups (`q_values`). Stops when the value change bounds the error:
     |V_k - V*| <= gamma / (1 - gamma) |V_k - V_{k-1}| < tol (a true bound, not a policy criterion).
     Returns V and the greedy policy, both shaped (S1, ..., Sn)."""
-    if not 0.0 <= gamma < 1.0:
-        raise ValueError(f"gamma must be in [0, 1), got {gamma}")
-    V = np.zeros(chain.sizes)
-    for k in range(1, max_iter + 1):
-        Q = q_values(chain, V, gamma)
-        new = Q.max(axis=0)
-        change = float(np.abs(new - V).max())
-        V = new
-        if progress is not None:
-            progress(k, change)
-        if change == 0.0 or gamma * change / (1.0 - gamma) < tol:
-            break
-    Q = q_values(chain, V, gamma)
-    return Q.max(axis=0), Q.argmax(axis=0)
+    return _iterate(lambda V: q_values(chain, V, gamma), chain.sizes, gamma, tol, max_iter, progress)
 
 
 def collapse_chain(chain: ChainMDP) -> tuple[np.ndarray, np.ndarray]:

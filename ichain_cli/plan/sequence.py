@@ -198,7 +198,12 @@ class Sequencer:
     def movable(self, obj: str) -> list[str]:
         """Variables of `obj` the robot sets through its edge: what an activation may ask it to set (a cup's
         pose, a button's depression). Not what it only ever moves one way and stays so (a cup's water, which
-        only pours out): that is used up, not set."""
+        only pours out): that is used up, not set. Read off the store once per object."""
+        if obj not in self._movable:
+            self._movable[obj] = self._find_movable(obj)
+        return self._movable[obj]
+
+    def _find_movable(self, obj: str) -> list[str]:
         edge = self.robot_edge(obj)
         if edge is None:
             return []
@@ -772,5 +777,6 @@ class Sequencer:
         self._path: list[Goal] = []
         self._outlined: set[str] | None = None
         self._tried: dict[tuple[str, bool], list[np.ndarray]] = {}
+        self._movable: dict[str, list[str]] = {}
         self._at_target = 0
         self.active: dict[str, bool] = {}
