@@ -86,6 +86,44 @@ class Resample(_Strict):
     tolerance_s: float = Field(
         default=0.01, ge=0,
         description="a sample stamped up to this late still counts for a grid time (clock jitter)")
+    method: Literal["hold", "linear"] = Field(
+        default="hold", description="mapped sources: last value at or before each grid time (hold), or float "
+                                    "variables interpolated between the samples either side (linear)")
+    max_lag_s: float | None = Field(
+        default=None, gt=0, description="mapped sources: a topic whose value at a grid time is older than this "
+                                        "is reported as lagging or stopped, and those rows are not learned from "
+                                        "(default: two control periods)")
+
+
+DERIVATIONS = ("roll", "pitch", "yaw", "difference")
+_FIELD_STEP = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*(\[(\d+|[A-Za-z_][A-Za-z0-9_]*=[^\]]+)\])*$")
+
+
+def check_field_path(path: str) -> str | None:
+    """The problem with a field path such as `pose.position.x`, `position[3]` or `position[name=wrist]`."""
+    if not path:
+        return "empty field path"
+    for part in path.split("."):
+        if not _FIELD_STEP.match(part):
+            return (f"cannot parse field path {path!r} at {part!r}: expected names separated by '.', each "
+                    "optionally followed by [index] or [key=value]")
+    return None
+
+
+class Source(_Strict):
+    """Where one variable's value comes from in a foreign log: a topic, a field of its messages, and how
+    to turn that field into the variable (scale and offset, a derivation, a threshold)."""
+
+    topic: str = Field(min_length=1, description="MCAP topic, e.g. /cup/pose")
+    field: str = Field(description="path in the message: pose.position.x, data[0], position[name=wrist_joint]")
+    scale: float = Field(default=1.0, description="value * scale + offset, before any threshold")
+    offset: float = 0.0
+    derive: Literal[DERIVATIONS] | None = Field(  # type: ignore[valid-type]
+        default=None, description="roll, pitch or yaw (radians) of a quaternion field {x, y, z, w}; difference: "
+                                  "value(t) - value(t-1) on the control grid (0 in the first row)")
+    threshold: float | None = Field(default=None, description="bool variables: true where value > threshold")
+    stamp: str = Field(default="log", description="time of each message: log (MCAP log_time), header (the "
+                                                  "message's header.stamp or timestamp), or a field path to a time")
 
 
 class Task(_Strict):
@@ -144,6 +182,9 @@ class Pipeline(_Strict):
     simulator: str | None = Field(default=None, description="default simulator: registered id or module:Class")
     sample_logs: list[str] = Field(default_factory=list, description="default logs: files or folders, relative to the spec file")
     resample: Resample = Field(default_factory=Resample)
+    sources: dict[Name, dict[Name, Source]] | None = Field(
+        default=None, description="logs in any encoding: per object (and `command`), per variable, the topic and "
+                                  "field it is read from; without it logs are ichain-log/1")
     tasks: dict[Name, Task] = Field(default_factory=dict)
 
     _source: Path | None = PrivateAttr(default=None)
@@ -176,6 +217,11 @@ class Pipeline(_Strict):
         out = {f"{o}.{v}": var for o, spec in self.objects.items() for v, var in spec.variables.items()}
         out.update({f"command.{v}": var for v, var in self.command.items()})
         return out
+
+    @property
+    def source_topics(self) -> set[str]:
+        """Topics the `sources:` mapping reads."""
+        return {s.topic for variables in (self.sources or {}).values() for s in variables.values()}
 
     def conditions(self, task: str) -> list[Condition]:
         return [parse_condition(c) for c in self.tasks[task].goal]
@@ -245,6 +291,7 @@ def _check_references(p: Pipeline) -> list[tuple[str, str]]:
         problems.append(("interactions", "always-active edges form a cycle " + " -> ".join(cycle)
                          + ", which the timing convention cannot order; mark one edge not always_active"))
 
+    problems += _check_sources(p)
     for tname, task in p.tasks.items():
         where = f"tasks.{tname}"
         if task.track is None and not task.goal and task.region is None:
@@ -284,6 +331,39 @@ def _check_references(p: Pipeline) -> list[tuple[str, str]]:
                         problems.append((f"{where}.randomise.{obj}.{var}", f"low {low:g} is above high {high:g}"))
         if task.track is not None and not p.resolve(task.track).is_file():
             problems.append((f"{where}.track", f"no such file {task.track} (relative to the spec's folder)"))
+    return problems
+
+
+def _check_sources(p: Pipeline) -> list[tuple[str, str]]:
+    problems: list[tuple[str, str]] = []
+    for owner, mapped in (p.sources or {}).items():
+        if owner == "command":
+            variables = p.command
+        elif owner in p.objects:
+            variables = p.objects[owner].variables
+        else:
+            problems.append((f"sources.{owner}", f"unknown object '{owner}' "
+                             f"({did_you_mean(owner, [*p.objects, 'command'])})"))
+            continue
+        for vname, source in mapped.items():
+            where = f"sources.{owner}.{vname}"
+            if vname not in variables:
+                problems.append((where, f"'{owner}' has no variable '{vname}' ({did_you_mean(vname, variables)})"))
+                continue
+            var = variables[vname]
+            if (bad := check_field_path(source.field)):
+                problems.append((f"{where}.field", bad))
+            if source.stamp not in ("log", "header") and (bad := check_field_path(source.stamp)):
+                problems.append((f"{where}.stamp", bad + "; or log, or header"))
+            if source.threshold is not None and var.type != "bool":
+                problems.append((f"{where}.threshold", f"only bool variables take a threshold; {owner}.{vname} "
+                                                       f"is {var.type}"))
+            if source.derive in ("roll", "pitch", "yaw", "difference") and var.type == "bool":
+                problems.append((f"{where}.derive", f"{source.derive} gives a number, but {owner}.{vname} is bool"))
+        missing = [v for v in variables if v not in mapped]
+        if missing:
+            problems.append((f"sources.{owner}", f"variable(s) {', '.join(missing)} of '{owner}' have no source; "
+                                                 "map every variable of a mapped object"))
     return problems
 
 

@@ -2,15 +2,18 @@
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 import typer
 
 from ichain_cli.cli.common import JsonOption, RecoverOption, emit_json, err_console, handles_errors, out_console
 from ichain_cli.errors import LogError
-from ichain_cli.logs.reader import check_log, episode_from_raw, expand_log_paths, read_raw
+from ichain_cli.logs.labels import load_labels
+from ichain_cli.logs.reader import check_log, episode_from_log, expand_log_paths, read_raw
+from ichain_cli.logs.sources import topic_reports, variable_coverage
 from ichain_cli.logs.summary import summarize
-from ichain_cli.spec import load_pipeline
+from ichain_cli.spec import Pipeline, load_pipeline
 
 app = typer.Typer(rich_markup_mode="markdown", help="Inspect and validate demonstration logs (ichain-log/1 MCAP).", no_args_is_help=True)
 SHOWN_PROBLEMS = 10
@@ -20,22 +23,29 @@ SHOWN_PROBLEMS = 10
 @handles_errors
 def info(
     logs: list[str] = typer.Argument(..., help="Log files or folders of *.mcap."),
+    pipeline: str | None = typer.Option(
+        None, "--pipeline", "-p", help="A pipeline with `sources:`: also show which of its variables each log has."),
     recover: bool = RecoverOption,
     json_out: bool = JsonOption,
 ) -> None:
-    """Show what each log holds; needs no pipeline.
+    """Show what each log holds: any MCAP (ichain-log/1, ROS 2 bags, Foxglove JSON or protobuf); needs no pipeline.
 
-    Topics, message counts and rates, duration, the objects it covers, its labels (how much of the
-    log each edge is active) and its source.
+    Topics with their message types, counts and rates, duration, and for ichain-log/1 the objects it
+    covers, its labels (how much of the log each edge is active) and its source. With --pipeline, each
+    variable the pipeline maps: its topic and field, found or why not, and its values' range.
 
-    Example: ichain logs info sample_logs/car_game
+    Example: ichain logs info sample_logs/water_dispenser_ros2 --pipeline water_dispenser_ros2
     """
+    spec = load_pipeline(pipeline) if pipeline else None
     summaries: list[dict[str, Any]] = []
     failed = 0
     for path in expand_log_paths(logs):
         try:
-            raw = read_raw(path, recover=recover)
-            summaries.append({**summarize(raw), "recovered": raw.recovery.text() if raw.recovery else None})
+            raw = read_raw(path, recover=recover, decode=spec.source_topics if spec else ())
+            summary = {**summarize(raw), "recovered": raw.recovery.text() if raw.recovery else None}
+            if spec is not None:
+                summary["variables"] = _variables(raw, spec)
+            summaries.append(summary)
         except LogError as err:
             failed += 1
             summaries.append({"path": str(path), "error": str(err)})
@@ -48,6 +58,14 @@ def info(
         raise typer.Exit(2)
 
 
+def _variables(raw: Any, spec: Pipeline) -> list[dict[str, Any]]:
+    if spec.sources is not None:
+        return variable_coverage(raw, spec)
+    objects = raw.state_topics
+    return [{"variable": column, "topic": f"/ichain/state/{column.split('.')[0]}", "field": column.split(".")[1],
+             "found": column.split(".")[0] in objects} for o in spec.objects for column in spec.columns(o)]
+
+
 def _print_info(s: dict[str, Any]) -> None:
     if "error" in s:
         err_console.print(f"error: {s['error']}")
@@ -56,14 +74,31 @@ def _print_info(s: dict[str, Any]) -> None:
     p(f"[bold]{s['path']}[/]  {s['size_bytes'] / 1024:.1f} KiB, {s['messages']} messages, {s['duration_s']:.2f} s")
     if s.get("recovered"):
         p(f"  {s['recovered']}", markup=False)
-    p(f"  pipeline {s['pipeline']}  source {s['source']}  format {s['format']}"
-      + (f"  seed {s['seed']}" if s["seed"] is not None else ""))
-    if s["description"]:
-        p(f"  {s['description']}")
-    p(f"  objects: {', '.join(s['objects']) or '(none)'}; command: {'yes' if s['has_command'] else 'no'}")
+    if s["format"] is not None:
+        p(f"  pipeline {s['pipeline']}  source {s['source']}  format {s['format']}"
+          + (f"  seed {s['seed']}" if s["seed"] is not None else ""))
+        if s["description"]:
+            p(f"  {s['description']}")
+        p(f"  objects: {', '.join(s['objects']) or '(none)'}; command: {'yes' if s['has_command'] else 'no'}")
+    else:
+        p(f"  not ichain-log/1: profile {s['profile'] or '(none)'}, written by {s['library'] or '(unknown)'}; "
+          "learn from it through a pipeline's sources: mapping", markup=False)
     for t in s["topics"]:
         rate = f"{t['rate_hz']:.2f} Hz" if t["rate_hz"] else "-"
-        p(f"    {t['topic']:<40} {t['messages']:>6} msgs  {rate:>10}  {t['schema']}")
+        p(f"    {t['topic']:<40} {t['messages']:>6} msgs  {rate:>10}  {t['encoding'] or '-':<9} {t['schema']}",
+          markup=False)
+    if "variables" in s:
+        found = sum(v["found"] for v in s["variables"])
+        p(f"  variables found: {found} of {len(s['variables'])}")
+        for v in s["variables"]:
+            if v["found"] and "min" in v:
+                p(f"    ok       {v['variable']:<28} {v['topic']} {v['field']}  [{v['min']:.4g}, {v['max']:.4g}]",
+                  markup=False)
+            elif v["found"]:
+                p(f"    ok       {v['variable']:<28} {v['topic']}", markup=False)
+            else:
+                p(f"    missing  {v['variable']:<28} {v['topic']} {v['field']}: {v.get('problem', 'not in this log')}",
+                  markup=False)
     for edge, lab in s["labels"].items():
         p(f"  label {edge:<28} active {100 * lab['active_fraction']:5.1f} % of the log ({lab['messages']} labels)")
     if s["decode_problems"]:
@@ -88,20 +123,24 @@ def validate(
     spec = load_pipeline(pipeline)
     results = []
     for path in expand_log_paths(logs):
-        result: dict[str, Any] = {"path": str(path), "problems": [], "gaps": [], "transitions": None}
+        result: dict[str, Any] = {"path": str(path), "problems": [], "gaps": [], "transitions": None,
+                                  "period_s": 1 / spec.rate_hz}
         try:
-            raw = read_raw(path, recover=recover)
+            raw = read_raw(path, recover=recover, decode=spec.source_topics)
+            problems = check_log(raw, spec) if spec.sources is None else raw.problems
             result["problems"] = [{"what": q.what, "where": q.where, "hint": q.hint, "fatal": q.fatal}
-                                  for q in check_log(raw, spec)]
+                                  for q in problems]
             if raw.recovery is not None:  # damaged, though what is left is checked too
                 result["problems"].insert(0, {"what": raw.recovery.text(), "where": None, "fatal": False,
                                               "hint": "the file is damaged; the rest of this list is about what was read"})
             if not any(q["fatal"] for q in result["problems"]):
-                ep = episode_from_raw(raw, spec)
+                ep = episode_from_log(raw, spec, load_labels(path))
                 result["transitions"] = ep.n_transitions
                 result["objects"] = list(ep.objects)
                 result["gaps"] = [{"topic": g.topic, "start_ns": g.start_ns, "end_ns": g.end_ns,
                                    "seconds": g.seconds} for g in ep.gaps]
+                if spec.sources is not None:
+                    result["topics"] = [dataclasses.asdict(r) for r in topic_reports(raw, spec, ep)]
         except LogError as err:
             result["problems"].append({"what": err.what, "where": err.where, "hint": err.hint, "fatal": True})
         result["ok"] = not result["problems"]
@@ -132,3 +171,12 @@ def _print_validation(r: dict[str, Any]) -> None:
             err_console.print(f"      ... and {len(r['problems']) - SHOWN_PROBLEMS} more (--json lists all)")
     for g in r["gaps"]:
         err_console.print(f"      gap: {g['topic']} silent for {g['seconds']:.2f} s", markup=False)
+    for t in r.get("topics", []):
+        notes = [f"{t['rate_hz']:.1f} Hz" if t["rate_hz"] else "one message"]
+        if t["latency_s"] is not None:
+            notes.append(f"log time {1000 * t['latency_s']:.0f} ms behind its header stamps")
+        if t["stale_rows"]:
+            notes.append(f"{t['stale_rows']} grid rows stale (lagging or silent: not learned from)")
+        if t["ends_early_s"] > 2 * r["period_s"]:
+            notes.append(f"stops {t['ends_early_s']:.2f} s before the log ends (the grid ends with it)")
+        err_console.print(f"      topic {t['topic']}: {'; '.join(notes)}", markup=False)

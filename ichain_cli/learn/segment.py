@@ -10,7 +10,6 @@ import numpy as np
 import pandas as pd
 
 from ichain_cli.logs.reader import Episode
-from ichain_cli.logs.schemas import COMMAND_TOPIC, STATE_PREFIX
 from ichain_cli.spec import Pipeline, Variable
 
 COMMAND = "command"
@@ -117,19 +116,16 @@ def empty_segments(p: Pipeline) -> Segments:
     return Segments(edges, passive, {})
 
 
-def _stale_rows(ep: Episode) -> dict[str, np.ndarray]:
-    """Per object (and `command`), rows whose values were held through a gap of its topic."""
+def _stale_rows(ep: Episode, tolerance_s: float) -> dict[str, np.ndarray]:
+    """Per object (and `command`), rows whose values were held through a gap of a topic feeding it (a row
+    whose sample ends the gap within the resampling tolerance is fresh)."""
     times = ep.frame.index.to_numpy(dtype=np.int64)
+    tol = round(tolerance_s * 1e9)
     stale: dict[str, np.ndarray] = {}
     for gap in ep.gaps:
-        if gap.topic == COMMAND_TOPIC:
-            obj = COMMAND
-        elif gap.topic.startswith(STATE_PREFIX):
-            obj = gap.topic[len(STATE_PREFIX):]
-        else:
-            continue
-        mask = (times > gap.start_ns) & (times < gap.end_ns)
-        stale[obj] = stale.get(obj, np.zeros(len(times), dtype=bool)) | mask
+        mask = gap.covers(times, tol)
+        for obj in gap.objects:
+            stale[obj] = stale.get(obj, np.zeros(len(times), dtype=bool)) | mask
     return stale
 
 
@@ -165,7 +161,7 @@ def segment(p: Pipeline, episodes: Iterable[Episode]) -> Segments:
         if n <= 0:
             continue
         frame = ep.frame
-        stale = _stale_rows(ep)
+        stale = _stale_rows(ep, p.resample.tolerance_s)
         covered = set(ep.objects) | ({COMMAND} if ep.has_command else set())
 
         def block(obj: str, rows: slice) -> np.ndarray:

@@ -20,6 +20,8 @@ from mcap.records import Channel, Header, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 
 from ichain_cli.errors import LogError, did_you_mean
+from ichain_cli.logs.decode import Decoders
+from ichain_cli.logs.labels import LabelFile, load_labels, sidecar_path
 from ichain_cli.logs.schemas import (
     COMMAND_SCHEMA, COMMAND_TOPIC, FORMAT, INTERACTION_PREFIX, INTERACTION_SCHEMA, METADATA_NAME, SOURCES,
     STATE_PREFIX, state_schema_name,
@@ -79,7 +81,10 @@ class RawLog:
     topics: dict[str, Topic]
     problems: list[Problem]
     library: str = ""
+    profile: str = ""
     recovery: Recovery | None = None
+    decode: frozenset[str] = frozenset()   # foreign topics decoded too (a pipeline's `sources:`)
+    decoders: Decoders | None = field(default=None, repr=False)
 
     @property
     def state_topics(self) -> dict[str, Topic]:
@@ -103,15 +108,22 @@ class RawLog:
 
 @dataclass(frozen=True)
 class Gap:
-    """A topic silent for more than two control periods, from `start_ns` to `end_ns`."""
+    """A topic silent for more than two control periods (or a source's `max_lag_s`), from `start_ns` to
+    `end_ns`; rows within it hold stale values of `objects` (object names, or `command`)."""
 
     topic: str
     start_ns: int
     end_ns: int
+    objects: tuple[str, ...] = ()
 
     @property
     def seconds(self) -> float:
         return (self.end_ns - self.start_ns) / 1e9
+
+    def covers(self, times_ns: np.ndarray, tolerance_ns: int = 0) -> np.ndarray:
+        """Which grid times held a stale value through this gap: after its start, and before the sample
+        that ends it by more than the resampling tolerance (which counts that sample)."""
+        return (times_ns > self.start_ns) & (times_ns + tolerance_ns < self.end_ns)
 
 
 @dataclass(frozen=True)
@@ -155,8 +167,9 @@ class Episode:
 
 # -- reading the file ----------------------------------------------------------------------
 
-def read_raw(path: str | Path, *, recover: bool = False) -> RawLog:
-    """Decode every ichain topic of an MCAP file, with CRC validation; raise LogError if it cannot be read.
+def read_raw(path: str | Path, *, recover: bool = False, decode: Iterable[str] = ()) -> RawLog:
+    """Decode every ichain topic of an MCAP file, and the topics named in `decode` in whatever encoding they
+    are, with CRC validation; raise LogError if it cannot be read.
 
     With `recover`, a damaged file gives what can still be read instead (its `recovery` says how much):
     with a summary, chunk by chunk, skipping damaged ones; without (a recorder that died before writing
@@ -172,11 +185,12 @@ def read_raw(path: str | Path, *, recover: bool = False) -> RawLog:
         raise LogError("empty file, not an MCAP log", file=shown)
     size = f.seek(0, 2)
     f.seek(0)
-    raw = RawLog(path, None, {}, [])
+    raw = RawLog(path, None, {}, [], decode=frozenset(decode), decoders=Decoders(shown))
     with f:
         try:
             reader = SeekingReader(f, validate_crcs=True, record_size_limit=size)
-            raw.library = reader.get_header().library
+            header = reader.get_header()
+            raw.library, raw.profile = header.library, header.profile
             for record in reader.iter_metadata():
                 if record.name == METADATA_NAME:
                     raw.metadata = dict(record.metadata)
@@ -186,7 +200,7 @@ def read_raw(path: str | Path, *, recover: bool = False) -> RawLog:
             failure = _translate(err, shown)
             if not recover or failure.what.startswith("not an MCAP"):
                 raise failure from err
-            return _salvage(f, path, failure.what, size)
+            return _salvage(f, raw, failure.what, size)
     return raw
 
 
@@ -197,26 +211,35 @@ READ_ERRORS = (McapError, zstandard.ZstdError, ValueError, RuntimeError, EOFErro
 
 
 def _take(raw: RawLog, schema: Any, channel: Any, message: Any) -> None:
-    """One message into its topic (decoded if it is ichain's; a message that is not JSON is a problem)."""
+    """One message into its topic, decoded if it is ichain's or asked for (one that does not decode is a problem)."""
     topic = raw.topics.get(channel.topic)
     if topic is None:
         topic = raw.topics[channel.topic] = Topic(channel.topic, schema.name if schema else "",
                                                   schema.encoding if schema else "", channel.message_encoding)
-    if not channel.topic.startswith("/ichain/"):
-        topic.times_ns.append(message.log_time)
-        topic.messages.append(None)
-        return
-    try:
-        decoded = json.loads(message.data)
-    except (UnicodeDecodeError, json.JSONDecodeError) as err:
-        raw.problems.append(Problem(f"message is not JSON ({err})", where=f"{channel.topic} at {message.log_time} ns"))
-        return
+    if channel.topic.startswith("/ichain/"):
+        try:
+            decoded = json.loads(message.data)
+        except (UnicodeDecodeError, json.JSONDecodeError) as err:
+            raw.problems.append(Problem(f"message is not JSON ({err})",
+                                        where=f"{channel.topic} at {message.log_time} ns"))
+            return
+    elif channel.topic in raw.decode and raw.decoders is not None:
+        decoder = raw.decoders.for_channel(schema, channel)
+        try:
+            decoded = decoder(message.data)
+        except Exception as err:  # each decoding library raises its own types on a malformed message
+            raw.problems.append(Problem(f"message does not decode as {channel.message_encoding} "
+                                        f"({type(err).__name__}: {err})",
+                                        where=f"{channel.topic} at {message.log_time} ns"))
+            return
+    else:
+        decoded = None
     topic.times_ns.append(message.log_time)
     topic.messages.append(decoded)
 
 
-def _salvage(f: IO[bytes], path: Path, damage: str, size: int) -> RawLog:
-    raw = RawLog(path, None, {}, [])
+def _salvage(f: IO[bytes], failed: RawLog, damage: str, size: int) -> RawLog:
+    raw = RawLog(failed.path, None, {}, [], decode=failed.decode, decoders=failed.decoders)
     schemas: dict[int, Any] = {}
     channels: dict[int, Any] = {}
     summary = None
@@ -224,7 +247,8 @@ def _salvage(f: IO[bytes], path: Path, damage: str, size: int) -> RawLog:
         f.seek(0)
         seeking = SeekingReader(f, validate_crcs=True, record_size_limit=size)
         summary = seeking.get_summary()
-        raw.library = seeking.get_header().library
+        header = seeking.get_header()
+        raw.library, raw.profile = header.library, header.profile
         for record in seeking.iter_metadata():
             if record.name == METADATA_NAME:
                 raw.metadata = dict(record.metadata)
@@ -260,7 +284,7 @@ def _salvage(f: IO[bytes], path: Path, damage: str, size: int) -> RawLog:
     try:  # no summary: the records in file order, up to the damage
         for record in StreamReader(f, emit_chunks=False, validate_crcs=True, record_size_limit=size).records:
             if isinstance(record, Header):
-                raw.library = record.library
+                raw.library, raw.profile = record.library, record.profile
             elif isinstance(record, Schema):
                 schemas[record.id] = record
             elif isinstance(record, Channel):
@@ -390,35 +414,22 @@ def _check_value(value: Any, var: Variable, name: str) -> tuple[str, bool] | Non
 
 # -- resampling ----------------------------------------------------------------------------
 
-def episode_from_raw(raw: RawLog, p: Pipeline) -> Episode:
-    """Resample a checked log onto the control grid; raise LogError on the first fatal problem."""
+def episode_from_raw(raw: RawLog, p: Pipeline, sidecar: LabelFile | None = None) -> Episode:
+    """Resample a checked ichain-log/1 log onto the control grid, with labels from its topics or `sidecar`;
+    raise LogError on the first fatal problem."""
     shown = str(raw.path)
     fatal = [q for q in check_log(raw, p) if q.fatal]
     if fatal:
-        first = fatal[0]
-        err = first.error(shown)
-        if len(fatal) > 1:
-            err = LogError(first.what + f" (and {len(fatal) - 1} more problem{'s' * (len(fatal) > 2)}; "
-                           "ichain logs validate lists them)", file=shown, where=first.where, hint=first.hint)
-        raise err
+        raise first_problem(fatal, shown)
     states = {o: t for o, t in raw.state_topics.items() if t.count}
     if not states:
         raise LogError("no state messages", file=shown)
     command = raw.command_topic if raw.command_topic and raw.command_topic.count else None
-    period, tol = p.period_ns, round(p.resample.tolerance_s * 1e9)
+    tol = round(p.resample.tolerance_s * 1e9)
     sampled = list(states.values()) + ([command] if command else [])
-
     origin = min(t.times_ns[0] for t in sampled)
-    start = max(t.times_ns[0] for t in sampled)   # first grid time at which every topic has a value
-    end = min(t.times_ns[-1] for t in states.values())
-    # Grid times are origin + k / rate_hz, rounded to the nanosecond so long logs do not drift.
-    step = 1e9 / p.rate_hz
-    first_k = max(0, math.ceil((start - tol - origin) / step))
-    last_k = math.floor((end + tol - origin) / step)
-    grid = origin + np.round(np.arange(first_k, max(last_k, first_k - 1) + 1) * step).astype(np.int64)
-    if grid.size == 0:
-        raise LogError("log is shorter than one control period on its common span", file=shown,
-                       hint=f"topics overlap from {start} to {end} ns")
+    grid = control_grid(p, origin, max(t.times_ns[0] for t in sampled),
+                        min(t.times_ns[-1] for t in states.values()), shown)
 
     columns: dict[str, np.ndarray] = {}
     objects = tuple(o for o in p.objects if o in states)
@@ -426,29 +437,80 @@ def episode_from_raw(raw: RawLog, p: Pipeline) -> Episode:
         columns.update(_resample(states[obj], p.objects[obj].variables, obj, grid, tol))
     if command:
         columns.update(_resample(command, p.command, "command", grid, tol))
-    labels = raw.label_topics
-    edges = tuple(e for e in p.labelled_edges
-                  if e in labels or all(o in objects for o in e.split("/")))
-    for edge in edges:
-        topic = labels.get(edge)
-        if topic is None or not topic.count:
-            columns[edge] = np.zeros(grid.size, dtype=bool)
-            continue
-        idx = np.searchsorted(np.asarray(topic.times_ns, dtype=np.int64), grid + tol, side="right") - 1
-        active = np.array([bool(m["active"]) for m in topic.messages])
-        columns[edge] = np.where(idx >= 0, active[np.maximum(idx, 0)], False)
-
+    edges = label_columns(raw, p, objects, grid, sidecar, columns)
     frame = pd.DataFrame(columns, index=pd.Index(grid, name="time_ns"))
-    gaps = tuple(_gaps(sampled, period, origin, max(t.times_ns[-1] for t in states.values())))
+    silences = [(t.name, np.asarray(t.times_ns, dtype=np.int64),
+                 (t.name[len(STATE_PREFIX):],) if t.name.startswith(STATE_PREFIX) else ("command",)) for t in sampled]
+    gaps = tuple(find_gaps(silences, 2 * p.period_ns, origin, max(t.times_ns[-1] for t in states.values())))
     md = raw.metadata or {}
     return Episode(raw.path, p.name, md.get("source", ""), md, frame, objects, edges, command is not None,
-                   period, gaps)
+                   p.period_ns, gaps)
+
+
+def first_problem(fatal: list[Problem], shown: str) -> LogError:
+    """The first fatal problem as the error, saying how many more there are."""
+    first = fatal[0]
+    if len(fatal) == 1:
+        return first.error(shown)
+    return LogError(first.what + f" (and {len(fatal) - 1} more problem{'s' * (len(fatal) > 2)}; "
+                    "ichain logs validate lists them)", file=shown, where=first.where, hint=first.hint)
+
+
+def control_grid(p: Pipeline, origin: int, start: int, end: int, shown: str) -> np.ndarray:
+    """Grid times origin + k / rate_hz (rounded to the ns so long logs do not drift) from the first at which
+    every sampled topic has a value (`start`) to the last at which every state topic still has (`end`)."""
+    tol = round(p.resample.tolerance_s * 1e9)
+    step = 1e9 / p.rate_hz
+    first_k = max(0, math.ceil((start - tol - origin) / step))
+    last_k = math.floor((end + tol - origin) / step)
+    grid = origin + np.round(np.arange(first_k, max(last_k, first_k - 1) + 1) * step).astype(np.int64)
+    if grid.size == 0:
+        raise LogError("log is shorter than one control period on its common span", file=shown,
+                       hint=f"topics overlap from {start} to {end} ns")
+    return grid
+
+
+def hold_index(times_ns: np.ndarray, grid: np.ndarray, tol: int) -> np.ndarray:
+    """Per grid time, the index of the last sample at or before it (up to `tol` late still counts); -1 if none."""
+    return np.searchsorted(times_ns, grid + tol, side="right") - 1
+
+
+def label_columns(raw: RawLog, p: Pipeline, objects: tuple[str, ...], grid: np.ndarray,
+                  sidecar: LabelFile | None, columns: dict[str, np.ndarray]) -> tuple[str, ...]:
+    """Add a sample-and-hold bool column per labelled edge the log covers, from its label topic or the
+    sidecar (which wins for the edges it names); returns the edges."""
+    tol = round(p.resample.tolerance_s * 1e9)
+    topics = raw.label_topics
+    named = set(sidecar.edges) if sidecar else set()
+    where = str(sidecar_path(raw.path))
+    for edge in sorted(named):
+        if edge not in p.edges:
+            raise LogError(f"label for unknown edge '{edge}' ({did_you_mean(edge, p.labelled_edges)})",
+                           file=where, where=f"edges.{edge}")
+        if p.edges[edge].always_active:
+            raise LogError(f"label on always-active edge '{edge}'", file=where, where=f"edges.{edge}",
+                           hint="always-active (chain) edges take no labels")
+    span = raw.span_ns()
+    edges = tuple(e for e in p.labelled_edges
+                  if e in topics or e in named or all(o in objects for o in e.split("/")))
+    for edge in edges:
+        if sidecar is not None and edge in named:
+            times, active = sidecar.events_ns(edge, span[0] if span else 0)
+        elif edge in topics and topics[edge].count:
+            times = np.asarray(topics[edge].times_ns, dtype=np.int64)
+            active = np.array([bool(m["active"]) for m in topics[edge].messages])
+        else:
+            columns[edge] = np.zeros(grid.size, dtype=bool)
+            continue
+        idx = hold_index(times, grid, tol)
+        columns[edge] = np.where(idx >= 0, active[np.maximum(idx, 0)], False)
+    return edges
 
 
 def _resample(topic: Topic, variables: dict[str, Variable], prefix: str, grid: np.ndarray,
               tol: int) -> dict[str, np.ndarray]:
     """Last value at or before each grid time (a sample up to `tol` late still counts)."""
-    idx = np.searchsorted(np.asarray(topic.times_ns, dtype=np.int64), grid + tol, side="right") - 1
+    idx = hold_index(np.asarray(topic.times_ns, dtype=np.int64), grid, tol)
     out = {}
     for name, var in variables.items():
         dtype = {"float": np.float64, "int": np.int64, "bool": bool}[var.type]
@@ -457,22 +519,30 @@ def _resample(topic: Topic, variables: dict[str, Variable], prefix: str, grid: n
     return out
 
 
-def _gaps(topics: list[Topic], period: int, first: int, last: int) -> Iterator[Gap]:
-    """Silences longer than two control periods within each topic, and at either end of the log's span."""
-    limit = 2 * period
-    for topic in topics:
-        times = np.asarray(topic.times_ns, dtype=np.int64)
+def find_gaps(series: list[tuple[str, np.ndarray, tuple[str, ...]]], limit: int, first: int,
+              last: int) -> Iterator[Gap]:
+    """Silences longer than `limit` ns within each (topic, times, objects fed), and at either end of the span."""
+    for name, times, objects in series:
         times = np.concatenate(([min(first, times[0])], times, [max(last, times[-1])]))
         for i in np.flatnonzero(np.diff(times) > limit):
-            yield Gap(topic.name, int(times[i]), int(times[i + 1]))
+            yield Gap(name, int(times[i]), int(times[i + 1]), objects)
 
 
 # -- convenience ---------------------------------------------------------------------------
 
+def episode_from_log(raw: RawLog, p: Pipeline, sidecar: LabelFile | None = None) -> Episode:
+    """A read log as an Episode: through the pipeline's `sources:` mapping if it has one, else as ichain-log/1."""
+    if p.sources is None:
+        return episode_from_raw(raw, p, sidecar)
+    from ichain_cli.logs.sources import episode_from_sources  # that module builds on this one
+    return episode_from_sources(raw, p, sidecar)
+
+
 def read_episode(path: str | Path, p: Pipeline, *, recover: bool = False) -> Episode:
-    """Read one ichain-log/1 file as an Episode of pipeline `p`."""
-    raw = read_raw(path, recover=recover)
-    episode = episode_from_raw(raw, p)
+    """Read one log as an Episode of pipeline `p`: ichain-log/1, or any MCAP through the pipeline's `sources:`;
+    labels from its label topics or its sidecar labels file."""
+    raw = read_raw(path, recover=recover, decode=p.source_topics)
+    episode = episode_from_log(raw, p, load_labels(path))
     return dataclasses.replace(episode, recovery=raw.recovery) if raw.recovery else episode
 
 

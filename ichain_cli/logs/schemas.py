@@ -99,10 +99,12 @@ def message_schemas(p: Pipeline) -> dict[str, dict[str, Any]]:
 
 def schema_files(pipelines: list[Pipeline]) -> dict[str, bytes]:
     """The contents of schemas/, by path relative to it."""
+    from ichain_cli.logs.labels import labels_json_schema
     from ichain_cli.plan.planfile import plan_json_schema
     from ichain_cli.store.manifest import store_json_schema
 
     files = {"pipeline.schema.json": schema_bytes(pipeline_json_schema()),
+             "labels.schema.json": schema_bytes(labels_json_schema()),
              "store.schema.json": schema_bytes(store_json_schema()),
              "plan.schema.json": schema_bytes(plan_json_schema()),
              f"messages/{INTERACTION_SCHEMA}.json": schema_bytes(interaction_schema())}

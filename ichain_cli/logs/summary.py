@@ -39,6 +39,7 @@ def summarize(raw: RawLog) -> dict[str, Any]:
         "path": str(raw.path),
         "size_bytes": raw.path.stat().st_size,
         "library": raw.library,
+        "profile": raw.profile,
         "format": md.get("format"),
         "pipeline": md.get("pipeline"),
         "source": md.get("source"),

@@ -108,7 +108,7 @@ def test_activation_and_deactivation_samples(graph):
 
 def test_no_transition_across_a_gap(slider):
     ep = episode(slider, {"hand.x": [0.0, 1.0, 2.0, 3.0, 4.0], "block.x": [0.0, 1.0, 1.0, 1.0, 4.0]},
-                 period=SEC // 2, gaps=[Gap("/ichain/state/block", SEC // 2, 2 * SEC)])
+                 period=SEC // 2, gaps=[Gap("/ichain/state/block", SEC // 2, 2 * SEC, ("block",))])
     seg = segment(slider, [ep])
     # block rows 2 and 3 were held through the gap: only transition 0->1 remains
     np.testing.assert_array_equal(seg.edges["hand/block"].forward.x, [[0, 1]])
