@@ -197,7 +197,7 @@ def _robust_drift(x: np.ndarray, dx: np.ndarray, floor: np.ndarray) -> tuple[np.
     d = x.shape[1]
     a, b, sigma = np.zeros(d), np.zeros(d), np.zeros(d)
     for k in range(d):
-        keep = np.ones(len(x), dtype=bool)
+        keep = np.abs(dx[:, k]) <= np.quantile(np.abs(dx[:, k]), 0.5)   # start from the quieter half
         ak = bk = 0.0
         s = floor[k]
         for _ in range(4):
@@ -207,7 +207,11 @@ def _robust_drift(x: np.ndarray, dx: np.ndarray, floor: np.ndarray) -> tuple[np.
             elif len(xs):
                 ak, bk = float(np.median(ys)), 0.0
             r = dx[:, k] - (ak + bk * x[:, k])
-            s = max(float(np.quantile(np.abs(r), 0.2)) / 0.2533, floor[k])
+            # Mostly exactly unchanged: a noise-free variable. Otherwise the steps held exactly (a noisy
+            # value stuck at a range end) show no noise and are left out of its estimate.
+            live = np.abs(r[dx[:, k] != 0])
+            exact = np.mean(dx[:, k] == 0) > 0.5
+            s = floor[k] if exact or not live.size else max(float(np.quantile(live, 0.2)) / 0.2533, floor[k])
             keep = np.abs(r) <= 3 * s
         a[k], b[k], sigma[k] = ak, bk, s
     return a, b, sigma
@@ -235,11 +239,14 @@ def _lstsq(F: np.ndarray, Z: np.ndarray) -> np.ndarray:
 
 
 def _explained(Z: np.ndarray, F: np.ndarray, W: np.ndarray) -> np.ndarray:
-    """Per row, the share of |Z|^2 the map accounts for (-inf where Z is zero)."""
-    total = (Z ** 2).sum(axis=1)
-    res = ((Z - F @ W.T) ** 2).sum(axis=1)
+    """Per row, the share of j's perturbation the map accounts for: per perturbed variable the explained
+    part of its square (0 to 1), averaged over those variables (-inf where nothing is perturbed)."""
+    moved = Z != 0
+    res = (Z - F @ W.T) ** 2
     with np.errstate(divide="ignore", invalid="ignore"):
-        return np.where(total > 0, 1.0 - res / total, -np.inf)
+        part = np.clip(1.0 - res / np.where(moved, Z ** 2, 1.0), 0.0, 1.0)
+        count = moved.sum(axis=1)
+        return np.where(count > 0, (part * moved).sum(axis=1) / np.maximum(count, 1), -np.inf)
 
 
 def _fit_maps(p: Pipeline, model: _Model, datas: list[_Data], st: Settings) -> None:
@@ -272,18 +279,28 @@ def _fit_maps(p: Pipeline, model: _Model, datas: list[_Data], st: Settings) -> N
             F[n] = np.concatenate([f if f is not None else np.zeros((len(z), width)) for f, z in zip(Fs[n], Zs)])
             avail[n] = np.abs(F[n]).sum(axis=1) > 0
         moved = np.abs(Z).sum(axis=1) > 0
-        assign = {n: moved & avail[n] for n in names}
-        for _ in range(3):
-            for n in names:
+        first = [n for n in names if not _mutual(p, n)]
+        assign = {n: moved & avail[n] for n in first}
+        explained = np.zeros(len(Z), dtype=bool)
+        for _ in range(4):
+            for n in first:
                 model.maps[n] = _lstsq(F[n][assign[n]], Z[assign[n]])
-            share = np.vstack([np.where(avail[n], _explained(Z, F[n], model.maps[n]), -np.inf) for n in names])
-            best = np.argmax(share, axis=0)
-            ok = moved & (share.max(axis=0) >= st.explain)
-            new = {n: ok & (best == k) for k, n in enumerate(names)}
-            if all(np.array_equal(new[n], assign[n]) for n in names):
+            if not first:
                 break
-            assign = {n: new[n] | (assign[n] & ~moved) for n in names}
-        model.maps.update({n: model.maps[n] for n in names})
+            share = np.vstack([np.where(avail[n], _explained(Z, F[n], model.maps[n]), -np.inf) for n in first])
+            best = np.argmax(share, axis=0)
+            explained = moved & (share.max(axis=0) >= st.explain)
+            new = {n: explained & (best == k) for k, n in enumerate(first)}
+            if all(np.array_equal(new[n], assign[n]) for n in first):
+                break
+            assign = new
+        # Edges both ways: fitted on what the others leave unexplained (direction is settled per step).
+        for n in names:
+            if _mutual(p, n):
+                use = moved & ~explained & avail[n]
+                model.maps[n] = _lstsq(F[n][use], Z[use])
+                keep = use & (_explained(Z, F[n], model.maps[n]) >= st.explain)
+                model.maps[n] = _lstsq(F[n][keep], Z[keep])
 
 
 def _carried(p: Pipeline, model: _Model, datas: list[_Data], st: Settings) -> dict[str, np.ndarray]:
