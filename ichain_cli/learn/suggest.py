@@ -375,7 +375,7 @@ def _evidence(p: Pipeline, model: _Model, d: _Data, st: Settings) -> tuple[dict[
     """Per labelled-or-not edge, per transition: supported, and contradicted."""
     support: dict[str, np.ndarray] = {}
     against: dict[str, np.ndarray] = {}
-    pending: list[tuple[str, np.ndarray, dict[str, np.ndarray], dict[str, np.ndarray]]] = []
+    pending: list[tuple[str, np.ndarray, dict[str, np.ndarray]]] = []
     for j, names in _incoming(p).items():
         if j not in d.states or j not in model.drift or d.n <= 0:
             continue
@@ -393,7 +393,7 @@ def _evidence(p: Pipeline, model: _Model, d: _Data, st: Settings) -> tuple[dict[
             support[n] = best == n
             predicted = ((F[n] @ model.maps[n].T) ** 2).sum(axis=1)
             against[n] = (predicted >= 0.25) & ~(share[n] >= st.explain)
-        pending.append((j, moved & (best == ""), share, F))
+        pending.append((j, moved & (best == ""), share))
     # Between objects with edges both ways, the driven side is the cause (outward from the robot).
     driven = {o: np.zeros(d.n, dtype=bool) for o in d.states}
     if p.robot in driven:
@@ -401,8 +401,9 @@ def _evidence(p: Pipeline, model: _Model, d: _Data, st: Settings) -> tuple[dict[
     for n, sup in support.items():
         e = p.edges[n]
         if not _mutual(p, n):
-            driven[e.to] |= _smooth(sup, against[n], np.abs(F_or_zero(p, model, d, e.from_)).sum(axis=1) > 0, st)
-    for j, open_, share, F in pending:
+            changed = np.abs(_perturbation(model, e.from_, d.states[e.from_])).sum(axis=1) > 0
+            driven[e.to] |= _smooth(sup, against[n], changed, st)
+    for j, open_, share in pending:
         mutual = [n for n in share if _mutual(p, n)]
         if not mutual:
             continue
@@ -412,10 +413,6 @@ def _evidence(p: Pipeline, model: _Model, d: _Data, st: Settings) -> tuple[dict[
             hit = open_ & ok[n] & driven.get(i, np.zeros(d.n, dtype=bool)) & ~driven.get(j, np.zeros(d.n, dtype=bool))
             support[n] = support[n] | hit
     return support, against
-
-
-def F_or_zero(p: Pipeline, model: _Model, d: _Data, obj: str) -> np.ndarray:
-    return _perturbation(model, obj, d.states[obj])
 
 
 def _best(names: list[str], share: dict[str, np.ndarray], moved: np.ndarray, st: Settings) -> np.ndarray:
@@ -479,12 +476,16 @@ def _propose(p: Pipeline, model: _Model, d: _Data, wanted: list[str], st: Settin
     out = {}
     for e in wanted:
         rows = np.zeros(d.n + 1, dtype=bool)
-        if e in support:
-            i = p.edges[e].from_
-            changed = np.abs(_perturbation(model, i, d.states[i])).sum(axis=1) > 0
-            rows[1:] = _smooth(support[e], against[e], changed, st)
+        i = p.edges[e].from_
         if e in model.places:
+            # The place says where the edge acts, effect seen or not; evidence adds only its own steps.
             coords, centre = model.places[e]
-            rows[1:] |= _inside(_coords(p, d, coords), centre, st)[:-1]
+            rows[1:] = _inside(_coords(p, d, coords), centre, st)[:-1] | support.get(e, False)
+        elif e in support:
+            F = _features(p, model, i, d.states[i])
+            changed = np.abs(_perturbation(model, i, d.states[i])).sum(axis=1) > 0
+            # A predecessor other than the robot, still and where it started, acts on nothing.
+            idle = (np.abs(F).sum(axis=1) == 0) if i != p.robot else np.zeros(d.n, dtype=bool)
+            rows[1:] = _smooth(support[e], against[e] | (idle & ~support[e]), changed, st)
         out[e] = rows
     return out
