@@ -8,6 +8,7 @@ from ichain_cli import __version__
 from ichain_cli.cli import learning, logs, pipeline, sim
 from ichain_cli.cli.control import demo, execute, plan
 from ichain_cli.cli.inspect import inspect
+from ichain_cli.cli.label import label
 from ichain_cli.cli.common import state
 from ichain_cli.cli.record import record
 
@@ -46,6 +47,7 @@ app.command(no_args_is_help=True)(plan)
 app.command(no_args_is_help=True)(execute)
 app.command()(demo)
 app.command(no_args_is_help=True)(inspect)
+app.command(no_args_is_help=True)(label)
 app.add_typer(logs.app, name="logs")
 app.add_typer(sim.app, name="sim")
 app.add_typer(pipeline.app, name="pipeline")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 from pathlib import Path
 from typing import Any, Literal
@@ -47,9 +48,15 @@ class LabelFile(BaseModel):
         base = log_start_ns if self.time == "relative" else 0
         times, active = [], []
         for start, end in self.edges.get(edge, []):
-            times += [base + round(start * 1e9), base + round(end * 1e9)]
+            times += [base + seconds_to_ns(start), base + seconds_to_ns(end)]
             active += [True, False]
         return np.asarray(times, dtype=np.int64), np.asarray(active, dtype=bool)
+
+
+def seconds_to_ns(seconds: float) -> int:
+    """Seconds as integer ns, the whole seconds apart so that epoch times keep their fraction exactly."""
+    whole = math.floor(seconds)
+    return whole * 1_000_000_000 + round((seconds - whole) * 1e9)
 
 
 def merge_intervals(intervals: list[tuple[float, float]]) -> list[tuple[float, float]]:

@@ -191,6 +191,11 @@ def read_raw(path: str | Path, *, recover: bool = False, decode: Iterable[str] =
             reader = SeekingReader(f, validate_crcs=True, record_size_limit=size)
             header = reader.get_header()
             raw.library, raw.profile = header.library, header.profile
+            summary = reader.get_summary()
+            for channel in (summary.channels.values() if summary else ()):  # listed even without messages
+                schema = summary.schemas.get(channel.schema_id)  # type: ignore[union-attr]
+                raw.topics.setdefault(channel.topic, Topic(channel.topic, schema.name if schema else "",
+                                                           schema.encoding if schema else "", channel.message_encoding))
             for record in reader.iter_metadata():
                 if record.name == METADATA_NAME:
                     raw.metadata = dict(record.metadata)
@@ -500,6 +505,8 @@ def label_columns(raw: RawLog, p: Pipeline, objects: tuple[str, ...], grid: np.n
             times = np.asarray(topics[edge].times_ns, dtype=np.int64)
             active = np.array([bool(m["active"]) for m in topics[edge].messages])
         else:
+            times, active = np.zeros(0, dtype=np.int64), np.zeros(0, dtype=bool)
+        if not times.size:
             columns[edge] = np.zeros(grid.size, dtype=bool)
             continue
         idx = hold_index(times, grid, tol)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import math
 import re
 from collections.abc import Iterator
@@ -60,18 +61,22 @@ def field_names(obj: Any) -> list[str]:
     """The field names of a decoded message: JSON object keys, ROS 2 slots, protobuf fields."""
     if isinstance(obj, dict):
         return [str(k) for k in obj]
-    descriptor = getattr(obj, "DESCRIPTOR", None)
+    return list(_type_fields(type(obj)))
+
+
+@functools.cache
+def _type_fields(kind: type) -> tuple[str, ...]:
+    descriptor = getattr(kind, "DESCRIPTOR", None)
     if descriptor is not None and hasattr(descriptor, "fields_by_name"):
-        return list(descriptor.fields_by_name)
-    slots = getattr(type(obj), "__slots__", None)
-    return list(slots) if slots else []
+        return tuple(descriptor.fields_by_name)
+    return tuple(getattr(kind, "__slots__", ()) or ())
 
 
 def _child(obj: Any, name: str) -> Any:
     if isinstance(obj, dict):
         if name in obj:
             return obj[name]
-    elif name in field_names(obj):
+    elif name in _type_fields(type(obj)):
         return getattr(obj, name)
     raise MissingField(f"no field '{name}'", field_names(obj), name)
 

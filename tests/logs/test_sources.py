@@ -14,7 +14,7 @@ from mcap.writer import Writer
 from conftest import SEC
 from ichain_cli.errors import LogError, SpecError
 from ichain_cli.learn.segment import segment
-from ichain_cli.logs.labels import LabelFile, save_labels
+from ichain_cli.logs.labels import LabelFile, load_labels, save_labels, with_interval
 from ichain_cli.logs.reader import read_episode, read_raw
 from ichain_cli.logs.sources import MissingField, get_field, parse_field, quaternion_angle, topic_reports
 from ichain_cli.spec import pipeline_from_dict
@@ -444,3 +444,58 @@ def test_sidecar_on_an_unknown_edge_names_the_file(tmp_path, arm):
     with pytest.raises(LogError, match=r"a.labels.yaml: edges.hand/cupp: label for unknown edge 'hand/cupp' "
                                        r"\(did you mean 'hand/cup'"):
         read_episode(path, arm)
+
+
+def test_sidecar_round_trip_merges_and_keeps_absolute_times(tmp_path):
+    log = tmp_path / "run.mcap"
+    labels = with_interval(None, "hand/cup", 2.0, 3.0)
+    labels = with_interval(labels, "hand/cup", 0.5, 1.0)
+    labels = with_interval(labels, "hand/cup", 2.5, 4.0)   # overlaps [2, 3): joined
+    assert save_labels(log, labels) == tmp_path / "run.labels.yaml"
+    assert load_labels(log).edges == {"hand/cup": [(0.5, 1.0), (2.0, 4.0)]}
+    absolute = LabelFile(time="absolute", edges={"hand/cup": [(1.7e9 + 0.25, 1.7e9 + 0.75)]})
+    save_labels(log, absolute)
+    back = load_labels(log)
+    assert back.time == "absolute" and back.edges["hand/cup"][0][0] == pytest.approx(1.7e9 + 0.25, abs=1e-6)
+    times, active = back.events_ns("hand/cup", log_start_ns=123)
+    assert list(times) == [1_700_000_000_250_000_000, 1_700_000_000_750_000_000] and list(active) == [True, False]
+    assert load_labels(tmp_path / "other.mcap") is None
+
+
+def test_absolute_sidecar_times_label_the_same_rows_as_relative_ones(tmp_path, arm):
+    path = write_json_log(tmp_path / "a.mcap")
+    save_labels(path, LabelFile(edges={"hand/cup": [(1.0, 2.5)]}))
+    relative = read_episode(path, arm).frame["hand/cup"].to_numpy()
+    start = read_raw(path).span_ns()[0] / 1e9
+    save_labels(path, LabelFile(time="absolute", edges={"hand/cup": [(start + 1.0, start + 2.5)]}))
+    assert list(read_episode(path, arm).frame["hand/cup"]) == list(relative) and relative.sum() == 3
+
+
+@pytest.mark.parametrize("text,message", [
+    ("edges:\n  hand/cup: [[2, 1]]\n", "does not end after it starts"),
+    ("edges:\n  handcup: [[1, 2]]\n", "is not '<from>/<to>'"),
+    ("format: ichain-labels/2\n", "format"),
+    ("edges: {hand/cup: [[1, 2]]}\ncolour: red\n", "colour"),
+    ("edges: [unclosed\n", "YAML syntax error"),
+])
+def test_a_malformed_sidecar_is_one_error_naming_it(tmp_path, arm, text, message):
+    path = write_json_log(tmp_path / "a.mcap")
+    (tmp_path / "a.labels.yaml").write_text(text)
+    with pytest.raises(LogError) as err:
+        read_episode(path, arm)
+    assert "a.labels.yaml" in str(err.value) and (message in str(err.value) or message in (err.value.where or ""))
+
+
+def test_a_sidecar_replaces_a_native_logs_label_topic(tmp_path, water):
+    import shutil
+    from ichain_cli.resources import data_dir
+    log = tmp_path / "carry.mcap"
+    shutil.copy(data_dir("sample_logs") / "water_dispenser" / "carry_cup-000.mcap", log)
+    before = read_episode(log, water).frame
+    assert before["hand/cup"].any()
+    save_labels(log, LabelFile(edges={"hand/cup": []}))
+    after = read_episode(log, water).frame
+    assert not after["hand/cup"].any()
+    for edge in water.labelled_edges:   # the other edges keep their label topics
+        if edge != "hand/cup":
+            assert list(after[edge]) == list(before[edge])

@@ -1,0 +1,223 @@
+"""`ichain label`: hand labels as intervals in a log's sidecar file; proposals from perturbed passive dynamics."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import typer
+
+from ichain_cli.cli.common import JsonOption, emit_json, err_console, handles_errors, out_console, progress_bar
+from ichain_cli.errors import LogError, UsageError, did_you_mean
+from ichain_cli.learn.suggest import suggest_labels
+from ichain_cli.logs.labels import LabelFile, load_labels, save_labels, sidecar_path, with_interval
+from ichain_cli.logs.reader import Episode, episode_from_log, expand_log_paths, read_raw
+from ichain_cli.resources import builtin_pipelines
+from ichain_cli.spec import Pipeline, load_pipeline
+
+
+@handles_errors
+def label(
+    logs: list[str] = typer.Argument(..., help="Log files or folders of *.mcap (one file to add or clear labels)."),
+    pipeline: str | None = typer.Option(
+        None, "--pipeline", "-p", help="Pipeline spec (YAML path or built-in name); default: the one the log names."),
+    edge: str | None = typer.Option(None, "--edge", "-e", help="Edge <from>/<to> to label, e.g. hand/cup."),
+    on: float | None = typer.Option(None, "--on", help="Seconds from the log's start at which the edge switches on."),
+    off: float | None = typer.Option(None, "--off", help="Seconds from the log's start at which it switches off."),
+    clear: bool = typer.Option(False, "--clear", help="Remove every interval of --edge from the sidecar file."),
+    suggest: bool = typer.Option(
+        False, "--suggest", help="Propose intervals where an object's passive dynamics are visibly perturbed "
+                                 "(paper Sect. 4.1); with labels already there, say how well they agree."),
+    accept: bool = typer.Option(False, "--accept", help="With --suggest: write the proposals to the sidecar files."),
+    json_out: bool = JsonOption,
+) -> None:
+    """Label interactions as time intervals, in a sidecar file next to each log (`run.mcap` -> `run.labels.yaml`).
+
+    The sidecar is the alternative to label topics (and wins for the edges it names): per edge a list
+    of [start, end) intervals in seconds from the log's start, during which the edge is active.
+
+    With no option, shows each log's labels. --edge E --on S --off S appends an interval; --edge E
+    --clear removes the edge's intervals. --suggest proposes intervals from the logged states alone,
+    for you to check (and --accept to keep).
+
+    Example: ichain label run.mcap --edge hand/cup --on 3.2 --off 7.9
+
+    Example: ichain label sample_logs/water_dispenser --suggest
+    """
+    paths = expand_log_paths(logs)
+    if (on is None) != (off is None):
+        raise UsageError("give --on and --off together")
+    if accept and not suggest:
+        raise UsageError("--accept keeps what --suggest proposes; add --suggest")
+    editing = on is not None or clear
+    if editing and (suggest or len(paths) != 1 or edge is None):
+        raise UsageError("--on/--off and --clear take one log and an --edge, without --suggest")
+    if suggest:
+        _suggest(paths, pipeline, edge, accept, json_out)
+        return
+    if editing:
+        _edit(paths[0], pipeline, edge, on, off, clear, json_out)  # type: ignore[arg-type]
+        return
+    shown = [_labels_of(path) for path in paths]
+    if json_out:
+        emit_json({"logs": shown})
+        return
+    for entry in shown:
+        out_console.print(f"{entry['path']}  ({entry['sidecar'] or 'no sidecar labels'})", markup=False)
+        for name, intervals in entry["edges"].items():
+            spans = ", ".join(f"[{a:g}, {b:g})" for a, b in intervals) or "(never active)"
+            out_console.print(f"  {name:<24} {entry['origin'][name]:<8} {spans}", markup=False)
+
+
+def _pipeline_for(path: Path, pipeline: str | None) -> Pipeline:
+    """--pipeline; else the one an ichain-log/1 log names; else the one built-in mapping whose topics it has."""
+    if pipeline:
+        return load_pipeline(pipeline)
+    raw = read_raw(path)
+    named = (raw.metadata or {}).get("pipeline")
+    if named:
+        return load_pipeline(named)
+    mapped = [p for p in map(load_pipeline, builtin_pipelines()) if p.sources and p.source_topics <= set(raw.topics)]
+    if len(mapped) == 1:
+        return mapped[0]
+    raise UsageError(f"{path} names no pipeline (not ichain-log/1) and its topics match "
+                     f"{'no' if not mapped else 'more than one'} built-in sources: mapping; pass --pipeline")
+
+
+def _check_edge(p: Pipeline, edge: str) -> None:
+    if edge not in p.labelled_edges:
+        always = edge in p.edges
+        raise UsageError(f"edge '{edge}' " + ("is always active and takes no labels" if always else
+                         f"is not a labelled edge of {p.name} ({did_you_mean(edge, p.labelled_edges)})"))
+
+
+def _log_start_s(path: Path) -> float:
+    span = read_raw(path).span_ns()
+    if span is None:
+        raise LogError("log has no messages", file=str(path))
+    return span[0] / 1e9
+
+
+def _edit(path: Path, pipeline: str | None, edge: str, on: float | None, off: float | None, clear: bool,
+          json_out: bool) -> None:
+    p = _pipeline_for(path, pipeline)
+    _check_edge(p, edge)
+    labels = load_labels(path) or LabelFile()
+    if clear:
+        labels = LabelFile(time=labels.time, edges={e: v for e, v in labels.edges.items() if e != edge})
+        what = f"cleared {edge}"
+    else:
+        assert on is not None and off is not None
+        if not 0 <= on < off:
+            raise UsageError(f"--on {on:g} --off {off:g}: need 0 <= on < off (seconds from the log's start)")
+        shift = _log_start_s(path) if labels.time == "absolute" else 0.0
+        labels = with_interval(labels, edge, on + shift, off + shift)
+        what = f"{edge} active [{on:g}, {off:g}) s"
+    written = save_labels(path, labels)
+    if json_out:
+        emit_json({"sidecar": str(written), "edges": {e: [list(i) for i in v] for e, v in labels.edges.items()}})
+    else:
+        err_console.print(f"{written}: {what}", markup=False)
+
+
+def _labels_of(path: Path) -> dict[str, Any]:
+    """A log's labels as intervals from its start: the sidecar's, and its label topics' for other edges."""
+    raw = read_raw(path)
+    span = raw.span_ns()
+    start = span[0] if span else 0
+    end = span[1] if span else 0
+    sidecar = load_labels(path)
+    edges: dict[str, list[tuple[float, float]]] = {}
+    origin: dict[str, str] = {}
+    for name, topic in raw.label_topics.items():
+        intervals, since = [], None
+        for t, msg in zip(topic.times_ns, topic.messages):
+            active = isinstance(msg, dict) and msg.get("active") is True
+            if active and since is None:
+                since = t
+            elif not active and since is not None:
+                intervals.append(((since - start) / 1e9, (t - start) / 1e9))
+                since = None
+        if since is not None:
+            intervals.append(((since - start) / 1e9, (end - start) / 1e9))
+        edges[name], origin[name] = intervals, "topic"
+    if sidecar is not None:
+        shift = start / 1e9 if sidecar.time == "absolute" else 0.0
+        for name, intervals in sidecar.edges.items():
+            edges[name], origin[name] = [(a - shift, b - shift) for a, b in intervals], "sidecar"
+    return {"path": str(path), "sidecar": str(sidecar_path(path)) if sidecar else None,
+            "edges": dict(sorted(edges.items())), "origin": origin}
+
+
+def interval_mask(intervals: list[tuple[float, float]], times_s: np.ndarray) -> np.ndarray:
+    """Grid rows inside any [start, end) interval."""
+    mask = np.zeros(times_s.size, dtype=bool)
+    for start, end in intervals:
+        mask |= (times_s >= start) & (times_s < end)
+    return mask
+
+
+def _iou(a: np.ndarray, b: np.ndarray) -> float | None:
+    union = int((a | b).sum())
+    return int((a & b).sum()) / union if union else None
+
+
+def _suggest(paths: list[Path], pipeline: str | None, edge: str | None, accept: bool, json_out: bool) -> None:
+    p = _pipeline_for(paths[0], pipeline)
+    if edge is not None:
+        _check_edge(p, edge)
+    episodes: list[Episode] = []
+    starts: list[int] = []
+    labelled: list[set[str]] = []   # edges each log already has labels for
+    with progress_bar(json_out) as bar:
+        task = bar.add_task("reading logs", total=len(paths))
+        for path in paths:
+            raw = read_raw(path, decode=p.source_topics)
+            sidecar = load_labels(path)
+            episodes.append(episode_from_log(raw, p, sidecar))
+            span = raw.span_ns()
+            starts.append(span[0] if span else 0)
+            labelled.append(set(raw.label_topics) | set(sidecar.edges if sidecar else ()))
+            bar.advance(task)
+    results = []
+    agreement: dict[str, list[np.ndarray]] = {}
+    for path, ep, start, has in zip(paths, episodes, starts, labelled):
+        proposed = suggest_labels(ep, p, edges=[edge] if edge else None, context=episodes)
+        shift = (int(ep.frame.index[0]) - start) / 1e9   # grid seconds -> seconds from the log's start
+        entry: dict[str, Any] = {"path": str(path), "edges": {}}
+        for name, intervals in proposed.items():
+            mask = interval_mask(intervals, ep.times_s)
+            known = ep.frame[name].to_numpy(dtype=bool) if name in has else None
+            if known is not None:
+                agreement.setdefault(name, []).append(np.stack([mask, known]))
+            entry["edges"][name] = {
+                "intervals": [[round(a + shift, 3), round(b + shift, 3)] for a, b in intervals],
+                "iou_with_labels": _iou(mask, known) if known is not None else None,
+            }
+        if accept:
+            labels = load_labels(path) or LabelFile()
+            base = start / 1e9 if labels.time == "absolute" else 0.0
+            edges = dict(labels.edges)
+            for name, e in entry["edges"].items():
+                edges[name] = [(a + base, b + base) for a, b in e["intervals"]]
+            entry["written"] = str(save_labels(path, LabelFile(time=labels.time, edges=edges)))
+        results.append(entry)
+    pooled = {name: _iou(*np.concatenate(pairs, axis=1)) for name, pairs in sorted(agreement.items())}
+    if json_out:
+        emit_json({"pipeline": p.name, "logs": results, "pooled_iou_with_labels": pooled})
+        return
+    for entry in results:
+        out_console.print(entry["path"], markup=False)
+        for name, e in entry["edges"].items():
+            spans = ", ".join(f"[{a:g}, {b:g})" for a, b in e["intervals"]) or "(none)"
+            agree = f"   IoU with labels {e['iou_with_labels']:.2f}" if e["iou_with_labels"] is not None else ""
+            out_console.print(f"  {name:<24} {spans}{agree}", markup=False)
+        if "written" in entry:
+            err_console.print(f"  -> {entry['written']}", markup=False)
+    for name, value in pooled.items():
+        err_console.print(f"{name}: IoU with the existing labels over all logs "
+                          + (f"{value:.3f}" if value is not None else "- (never active in either)"), markup=False)
+    if not accept:
+        err_console.print("check the proposals, then keep them with --accept (or label by hand with --edge/--on/--off)")
+

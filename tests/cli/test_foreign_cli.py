@@ -1,0 +1,183 @@
+"""Logs from other software on the command line: ROS 2 bags listed, mapped, learned from; sidecar labels."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from typer.testing import CliRunner
+
+from conftest import FIXTURES
+from ichain_cli.cli import app
+from ichain_cli.learn.segment import segment
+from ichain_cli.logs.reader import iter_episodes
+from ichain_cli.resources import data_dir
+from ichain_cli.spec import load_pipeline
+
+pytest.importorskip("mcap_ros2")
+ros2_real = pytest.importorskip("fixtures.ros2_real") if (FIXTURES / "__init__.py").exists() else None
+if ros2_real is None:
+    import importlib.util
+    _spec = importlib.util.spec_from_file_location("ros2_real", FIXTURES / "ros2_real.py")
+    ros2_real = importlib.util.module_from_spec(_spec)
+    _spec.loader.exec_module(ros2_real)  # type: ignore[union-attr]
+
+runner = CliRunner()
+BAGS = data_dir("sample_logs") / "water_dispenser_ros2"
+NATIVE = data_dir("sample_logs") / "water_dispenser"
+
+
+def run(*args: object):
+    return runner.invoke(app, [str(a) for a in args])
+
+
+@pytest.fixture
+def talker(tmp_path) -> Path:
+    return ros2_real.write_talker_bag(tmp_path / "talker.mcap")
+
+
+def test_logs_info_lists_a_ros2_talker_bag(talker):
+    result = run("logs", "info", talker, "--json")
+    assert result.exit_code == 0, result.output
+    log = json.loads(result.stdout)["logs"][0]
+    types = {t["topic"]: (t["schema"], t["encoding"], t["messages"]) for t in log["topics"]}
+    assert types["/chatter"] == ("std_msgs/msg/String", "cdr", 3)
+    assert types["/rosout"][0] == "rcl_interfaces/msg/Log"
+    assert types["/parameter_events"][0] == "rcl_interfaces/msg/ParameterEvent"
+    assert types["/add_two_ints/_service_event"][0] == "example_interfaces/srv/AddTwoInts_Event"
+    assert types["/events/write_split"][2] == 0   # a channel without messages is listed too
+    assert log["profile"] == "ros2" and log["format"] is None
+    human = run("logs", "info", talker)
+    assert human.exit_code == 0 and "not ichain-log/1: profile ros2" in human.stdout
+
+
+def test_logs_info_with_a_pipeline_says_which_variables_a_log_has(talker):
+    result = run("logs", "info", BAGS / "carry_cup-000.mcap", talker, "-p", "water_dispenser_ros2", "--json")
+    assert result.exit_code == 0, result.output
+    bag, other = json.loads(result.stdout)["logs"]
+    assert all(v["found"] for v in bag["variables"]) and len(bag["variables"]) == 22
+    closed = next(v for v in bag["variables"] if v["variable"] == "hand.closed")
+    assert closed["field"] == "position[name=finger_joint]" and closed["max"] == pytest.approx(0.04)
+    assert not any(v["found"] for v in other["variables"])
+    assert {v["problem"] for v in other["variables"]} == {"topic not in this log"}
+
+
+def _mapped_onto_talker(tmp_path: Path, topic: str, field: str) -> Path:
+    spec = {"name": "chatty", "rate_hz": 1, "robot": "hand",
+            "objects": {"hand": {"variables": {"x": {"range": [-1, 1]}}}},
+            "command": {"x": {"range": [-1, 1]}},
+            "sources": {"hand": {"x": {"topic": topic, "field": field}}}}
+    path = tmp_path / "chatty.yaml"
+    path.write_text(yaml.safe_dump(spec))
+    return path
+
+
+@pytest.mark.parametrize("topic,field,message", [
+    ("/chatter", "pose.x", "/chatter at .* ns: field 'pose.x' of std_msgs/msg/String: no field 'pose' .available: data."),
+    ("/chatter", "data", "field 'data' of std_msgs/msg/String: is str, not a number"),
+    ("/rosout", "levl", "field 'levl' of rcl_interfaces/msg/Log: no field 'levl' .did you mean 'level'"),
+    ("/add_two_ints/_service_event", "request.a", "/add_two_ints/_service_event: cannot parse its ROS 2 CDR schema"),
+])
+def test_mapping_a_field_a_real_bag_lacks_is_one_line_naming_topic_and_field(tmp_path, talker, topic, field, message):
+    pipeline = _mapped_onto_talker(tmp_path, topic, field)
+    result = run("learn", pipeline, talker, "--store", tmp_path / "store")
+    assert result.exit_code == 2
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in result.output
+    assert lines[0].startswith(f"error: {talker}")
+    import re
+    assert re.search(message, lines[0]), lines[0]
+    assert not (tmp_path / "store" / "manifest.json").exists()
+
+
+def test_ros2_bags_give_the_training_data_and_models_of_the_native_logs(tmp_path):
+    ros, native = load_pipeline("water_dispenser_ros2"), load_pipeline("water_dispenser")
+    a, b = segment(ros, iter_episodes([BAGS], ros)), segment(native, iter_episodes([NATIVE], native))
+    assert sorted(a.edges) == sorted(b.edges)
+    for name in b.edges:
+        for kind in ("forward", "inverse", "activation", "deactivation"):
+            x, y = getattr(a.edges[name], kind), getattr(b.edges[name], kind)
+            if y is None:
+                assert x is None
+                continue
+            assert x.n == y.n, (name, kind)
+            # episodes are taken in the order of their contents' digest, which the last bits of a float move
+            rows_a, rows_b = (np.hstack([t.x, t.y]).round(9) for t in (x, y))
+            np.testing.assert_allclose(rows_a[np.lexsort(rows_a.T)], rows_b[np.lexsort(rows_b.T)], atol=1e-9,
+                                       err_msg=f"{name} {kind}")
+
+
+# -- ichain label --------------------------------------------------------------------------
+
+def test_label_appends_merges_shows_and_clears_sidecar_intervals(tmp_path):
+    log = tmp_path / "c.mcap"
+    shutil.copy(NATIVE / "carry_cup-000.mcap", log)
+    assert run("label", log, "--edge", "hand/cup", "--on", 3.2, "--off", 7.9).exit_code == 0
+    result = run("label", log, "-e", "hand/cup", "--on", 7, "--off", 9, "--json")
+    assert json.loads(result.stdout)["edges"] == {"hand/cup": [[3.2, 9.0]]}
+    sidecar = yaml.safe_load((tmp_path / "c.labels.yaml").read_text())
+    assert sidecar == {"format": "ichain-labels/1", "time": "relative", "edges": {"hand/cup": [[3.2, 9.0]]}}
+    shown = json.loads(run("label", log, "--json").stdout)["logs"][0]
+    assert shown["edges"]["hand/cup"] == [[3.2, 9.0]] and shown["origin"]["hand/cup"] == "sidecar"
+    assert shown["origin"]["tank/cup"] == "topic"
+    ep = next(iter_episodes([log], load_pipeline("water_dispenser")))   # the sidecar wins over the label topic
+    t = ep.times_s + (ep.frame.index[0] - shown_start(log)) / 1e9
+    assert list(ep.frame["hand/cup"]) == list((t >= 3.2) & (t < 9.0))
+    assert run("label", log, "-e", "hand/cup", "--clear").exit_code == 0
+    assert "hand/cup" not in yaml.safe_load((tmp_path / "c.labels.yaml").read_text())["edges"]
+
+
+def shown_start(log: Path) -> int:
+    from ichain_cli.logs.reader import read_raw
+    return read_raw(log).span_ns()[0]
+
+
+@pytest.mark.parametrize("args,message", [
+    (["--edge", "hand/cupp", "--on", "1", "--off", "2"],
+     "is not a labelled edge of water_dispenser (did you mean 'hand/cup'?)"),
+    (["--edge", "hand/joystick", "--on", "1", "--off", "2"], "is not a labelled edge"),
+    (["--edge", "hand/cup", "--on", "1"], "give --on and --off together"),
+    (["--edge", "hand/cup", "--on", "3", "--off", "2"], "need 0 <= on < off"),
+    (["--accept"], "--accept keeps what --suggest proposes"),
+])
+def test_label_usage_errors_are_one_line(tmp_path, args, message):
+    log = tmp_path / "c.mcap"
+    shutil.copy(NATIVE / "carry_cup-000.mcap", log)
+    result = run("label", log, *args)
+    assert result.exit_code == 2 and "Traceback" not in result.output
+    assert len(result.stderr.strip().splitlines()) == 1 and message in result.stderr, result.stderr
+    assert not (tmp_path / "c.labels.yaml").exists()
+
+
+def test_label_suggest_recovers_the_hand_labels_of_the_sample_logs():
+    """The issue's bar: IoU >= 0.9 with the true intervals for hand/cup, cup/tank and tank/cup."""
+    result = run("label", NATIVE, "--suggest", "--json")
+    assert result.exit_code == 0, result.output
+    pooled = json.loads(result.stdout)["pooled_iou_with_labels"]
+    for edge in ("hand/cup", "cup/tank", "tank/cup"):
+        assert pooled[edge] >= 0.9, (edge, pooled)
+
+
+def test_accepted_suggestions_label_a_bag_that_had_none(tmp_path):
+    bags = tmp_path / "bags"
+    bags.mkdir()
+    for name in ("pour_into_tank-000", "press_dispense-000"):
+        shutil.copy(BAGS / f"{name}.mcap", bags)
+    p = load_pipeline("water_dispenser_ros2")
+    assert not any(ep.frame[list(ep.edges)].to_numpy().any() for ep in iter_episodes([bags], p))
+    result = run("label", bags, "--suggest", "--accept", "--json")
+    assert result.exit_code == 0, result.output
+    proposed = {Path(entry["path"]).stem: entry["edges"] for entry in json.loads(result.stdout)["logs"]}
+    for ep in iter_episodes([bags], p):
+        start = shown_start(ep.path)
+        t = ep.times_s + (ep.frame.index[0] - start) / 1e9
+        for edge, entry in proposed[ep.path.stem].items():
+            want = np.zeros(t.size, dtype=bool)
+            for a, b in entry["intervals"]:
+                want |= (t >= a - 1e-6) & (t < b - 1e-6)
+            assert list(ep.frame[edge]) == list(want), edge
+    assert proposed["pour_into_tank-000"]["cup/tank"]["intervals"]
