@@ -38,6 +38,10 @@ class Decoders:
             raise LogError(f"topic {channel.topic}: no decoder for message encoding {encoding!r}", file=self._shown,
                            hint=f"ichain decodes json, {', '.join(EXTRAS)}")
         module, extra, what = EXTRAS[encoding]
+        if schema is not None and not schema.data:
+            raise LogError(f"topic {channel.topic}: its {what} schema {schema.name!r} is empty (the recorder stored "
+                           "no message definition), so its messages cannot be decoded", file=self._shown,
+                           hint="re-record with a recorder that stores definitions, or rewrite the bag with them")
         factory = self._factories.get(encoding)
         if factory is None:
             try:

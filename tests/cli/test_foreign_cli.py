@@ -11,7 +11,6 @@ import pytest
 import yaml
 from typer.testing import CliRunner
 
-from conftest import FIXTURES
 from ichain_cli.cli import app
 from ichain_cli.learn.segment import segment
 from ichain_cli.logs.reader import iter_episodes
@@ -19,12 +18,7 @@ from ichain_cli.resources import data_dir
 from ichain_cli.spec import load_pipeline
 
 pytest.importorskip("mcap_ros2")
-ros2_real = pytest.importorskip("fixtures.ros2_real") if (FIXTURES / "__init__.py").exists() else None
-if ros2_real is None:
-    import importlib.util
-    _spec = importlib.util.spec_from_file_location("ros2_real", FIXTURES / "ros2_real.py")
-    ros2_real = importlib.util.module_from_spec(_spec)
-    _spec.loader.exec_module(ros2_real)  # type: ignore[union-attr]
+from fixtures import ros2_real  # noqa: E402  (after the skip: it imports mcap_ros2)
 
 runner = CliRunner()
 BAGS = data_dir("sample_logs") / "water_dispenser_ros2"
@@ -181,3 +175,26 @@ def test_accepted_suggestions_label_a_bag_that_had_none(tmp_path):
                 want |= (t >= a - 1e-6) & (t < b - 1e-6)
             assert list(ep.frame[edge]) == list(want), edge
     assert proposed["pour_into_tank-000"]["cup/tank"]["intervals"]
+
+
+def test_a_bag_whose_schemas_are_empty_is_listed_and_mapping_it_says_why_it_cannot_decode(tmp_path):
+    """Early rosbag2 MCAP plugins wrote channels with an empty ros2msg schema, or none (schema id 0)."""
+    from mcap.writer import Writer
+    path = tmp_path / "old.mcap"
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start(profile="ros2", library="rosbag2_storage_mcap 0.3")
+        empty = w.register_schema("std_msgs/msg/String", "ros2msg", b"")
+        for topic, schema in (("/topic", empty), ("/rosout", 0)):
+            channel = w.register_channel(topic, "cdr", schema)
+            for k in range(3):
+                w.add_message(channel, log_time=10**9 * k, publish_time=10**9 * k, data=b"\0\1\0\0\0\0\0\0")
+        w.finish()
+    info = run("logs", "info", path, "--json")
+    assert info.exit_code == 0, info.output
+    assert {t["topic"]: t["messages"] for t in json.loads(info.stdout)["logs"][0]["topics"]} == {"/topic": 3, "/rosout": 3}
+    for topic, message in (("/topic", "its ROS 2 CDR schema 'std_msgs/msg/String' is empty"),
+                           ("/rosout", "ROS 2 CDR messages need a schema of the matching encoding, found None")):
+        result = run("learn", _mapped_onto_talker(tmp_path, topic, "data"), path, "--store", tmp_path / "s")
+        assert result.exit_code == 2 and "Traceback" not in result.output
+        assert message in result.stderr and topic in result.stderr, result.stderr

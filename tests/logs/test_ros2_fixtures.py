@@ -2,32 +2,36 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 
 import pytest
 import yaml
 from mcap.reader import make_reader
 
-from conftest import FIXTURES
 
 pytest.importorskip("mcap_ros2")
 
-_spec = importlib.util.spec_from_file_location("ros2_real", FIXTURES / "ros2_real.py")
-ros2_real = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(ros2_real)
+from fixtures import ros2_real  # noqa: E402  (after the skip: it imports mcap_ros2)
+
 LIBRARY, SEC, START_NS, full_text = ros2_real.LIBRARY, ros2_real.SEC, ros2_real.START_NS, ros2_real.full_text
 write_talker_bag, write_foxglove_protobuf, write_foxglove_json = (
     ros2_real.write_talker_bag, ros2_real.write_foxglove_protobuf, ros2_real.write_foxglove_json)
 
 
+def read_ros2_messages(path: str, topics: list[str]):
+    """mcap_ros2's reading, without its deprecated reader module: (topic, log_time_ns, decoded message)."""
+    from mcap_ros2.decoder import DecoderFactory
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        yield from reader.iter_decoded_messages(topics=topics)
+
+
 def test_talker_bag_decodes_with_mcap_ros2(tmp_path):
-    from mcap_ros2.reader import read_ros2_messages
 
     bag = write_talker_bag(tmp_path / "talker_0.mcap", rate_hz=2.0, duration_s=2.0, calls=[(2, 3), (40, 2)])
     got: dict[str, list] = {}
     for m in read_ros2_messages(str(bag), topics=["/chatter", "/rosout", "/parameter_events", "/events/write_split"]):
-        got.setdefault(m.channel.topic, []).append((m.log_time_ns, m.ros_msg))
+        got.setdefault(m.channel.topic, []).append((m.message.log_time, m.decoded_message))
     assert [msg.data for _, msg in got["/chatter"]] == [f"Hello World: {n}" for n in (1, 2, 3, 4)]
     times = [t for t, _ in got["/chatter"]]
     assert [round((b - a) / SEC, 3) for a, b in zip(times, times[1:])] == [0.5, 0.5, 0.5]

@@ -499,3 +499,50 @@ def test_a_sidecar_replaces_a_native_logs_label_topic(tmp_path, water):
     for edge in water.labelled_edges:   # the other edges keep their label topics
         if edge != "hand/cup":
             assert list(after[edge]) == list(before[edge])
+
+
+@pytest.mark.parametrize("writer", ["write_foxglove_json", "write_foxglove_protobuf"])
+def test_foxglove_pose_in_frame_logs_map_with_their_timestamps(tmp_path, writer):
+    pytest.importorskip("mcap_protobuf")
+    from fixtures import ros2_real
+    path = getattr(ros2_real, writer)(tmp_path / "cup.mcap", rate_hz=10, duration_s=4, position=(0.1, -0.2, 0.15),
+                                      velocity=(0.05, 0.0, 0.0))
+    spec = {"name": "cam", "rate_hz": 2, "robot": "cup",
+            "objects": {"cup": {"variables": {"x": {"range": [-1, 1]}, "yaw": {"range": [-4, 4]}}}},
+            "command": {"x": {"range": [-1, 1]}},
+            "sources": {"cup": {"x": {"topic": "/cup/pose", "field": "pose.position.x", "stamp": "header"},
+                                "yaw": {"topic": "/cup/pose", "field": "pose.orientation", "derive": "yaw",
+                                        "stamp": "timestamp"}}}}
+    ep = read_episode(path, pipeline_from_dict(spec))
+    np.testing.assert_allclose(ep.frame["cup.x"], 0.1 + 0.05 * ep.times_s, atol=1e-12)
+    np.testing.assert_allclose(ep.frame["cup.yaw"], 0.0, atol=1e-12)
+    assert len(ep.frame) == 8
+
+
+def test_objects_left_out_of_sources_keep_their_ichain_topics(tmp_path):
+    spec = arm_spec()
+    del spec["sources"]["cup"]
+    p = pipeline_from_dict(spec)
+    path = write_json_log(tmp_path / "a.mcap", skip={"/cup/state"})
+    mixed = tmp_path / "mixed.mcap"
+    from mcap.reader import make_reader
+    with open(path, "rb") as f, open(mixed, "wb") as out:
+        w = Writer(out)
+        w.start()
+        channels: dict[str, int] = {}
+        for schema, channel, message in make_reader(f).iter_messages():
+            if channel.topic not in channels:
+                channels[channel.topic] = w.register_channel(channel.topic, "json", w.register_schema(
+                    schema.name, "jsonschema", schema.data))
+            w.add_message(channels[channel.topic], log_time=message.log_time, publish_time=message.log_time,
+                          data=message.data)
+        cup = w.register_channel("/ichain/state/cup", "json", w.register_schema("ichain.state.cup", "jsonschema", b"{}"))
+        for k in range(12):
+            t = T0 + k * SEC // RATE
+            w.add_message(cup, log_time=t, publish_time=t, data=json.dumps(
+                {"x": 0.05 * k, "water": 1.0, "dwater": 0.0, "level": 3}).encode())
+        w.finish()
+    ep = read_episode(mixed, p)
+    assert ep.objects == ("hand", "cup")
+    np.testing.assert_allclose(ep.frame["cup.x"], expected("cup.x", 12))
+    np.testing.assert_allclose(ep.frame["hand.x"], expected("hand.x", 12))
