@@ -14,7 +14,7 @@ import typer
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
 
-from ichain_cli.errors import IchainError
+from ichain_cli.errors import IchainError, UsageError
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -69,3 +69,25 @@ def serve_until_interrupted(url: str | None, what: str) -> None:
     with contextlib.suppress(KeyboardInterrupt):
         while True:
             time.sleep(3600)
+
+
+def pipeline_of_log(path: Any, given: str | None, *, recover: bool = False) -> Any:
+    """The pipeline to read a log with: the one given; else the one an ichain-log/1 log names; else the one
+    built-in pipeline whose `sources:` topics the log has (a ROS 2 bag of a built-in domain)."""
+    from ichain_cli.logs.reader import read_raw
+    from ichain_cli.resources import builtin_pipelines
+    from ichain_cli.spec import load_pipeline
+
+    if given:
+        return load_pipeline(given)
+    raw = read_raw(path, recover=recover)
+    named = (raw.metadata or {}).get("pipeline")
+    if named:
+        return load_pipeline(named)
+    topics = {name for name, topic in raw.topics.items() if topic.count}
+    mapped = [p for p in map(load_pipeline, builtin_pipelines().values()) if p.sources and p.source_topics <= topics]
+    if len(mapped) == 1:
+        return mapped[0]
+    raise UsageError("the log names no pipeline (it is not ichain-log/1) and its topics match "
+                     f"{'no' if not mapped else 'more than one'} built-in sources: mapping", where=str(path),
+                     hint="give one with --pipeline")

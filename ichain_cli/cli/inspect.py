@@ -12,12 +12,14 @@ from typing import Any
 
 import typer
 
-from ichain_cli.cli.common import (JsonOption, RecoverOption, emit_json, err_console, handles_errors, out_console, progress_bar,
-                                   serve_until_interrupted)
+from ichain_cli.cli.common import (
+    JsonOption, RecoverOption, emit_json, err_console, handles_errors, out_console, pipeline_of_log, progress_bar,
+    serve_until_interrupted,
+)
 from ichain_cli.cli.learning import read_segments
 from ichain_cli.errors import UsageError
 from ichain_cli.learn.explain import explain_store
-from ichain_cli.logs.reader import expand_log_paths, read_episode, read_raw
+from ichain_cli.logs.reader import expand_log_paths, read_episode
 from ichain_cli.spec import Pipeline, load_pipeline
 from ichain_cli.store.store import MANIFEST, open_store
 
@@ -113,10 +115,7 @@ def _items(kinds: list[tuple[Path, str]], pipeline: str | None, quiet: bool, rec
             items.append(("store", path, spec, (st, views)))
             continue
         for log in expand_log_paths([path]):
-            named = (read_raw(log, recover=recover).metadata or {}).get("pipeline", "")
-            if not (pipeline or named):
-                raise UsageError("the log names no pipeline", where=str(log), hint="give one with --pipeline")
-            spec = load_pipeline(pipeline or named)
+            spec = pipeline_of_log(log, pipeline, recover=recover)
             episode = read_episode(log, spec, recover=recover)
             if episode.recovery is not None and not quiet:
                 err_console.print(f"{log}: {episode.recovery.text()}", markup=False)

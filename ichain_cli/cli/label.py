@@ -8,13 +8,14 @@ from typing import Any
 import numpy as np
 import typer
 
-from ichain_cli.cli.common import JsonOption, emit_json, err_console, handles_errors, out_console, progress_bar
+from ichain_cli.cli.common import (
+    JsonOption, emit_json, err_console, handles_errors, out_console, pipeline_of_log, progress_bar,
+)
 from ichain_cli.errors import LogError, UsageError, did_you_mean
 from ichain_cli.learn.suggest import suggest_labels
 from ichain_cli.logs.labels import LabelFile, load_labels, save_labels, sidecar_path, with_interval
 from ichain_cli.logs.reader import Episode, episode_from_log, expand_log_paths, read_raw
-from ichain_cli.resources import builtin_pipelines
-from ichain_cli.spec import Pipeline, load_pipeline
+from ichain_cli.spec import Pipeline
 
 
 @handles_errors
@@ -70,21 +71,6 @@ def label(
             out_console.print(f"  {name:<24} {entry['origin'][name]:<8} {spans}", markup=False)
 
 
-def _pipeline_for(path: Path, pipeline: str | None) -> Pipeline:
-    """--pipeline; else the one an ichain-log/1 log names; else the one built-in mapping whose topics it has."""
-    if pipeline:
-        return load_pipeline(pipeline)
-    raw = read_raw(path)
-    named = (raw.metadata or {}).get("pipeline")
-    if named:
-        return load_pipeline(named)
-    mapped = [p for p in map(load_pipeline, builtin_pipelines()) if p.sources and p.source_topics <= set(raw.topics)]
-    if len(mapped) == 1:
-        return mapped[0]
-    raise UsageError(f"{path} names no pipeline (not ichain-log/1) and its topics match "
-                     f"{'no' if not mapped else 'more than one'} built-in sources: mapping; pass --pipeline")
-
-
 def _check_edge(p: Pipeline, edge: str) -> None:
     if edge not in p.labelled_edges:
         always = edge in p.edges
@@ -101,7 +87,7 @@ def _log_start_s(path: Path) -> float:
 
 def _edit(path: Path, pipeline: str | None, edge: str, on: float | None, off: float | None, clear: bool,
           json_out: bool) -> None:
-    p = _pipeline_for(path, pipeline)
+    p = pipeline_of_log(path, pipeline)
     _check_edge(p, edge)
     labels = load_labels(path) or LabelFile()
     if clear:
@@ -164,7 +150,7 @@ def _iou(a: np.ndarray, b: np.ndarray) -> float | None:
 
 
 def _suggest(paths: list[Path], pipeline: str | None, edge: str | None, accept: bool, json_out: bool) -> None:
-    p = _pipeline_for(paths[0], pipeline)
+    p = pipeline_of_log(paths[0], pipeline)
     if edge is not None:
         _check_edge(p, edge)
     episodes: list[Episode] = []

@@ -15,7 +15,8 @@ from ichain_cli.logs.sources import topic_reports, variable_coverage
 from ichain_cli.logs.summary import summarize
 from ichain_cli.spec import Pipeline, load_pipeline
 
-app = typer.Typer(rich_markup_mode="markdown", help="Inspect and validate demonstration logs (ichain-log/1 MCAP).", no_args_is_help=True)
+app = typer.Typer(rich_markup_mode="markdown", no_args_is_help=True,
+                  help="Inspect and validate demonstration logs: ichain-log/1, or any MCAP through a pipeline's sources:.")
 SHOWN_PROBLEMS = 10
 
 

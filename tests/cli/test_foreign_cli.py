@@ -198,3 +198,12 @@ def test_a_bag_whose_schemas_are_empty_is_listed_and_mapping_it_says_why_it_cann
         result = run("learn", _mapped_onto_talker(tmp_path, topic, "data"), path, "--store", tmp_path / "s")
         assert result.exit_code == 2 and "Traceback" not in result.output
         assert message in result.stderr and topic in result.stderr, result.stderr
+
+
+def test_a_bag_of_a_built_in_domain_needs_no_pipeline_argument(tmp_path, talker):
+    saved = run("inspect", BAGS / "carry_cup-000.mcap", "--save", tmp_path / "bag.rrd")
+    assert saved.exit_code == 0, saved.output
+    assert (tmp_path / "bag.rrd").stat().st_size > 0
+    unknown = run("inspect", talker, "--save", tmp_path / "t.rrd")
+    assert unknown.exit_code == 2
+    assert "its topics match no built-in sources: mapping (hint: give one with --pipeline)" in unknown.stderr
