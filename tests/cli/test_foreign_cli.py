@@ -207,3 +207,19 @@ def test_a_bag_of_a_built_in_domain_needs_no_pipeline_argument(tmp_path, talker)
     unknown = run("inspect", talker, "--save", tmp_path / "t.rrd")
     assert unknown.exit_code == 2
     assert "its topics match no built-in sources: mapping (hint: give one with --pipeline)" in unknown.stderr
+
+
+REAL_BAGS = sorted((Path(__file__).parent.parent / "fixtures" / "real_bags").glob("*.mcap"))
+
+
+@pytest.mark.skipif(not REAL_BAGS, reason="no real bags in tests/fixtures/real_bags (see its README)")
+@pytest.mark.parametrize("bag", REAL_BAGS, ids=lambda p: p.name)
+def test_real_bags_from_other_projects_are_listed_and_a_missing_field_is_one_line(tmp_path, bag):
+    info = run("logs", "info", bag, "--json")
+    assert info.exit_code == 0, info.output
+    topics = json.loads(info.stdout)["logs"][0]["topics"]
+    assert topics and all(t["schema"] for t in topics)
+    first = next(t["topic"] for t in topics if t["messages"])
+    result = run("learn", _mapped_onto_talker(tmp_path, first, "no_such_field"), bag, "--store", tmp_path / "s")
+    assert result.exit_code == 2 and "Traceback" not in result.output
+    assert len(result.stderr.strip().splitlines()) == 1 and first in result.stderr
