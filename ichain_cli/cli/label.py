@@ -12,7 +12,7 @@ from ichain_cli.cli.common import (
     JsonOption, emit_json, err_console, handles_errors, out_console, pipeline_of_log, progress_bar,
 )
 from ichain_cli.errors import LogError, UsageError, did_you_mean
-from ichain_cli.learn.suggest import suggest_labels
+from ichain_cli.learn.suggest import intervals_to_rows, iou, suggest_labels
 from ichain_cli.logs.labels import LabelFile, load_labels, save_labels, sidecar_path, with_interval
 from ichain_cli.logs.reader import Episode, episode_from_log, expand_log_paths, read_raw
 from ichain_cli.spec import Pipeline
@@ -136,19 +136,6 @@ def _labels_of(path: Path) -> dict[str, Any]:
             "edges": dict(sorted(edges.items())), "origin": origin}
 
 
-def interval_mask(intervals: list[tuple[float, float]], times_s: np.ndarray) -> np.ndarray:
-    """Grid rows inside any [start, end) interval."""
-    mask = np.zeros(times_s.size, dtype=bool)
-    for start, end in intervals:
-        mask |= (times_s >= start) & (times_s < end)
-    return mask
-
-
-def _iou(a: np.ndarray, b: np.ndarray) -> float | None:
-    union = int((a | b).sum())
-    return int((a & b).sum()) / union if union else None
-
-
 def _suggest(paths: list[Path], pipeline: str | None, edge: str | None, accept: bool, json_out: bool) -> None:
     p = pipeline_of_log(paths[0], pipeline)
     if edge is not None:
@@ -173,13 +160,13 @@ def _suggest(paths: list[Path], pipeline: str | None, edge: str | None, accept: 
         shift = (int(ep.frame.index[0]) - start) / 1e9   # grid seconds -> seconds from the log's start
         entry: dict[str, Any] = {"path": str(path), "edges": {}}
         for name, intervals in proposed.items():
-            mask = interval_mask(intervals, ep.times_s)
+            mask = intervals_to_rows(intervals, ep.times_s)
             known = ep.frame[name].to_numpy(dtype=bool) if name in has else None
             if known is not None:
                 agreement.setdefault(name, []).append(np.stack([mask, known]))
             entry["edges"][name] = {
                 "intervals": [[round(a + shift, 3), round(b + shift, 3)] for a, b in intervals],
-                "iou_with_labels": _iou(mask, known) if known is not None else None,
+                "iou_with_labels": iou(mask, known) if known is not None else None,
             }
         if accept:
             labels = load_labels(path) or LabelFile()
@@ -189,7 +176,7 @@ def _suggest(paths: list[Path], pipeline: str | None, edge: str | None, accept: 
                 edges[name] = [(a + base, b + base) for a, b in e["intervals"]]
             entry["written"] = str(save_labels(path, LabelFile(time=labels.time, edges=edges)))
         results.append(entry)
-    pooled = {name: _iou(*np.concatenate(pairs, axis=1)) for name, pairs in sorted(agreement.items())}
+    pooled = {name: iou(*np.concatenate(pairs, axis=1)) for name, pairs in sorted(agreement.items())}
     if json_out:
         emit_json({"pipeline": p.name, "logs": results, "pooled_iou_with_labels": pooled})
         return
@@ -203,7 +190,7 @@ def _suggest(paths: list[Path], pipeline: str | None, edge: str | None, accept: 
             err_console.print(f"  -> {entry['written']}", markup=False)
     for name, value in pooled.items():
         err_console.print(f"{name}: IoU with the existing labels over all logs "
-                          + (f"{value:.3f}" if value is not None else "- (never active in either)"), markup=False)
+                          + f"{value:.3f}", markup=False)
     if not accept:
         err_console.print("check the proposals, then keep them with --accept (or label by hand with --edge/--on/--off)")
 
