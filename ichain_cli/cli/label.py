@@ -140,6 +140,12 @@ def _suggest(paths: list[Path], pipeline: str | None, edge: str | None, accept: 
     p = pipeline_of_log(paths[0], pipeline)
     if edge is not None:
         _check_edge(p, edge)
+    if not p.labelled_edges:
+        if json_out:
+            emit_json({"pipeline": p.name, "logs": [], "pooled_iou_with_labels": {}})
+        else:
+            err_console.print(f"{p.name} has no labelled edges (every edge is always active): nothing to label")
+        return
     episodes: list[Episode] = []
     starts: list[int] = []
     labelled: list[set[str]] = []   # edges each log already has labels for

@@ -223,3 +223,10 @@ def test_real_bags_from_other_projects_are_listed_and_a_missing_field_is_one_lin
     result = run("learn", _mapped_onto_talker(tmp_path, first, "no_such_field"), bag, "--store", tmp_path / "s")
     assert result.exit_code == 2 and "Traceback" not in result.output
     assert len(result.stderr.strip().splitlines()) == 1 and first in result.stderr
+
+
+def test_a_chain_has_nothing_to_label():
+    log = data_dir("sample_logs") / "car_game" / "self_play-000.mcap"
+    result = run("label", log, "--suggest")
+    assert result.exit_code == 0 and "car_game has no labelled edges" in result.stderr
+    assert json.loads(run("label", log, "--suggest", "--json").stdout)["logs"] == []
