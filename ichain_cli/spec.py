@@ -223,6 +223,14 @@ class Pipeline(_Strict):
         """Topics the `sources:` mapping reads."""
         return {s.topic for variables in (self.sources or {}).values() for s in variables.values()}
 
+    def same_domain(self, other: Pipeline) -> bool:
+        """Whether two specs describe the same objects, command and edges (a mapping of a domain's logs
+        under another name, say): a simulator of one serves the other."""
+        def shape(p: Pipeline) -> Any:
+            return (p.robot, {o: spec.variables for o, spec in p.objects.items()}, p.command,
+                    sorted((e.name, e.always_active) for e in p.interactions))
+        return shape(self) == shape(other)
+
     def conditions(self, task: str) -> list[Condition]:
         return [parse_condition(c) for c in self.tasks[task].goal]
 

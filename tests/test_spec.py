@@ -8,10 +8,12 @@ from pathlib import Path
 import pytest
 import yaml
 
+from conftest import FIXTURES
+
 from ichain_cli.errors import SpecError
 from ichain_cli.logs.schemas import schema_files
 from ichain_cli.resources import builtin_pipelines, data_dir
-from ichain_cli.spec import load_pipeline, parse_condition
+from ichain_cli.spec import load_pipeline, parse_condition, pipeline_from_dict
 
 CAR_YAML = builtin_pipelines()["car_game"]
 
@@ -122,3 +124,12 @@ def test_schemas_folder_matches_the_code():
     for rel, data in expected.items():
         assert on_disk[rel] == data, f"schemas/{rel} drifted: run python -m ichain_cli.export_schemas"
     assert json.loads(on_disk["pipeline.schema.json"])["title"] == "Pipeline"
+
+
+def test_same_domain_is_objects_command_and_edges_not_the_name():
+    base = yaml.safe_load((FIXTURES / "slider.yaml").read_text())
+    renamed = {**base, "name": "slider_bags"}
+    assert pipeline_from_dict(base).same_domain(pipeline_from_dict(renamed))
+    wider = yaml.safe_load((FIXTURES / "slider.yaml").read_text())
+    wider["objects"]["block"]["variables"]["x"]["range"] = [-3, 3]
+    assert not pipeline_from_dict(base).same_domain(pipeline_from_dict(wider))

@@ -10,7 +10,7 @@ import typer
 from ichain_cli.cli.common import JsonOption, RecoverOption, emit_json, err_console, handles_errors, out_console
 from ichain_cli.errors import LogError
 from ichain_cli.logs.labels import load_labels
-from ichain_cli.logs.reader import check_log, episode_from_log, expand_log_paths, read_raw
+from ichain_cli.logs.reader import check_log, episode_from_log, expand_log_paths, read_raw, reads_natively
 from ichain_cli.logs.sources import topic_reports, variable_coverage
 from ichain_cli.logs.summary import summarize
 from ichain_cli.spec import Pipeline, load_pipeline
@@ -60,7 +60,7 @@ def info(
 
 
 def _variables(raw: Any, spec: Pipeline) -> list[dict[str, Any]]:
-    if spec.sources is not None:
+    if not reads_natively(raw, spec):
         return variable_coverage(raw, spec)
     objects = raw.state_topics
     return [{"variable": column, "topic": f"/ichain/state/{column.split('.')[0]}", "field": column.split(".")[1],
@@ -128,7 +128,8 @@ def validate(
                                   "period_s": 1 / spec.rate_hz}
         try:
             raw = read_raw(path, recover=recover, decode=spec.source_topics)
-            problems = check_log(raw, spec) if spec.sources is None else raw.problems
+            native = reads_natively(raw, spec)
+            problems = check_log(raw, spec) if native else raw.problems
             result["problems"] = [{"what": q.what, "where": q.where, "hint": q.hint, "fatal": q.fatal}
                                   for q in problems]
             if raw.recovery is not None:  # damaged, though what is left is checked too
@@ -140,7 +141,7 @@ def validate(
                 result["objects"] = list(ep.objects)
                 result["gaps"] = [{"topic": g.topic, "start_ns": g.start_ns, "end_ns": g.end_ns,
                                    "seconds": g.seconds} for g in ep.gaps]
-                if spec.sources is not None:
+                if not native:
                     result["topics"] = [dataclasses.asdict(r) for r in topic_reports(raw, spec, ep)]
         except LogError as err:
             result["problems"].append({"what": err.what, "where": err.where, "hint": err.hint, "fatal": True})

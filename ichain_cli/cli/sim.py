@@ -6,7 +6,7 @@ import gymnasium as gym
 import typer
 
 from ichain_cli.cli.common import JsonOption, emit_json, err_console, handles_errors, out_console
-from ichain_cli.errors import SimulatorError
+from ichain_cli.errors import SimulatorError, SpecError
 from ichain_cli.sim.protocol import check_simulator
 from ichain_cli.sim.registry import BUILTIN, BY_PIPELINE, make_simulator, simulator_pipeline
 from ichain_cli.spec import Pipeline, load_pipeline
@@ -20,10 +20,18 @@ def resolve_simulator(name: str, pipeline: str | None) -> tuple[gym.Env, Pipelin
     env = make_simulator(name)
     declared = simulator_pipeline(env, name)
     spec = load_pipeline(pipeline or declared)
-    if spec.name != declared:
+    if spec.name != declared and not _same_domain(spec, declared):
         raise SimulatorError(f"simulator is for pipeline '{declared}' but the spec is '{spec.name}'", file=name,
-                             where="--pipeline")
+                             where="--pipeline", hint="a spec of another name serves when its objects, command "
+                                                      "and edges are the simulator's pipeline's")
     return env, spec
+
+
+def _same_domain(spec: Pipeline, declared: str) -> bool:
+    try:
+        return spec.same_domain(load_pipeline(declared))
+    except SpecError:   # the simulator names a pipeline there is no spec of
+        return False
 
 
 @app.command("list")

@@ -537,9 +537,15 @@ def find_gaps(series: list[tuple[str, np.ndarray, tuple[str, ...]]], limit: int,
 
 # -- convenience ---------------------------------------------------------------------------
 
+def reads_natively(raw: RawLog, p: Pipeline) -> bool:
+    """Whether a log is read as ichain-log/1: always for a pipeline without `sources:`, and for one with
+    them when the log says it is ichain-log/1 (a run recorded by `ichain execute --record`, say)."""
+    return p.sources is None or (raw.metadata or {}).get("format") == FORMAT
+
+
 def episode_from_log(raw: RawLog, p: Pipeline, sidecar: LabelFile | None = None) -> Episode:
-    """A read log as an Episode: through the pipeline's `sources:` mapping if it has one, else as ichain-log/1."""
-    if p.sources is None:
+    """A read log as an Episode: as ichain-log/1 if it is one, else through the pipeline's `sources:`."""
+    if reads_natively(raw, p):
         return episode_from_raw(raw, p, sidecar)
     from ichain_cli.logs.sources import episode_from_sources  # that module builds on this one
     return episode_from_sources(raw, p, sidecar)

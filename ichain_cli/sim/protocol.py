@@ -11,8 +11,8 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from ichain_cli.errors import SimulatorError
-from ichain_cli.spec import Pipeline, Variable
+from ichain_cli.errors import IchainError, SimulatorError
+from ichain_cli.spec import Pipeline, Variable, load_pipeline
 
 
 def variable_space(var: Variable) -> spaces.Space:
@@ -142,7 +142,7 @@ def check_simulator(env: gym.Env, p: Pipeline, *, steps: int = 5, seed: int = 0)
     Raises SimulatorError naming the first broken rule. Runs two seeded rollouts of `steps` steps.
     """
     name = getattr(env.unwrapped, "pipeline", None)
-    if name != p.name:
+    if name != p.name and not (isinstance(name, str) and _names_same_domain(name, p)):
         raise SimulatorError(f"env.pipeline is {name!r}, expected {p.name!r}",
                              hint="give the simulator class an attribute pipeline = '<name>'")
     rollouts = []
@@ -166,3 +166,11 @@ def check_simulator(env: gym.Env, p: Pipeline, *, steps: int = 5, seed: int = 0)
     if rollouts[0] != rollouts[1]:
         raise SimulatorError(f"two rollouts after reset(seed={seed}) with the same actions differ",
                              hint="draw all randomness from self.np_random, seeded by reset(seed=...)")
+
+
+def _names_same_domain(name: str, p: Pipeline) -> bool:
+    """Whether the pipeline a simulator names is `p`'s domain under another name (see Pipeline.same_domain)."""
+    try:
+        return load_pipeline(name).same_domain(p)
+    except IchainError:
+        return False

@@ -230,3 +230,28 @@ def test_a_chain_has_nothing_to_label():
     result = run("label", log, "--suggest")
     assert result.exit_code == 0 and "car_game has no labelled edges" in result.stderr
     assert json.loads(run("label", log, "--suggest", "--json").stdout)["logs"] == []
+
+
+def test_models_learned_from_ros2_bags_make_hot_water_and_the_run_is_learnable(tmp_path):
+    """The whole loop on another program's logs: learn from the bags, run the task in the simulator of the
+    same domain (its pipeline has another name), record the run, and read it back with the same pipeline."""
+    store, run_log = tmp_path / "store", tmp_path / "run.mcap"
+    learned = run("learn", "water_dispenser_ros2", "--store", store, "--json")
+    assert learned.exit_code == 0, learned.output
+    assert {(e["from"], e["to"]) for e in json.loads(learned.stdout)["edges"]} >= {("hand", "cup"), ("tank", "cup")}
+    done = run("execute", "water_dispenser_ros2", "--task", "hot_water", "--store", store, "--seed", 3,
+               "--record", run_log, "--rerun", "none", "--json")
+    assert done.exit_code == 0, done.output
+    assert json.loads(done.stdout)["success"] is True
+    ep = next(iter_episodes([run_log], load_pipeline("water_dispenser_ros2")))   # ichain-log/1: read natively
+    assert ep.objects == ("hand", "cup", "power_button", "dispense_button", "tank") and ep.n_transitions > 100
+    assert ep.frame["cup.temp"].iloc[-1] >= 0.9
+
+
+def test_a_renamed_spec_of_the_same_domain_is_served_by_its_simulator():
+    ros, native = load_pipeline("water_dispenser_ros2"), load_pipeline("water_dispenser")
+    assert ros.same_domain(native) and not ros.same_domain(load_pipeline("microwave"))
+    check = run("sim", "check", "ichain/WaterDispenser-v0", "--pipeline", "water_dispenser_ros2")
+    assert check.exit_code == 0, check.output
+    wrong = run("sim", "check", "ichain/WaterDispenser-v0", "--pipeline", "car_game")
+    assert wrong.exit_code == 2 and "simulator is for pipeline 'water_dispenser' but the spec is 'car_game'" in wrong.stderr
