@@ -397,6 +397,7 @@ class Sequencer:
             steps.close()  # the rest of the regression is for later steps
         self._track(obs)
         self._watch_switch(leaf, obs)
+        self._previous = obs
         return leaf
 
     def outline(self, obs: Obs, active: dict[str, bool]) -> list[Leaf]:
@@ -506,12 +507,13 @@ class Sequencer:
         robot = self.p.robot
         why = why + [f"{'raise' if eff.direction > 0 else 'lower'} {goal.obj}.{eff.var} by {eff.name}"]
         needs = self.predecessor_goals(eff, obs)
-        for need, lasts in needs:
-            if lasts and not self.holds(need, obs):
-                yield from self.achieve(need, obs, depth + 1, why)
-        for need in self.successor_goals(eff, obs, goal.vars):
-            if not self.holds(need, obs):
-                yield from self.achieve(need, obs, depth + 1, why)
+        if not self._under_way(eff, goal, obs):  # an effect at work goes on where it is: only its drive matters
+            for need, lasts in needs:
+                if lasts and not self.holds(need, obs):
+                    yield from self.achieve(need, obs, depth + 1, why)
+            for need in self.successor_goals(eff, obs, goal.vars):
+                if not self.holds(need, obs):
+                    yield from self.achieve(need, obs, depth + 1, why)
         for edge in eff.edges:
             if not self.active.get(edge, False):
                 yield from self.activate(edge, obs, depth + 1, why)
@@ -528,6 +530,17 @@ class Sequencer:
             yield Leaf((robot,), self.state(obs, robot), why + ["wait"])
             return
         yield from self.achieve(drive[0], obs, depth + 1, why, force=True)
+
+    def _under_way(self, eff: Effect, goal: Goal, obs: Obs) -> bool:
+        """Whether the effect is producing the goal right now: its edges on, and over the last step the goal
+        variable moved the wanted way. Then the two objects' states need not be ones it was seen in: hot
+        water running into a cup that still held a little cold water heats it, from a tank less full than
+        any the demonstrations began with."""
+        if self._previous is None or not all(self.active.get(e, False) for e in eff.edges):
+            return False
+        var = goal.vars[0]
+        moved = (float(obs[goal.obj][var]) - float(self._previous[goal.obj][var])) * eff.direction
+        return moved > 2e-3 * _width(self.p.objects[goal.obj].variables[var])
 
     def _drives(self, goal: Goal) -> None:
         """This step's leaf drives `goal` directly (all it needs holds): its progress is watched."""
@@ -779,4 +792,5 @@ class Sequencer:
         self._tried: dict[tuple[str, bool], list[np.ndarray]] = {}
         self._movable: dict[str, list[str]] = {}
         self._at_target = 0
+        self._previous: Obs | None = None   # the observation of the step before, in execution
         self.active: dict[str, bool] = {}

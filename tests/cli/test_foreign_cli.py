@@ -239,7 +239,9 @@ def test_models_learned_from_ros2_bags_make_hot_water_and_the_run_is_learnable(t
     learned = run("learn", "water_dispenser_ros2", "--store", store, "--json")
     assert learned.exit_code == 0, learned.output
     assert {(e["from"], e["to"]) for e in json.loads(learned.stdout)["edges"]} >= {("hand", "cup"), ("tank", "cup")}
-    done = run("execute", "water_dispenser_ros2", "--task", "hot_water", "--store", store, "--seed", 3,
+    # seed 5: the cup is let go of under the spout with a little cold water left in it, and heats as the
+    # hot water runs in, from a cup and a tank in states no demonstration of dispensing began in
+    done = run("execute", "water_dispenser_ros2", "--task", "hot_water", "--store", store, "--seed", 5,
                "--record", run_log, "--rerun", "none", "--json")
     assert done.exit_code == 0, done.output
     assert json.loads(done.stdout)["success"] is True
