@@ -140,17 +140,18 @@ def test_json_log_at_mixed_rates_lands_on_the_grid(tmp_path, arm):
     assert not ep.frame["hand/cup"].any()   # no labels anywhere: inactive
 
 
-ROS_DEFS = {
-    "geometry_msgs/msg/PoseStamped": """std_msgs/Header header
-geometry_msgs/Pose pose
-================================================================================
+HEADER = """================================================================================
 MSG: std_msgs/Header
 builtin_interfaces/Time stamp
 string frame_id
 ================================================================================
 MSG: builtin_interfaces/Time
 int32 sec
-uint32 nanosec
+uint32 nanosec"""
+ROS_DEFS = {
+    "geometry_msgs/msg/PoseStamped": """std_msgs/Header header
+geometry_msgs/Pose pose
+""" + HEADER + """
 ================================================================================
 MSG: geometry_msgs/Pose
 Point position
@@ -171,14 +172,7 @@ string[] name
 float64[] position
 float64[] velocity
 float64[] effort
-================================================================================
-MSG: std_msgs/Header
-builtin_interfaces/Time stamp
-string frame_id
-================================================================================
-MSG: builtin_interfaces/Time
-int32 sec
-uint32 nanosec""",
+""" + HEADER,
     "std_msgs/msg/Float64MultiArray": """MultiArrayLayout layout
 float64[] data
 ================================================================================
