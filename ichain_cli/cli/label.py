@@ -22,8 +22,9 @@ from ichain_cli.spec import Pipeline
 def label(
     logs: list[str] = typer.Argument(..., help="Log files or folders of *.mcap (one file to add or clear labels)."),
     pipeline: str | None = typer.Option(
-        None, "--pipeline", "-p", help="Pipeline spec (YAML path or built-in name); default: the one the log names."),
-    edge: str | None = typer.Option(None, "--edge", "-e", help="Edge <from>/<to> to label, e.g. hand/cup."),
+        None, "--pipeline", "-p", help="Pipeline spec (YAML path or built-in name); default: the one the log names, or the one built-in "
+                                 "sources: mapping whose topics it has."),
+    edge: str | None = typer.Option(None, "--edge", "-e", help="Edge FROM/TO to label, e.g. hand/cup."),
     on: float | None = typer.Option(None, "--on", help="Seconds from the log's start at which the edge switches on."),
     off: float | None = typer.Option(None, "--off", help="Seconds from the log's start at which it switches off."),
     clear: bool = typer.Option(False, "--clear", help="Remove every interval of --edge from the sidecar file."),

@@ -25,7 +25,7 @@ SHOWN_PROBLEMS = 10
 def info(
     logs: list[str] = typer.Argument(..., help="Log files or folders of *.mcap."),
     pipeline: str | None = typer.Option(
-        None, "--pipeline", "-p", help="A pipeline with `sources:`: also show which of its variables each log has."),
+        None, "--pipeline", "-p", help="A pipeline (any; usually one with a sources mapping): also show which of its variables each log has."),
     recover: bool = RecoverOption,
     json_out: bool = JsonOption,
 ) -> None:
