@@ -23,7 +23,8 @@ from ichain_cli.learn.fit import learn
 from ichain_cli.learn.segment import segment
 from ichain_cli.logs.reader import iter_episodes, read_episode
 from ichain_cli.logs.writer import write_steps
-from ichain_cli.plan.follow import ChainController, build_levels, chain_to, chain_top
+from ichain_cli.plan.follow import build_levels, chain_to, chain_top
+from ichain_cli.plan.track_control import ChainModel, build_track_controller
 from ichain_cli.sim.demos import Step
 from ichain_cli.sim.registry import make_simulator
 from ichain_cli.spec import Pipeline, load_pipeline
@@ -37,22 +38,23 @@ from ichain_cli.trace.target import RerunTarget
 def bench_execute(p: Pipeline, root: Path, tmp: Path, repeats: int, task: str) -> None:
     st = open_store(root)
     levels = build_levels(p, st.manifest, chain_to(p, chain_top(p)))
-    controller = ChainController(p, levels, st.model)
     waypoints = load_track(p.resolve(p.tasks[task].track), p, "car")
+    chain = ChainModel(p, levels, st.model, st.support)
     env = make_simulator("car_game")
     times: dict[str, list[float]] = {"none": [], "save": []}
     steps = 0
     for r in range(repeats):
         for kind in ("none", "save"):
+            controller = build_track_controller(p, st.manifest, st.model, waypoints, chain=chain)
             start = time.perf_counter()
             if kind == "none":
-                result = follow_track(env, p, controller, waypoints, seed=0)
+                result = follow_track(env, p, controller, seed=0)
             else:
                 with Recording(RerunTarget("save", str(tmp / f"run{r}.rrd")), name="bench", properties={},
                                default_blueprint=blueprint(p, "car")) as rec:
                     log_path(rec.rec, waypoints)
                     trace = ExecutionTrace(rec, p, {lv.obj: lv.variables for lv in levels})
-                    result = follow_track(env, p, controller, waypoints, seed=0, observer=trace)
+                    result = follow_track(env, p, controller, seed=0, observer=trace)
             times[kind].append(time.perf_counter() - start)
             steps = result.metrics["steps"]
     none, save = min(times["none"]), min(times["save"])

@@ -15,12 +15,8 @@ import pandas as pd
 
 from ichain_cli.errors import SimulatorError, TrackError
 from ichain_cli.logs.writer import write_steps
-from ichain_cli.plan.follow import (
-    ChainController,
-    PathTracker,
-    build_levels,
-    tracking_error,
-)
+from ichain_cli.plan.follow import ChainController, build_levels, tracking_error
+from ichain_cli.plan.track_control import TrackController
 from ichain_cli.plan.sequence import Goal, NoPlanError, Sequencer, task_goals
 from ichain_cli.sim.demos import Step
 from ichain_cli.sim.protocol import call_simulator, check_info, check_observation
@@ -101,35 +97,32 @@ def last_step(k: int, obs: dict[str, dict[str, Any]], info: dict[str, Any], step
         observer.on_step(k, steps[-1], None)
 
 
-def follow_track(env: gym.Env, p: Pipeline, controller: ChainController, waypoints: np.ndarray, *,
-                 seed: int = 0, max_steps: int = 1000, observer: StepObserver | None = None,
-                 step_timeout: float | None = None) -> RunResult:
-    """Drive the top object of the controller's chain along `waypoints` (Algorithm 1 each step). A simulator
+def follow_track(env: gym.Env, p: Pipeline, controller: TrackController, *, seed: int = 0, max_steps: int = 1000,
+                 observer: StepObserver | None = None, step_timeout: float | None = None) -> RunResult:
+    """Drive the top object of the controller's chain along its track (`plan.track_control`). A simulator
     that fails midway (raises, hangs past `step_timeout`, answers badly) ends the run there: the steps so
     far are kept, with the failure."""
     top = controller.levels[-1]
-    if not {"x", "y"} <= set(top.variables):
-        raise TrackError(f"a track moves x and y, and '{top.obj}' has {top.variables}", file=p.name)
-    xy = [top.variables.index("x"), top.variables.index("y")]
-    reach = float(np.min(top.limits)) * controller.margin
-    tracker = PathTracker(waypoints, reach)
+    tracker = controller.tracker
     obs, info = call_simulator(env.reset, "reset", seed=seed)
     check_observation(p, obs, "reset")
     check_info(p, info, "reset")
     steps: list[Step] = []
-    executed = [controller.state(obs, top)[xy]]
+
+    def where(o: dict[str, dict[str, Any]]) -> np.ndarray:
+        return np.array([float(o[top.obj]["x"]), float(o[top.obj]["y"])])
+
+    executed = [where(obs)]
     compute: list[float] = []
     done = False
     failure: str | None = None
     failure_code = 1
     for k in range(max_steps):
         start = time.perf_counter()
-        goal, done = tracker.target(executed[-1])
-        if done:
+        command, planned = controller.command(obs)
+        if command is None:
+            done = True
             break
-        full_goal = controller.state(obs, top).copy()
-        full_goal[xy] = goal
-        command, planned = controller.command(obs, full_goal)
         compute.append(time.perf_counter() - start)
         try:
             obs, info, ended = take_step(env, p, k, obs, info, command, planned, steps, observer, step_timeout)
@@ -137,16 +130,20 @@ def follow_track(env: gym.Env, p: Pipeline, controller: ChainController, waypoin
             failure, failure_code, done = err.message(), err.exit_code, False
             steps.pop()  # its command never took effect: the run ends in the state it was issued from
             break
-        executed.append(controller.state(obs, top)[xy])
+        executed.append(where(obs))
         if ended:
             break
+    if not done and failure is None:
+        tracker.target(executed[-1])   # the progress the last step made
+        done = tracker.progress >= tracker.length - 0.5
     last_step(len(steps), obs, info, steps, observer)
     path = np.array(executed)
     mean, worst = tracking_error(path, tracker.dense)
+    ms = 1000 * np.array(compute) if compute else np.zeros(1)
     metrics = {"steps": len(steps) - 1, "success": bool(done), "mean_error_px": mean, "max_error_px": worst,
                "coverage": tracker.progress / tracker.length if tracker.length else 1.0,
-               "compute_ms_per_step": 1000 * float(np.mean(compute)) if compute else 0.0,
-               "path_length": tracker.length}
+               "compute_ms_per_step": float(ms.mean()), "compute_ms_p50": float(np.percentile(ms, 50)),
+               "compute_ms_p99": float(np.percentile(ms, 99)), "path_length": tracker.length}
     return RunResult(steps, path, metrics, failure, failure_code)
 
 

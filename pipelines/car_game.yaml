@@ -36,7 +36,10 @@ interactions:
     # positions move the real joystick within 0.034 of the wanted reading against 0.014.
     # The hand lands only near its target (learned execution noise), and next to the dead zone the stick
     # is steep: choose the hand target with the least expected error under that noise.
-    estimator: {forward: gradient_boosting, inverse_method: numeric, inverse_noise: expected}
+    # Leaves of at least 20 samples (scikit-learn's default) or of 5, by cross-validation: a stick whose
+    # curve turns sharply needs the finer leaves, a smooth one does better with the default.
+    estimator: {forward: gradient_boosting, inverse_method: numeric, inverse_noise: expected,
+                params: {forward: {min_samples_leaf: [20, 5]}}}
   - from: joystick
     to: car
     always_active: true

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import typer
+from threadpoolctl import threadpool_limits
 
 from ichain_cli import __version__
 from ichain_cli.cli import learning, logs, pipeline, sim
@@ -37,6 +38,9 @@ def _root(
                                  help="Print the version and exit."),
 ) -> None:
     state["debug"] = debug
+    # ichain's numeric work is many small fits and lookups: BLAS/OpenMP threads gain nothing there, and
+    # with another process on the cores their spin-waits made `ichain learn` over 40x slower (10 min vs 14 s)
+    threadpool_limits(1)
 
 
 app.command(no_args_is_help=True)(record)

@@ -30,13 +30,7 @@ from ichain_cli.execute import (
     record_run,
     run_goal_task,
 )
-from ichain_cli.plan.follow import (
-    ChainController,
-    Level,
-    build_levels,
-    chain_to,
-    chain_top,
-)
+from ichain_cli.plan.follow import Level, build_levels, chain_to, chain_top
 from ichain_cli.plan.planfile import (
     CollapsedPlan,
     Plan,
@@ -46,6 +40,14 @@ from ichain_cli.plan.planfile import (
     load_plan,
     plan_levels,
     save_plan,
+)
+from ichain_cli.plan.collapsed import TensorCache
+from ichain_cli.plan.track_control import (
+    CONTROLLERS,
+    DEFAULT_CONTROLLER,
+    ChainModel,
+    build_track_controller,
+    check_controller,
 )
 from ichain_cli.spec import Pipeline, load_pipeline
 from ichain_cli.store.store import Store, open_store
@@ -86,6 +88,11 @@ def open_chain(spec: Pipeline, store: Path) -> tuple[Store, list[Level]]:
 TrackOption = typer.Option(None, "--track", help="CSV of waypoints (header x,y) for the chain's last object.")
 TaskOption = typer.Option(None, "--task", help="A task of the pipeline that names a track.")
 StoreOption = typer.Option(..., "--store", "-s", help="Model store learned for this pipeline.")
+ControllerOption = typer.Option(
+    DEFAULT_CONTROLLER, "--controller", metavar="|".join(CONTROLLERS),
+    help="Track following: follow (Algorithm 1 kept within what the levels below can reach, with a speed "
+         "profile; the default), mpc (sampling model-predictive control over the robot's next states, horizon "
+         "4), greedy (Algorithm 1 with per-level step boxes, as before).")
 RerunOption = typer.Option(
     None, "--rerun", metavar="none|save:PATH|spawn|serve|connect:URL",
     help="Stream the run to Rerun: save an .rrd, spawn a viewer, serve one, or connect to one "
@@ -230,6 +237,7 @@ def execute(
     rerun: str = RerunOption,
     step_timeout: float = typer.Option(None, "--step-timeout", min=0.001, help="Give up on a simulator step that "
                                        "has not returned after this many seconds (the run so far is kept)."),
+    controller_kind: str = ControllerOption,
     json_out: bool = JsonOption,
 ) -> None:
     """Follow a track, or reach a task's goal, against a simulator with the learned models; record the run.
@@ -241,12 +249,15 @@ def execute(
     final value; exit 1 if a goal does not hold, or when nothing learned can reach it ("no plan: ...").
 
     Tracks: successive trajectory following (paper Algorithm 1, Sect. 3.2.2): each control step re-reads
-    the state, plans the car's next position along the path within what it can do in one step,
-    inverts it level by level down to the robot hand, and sends the hand's target.
+    the state and plans the car's next position along the path within what the levels below can reach
+    from where they are now (the learned models compiled into tables at plan time; a speed profile slows
+    the car before bends the hand cannot turn through in time), down to the robot hand's target.
+    `--controller mpc` runs a sampling model-predictive controller instead, `greedy` the per-level
+    step boxes of before.
 
     Prints the paper's tracking error (mean distance of executed positions to the discretised
-    path), its maximum, path coverage, steps and the controller's compute per step. Exit 1 if the
-    path was not finished within --steps.
+    path), its maximum, path coverage, steps and the controller's compute per step (mean and 99th
+    percentile). Exit 1 if the path was not finished within --steps.
 
     The run streams to Rerun (`--rerun`; by default saved beside `--record` as an .rrd):
     world, state series, command, interactions, the planned next state per level, events.
@@ -278,6 +289,7 @@ def execute(
                                 hint="make the plan again with ichain plan")
             execute_goal_task(spec, made.task, st, sim, seed, steps, record, target, json_out, step_timeout)
             return
+    check_controller(controller_kind, "--controller")
     st, levels = open_chain(spec, store)
     if plan_file is not None:
         if track is not None or task is not None:
@@ -297,9 +309,10 @@ def execute(
         track_path = resolve_track(spec, track, task)
         waypoints, track_name = load_track(track_path, spec, levels[-1].obj), track_path.name
     env, _ = resolve_simulator(sim or spec.simulator or spec.name, str(spec.source) if spec.source else None)
-    controller = ChainController(spec, levels, st.model, margin=MARGIN)
+    controller = build_track_controller(spec, st.manifest, st.model, waypoints, controller_kind, support=st.support,
+                                        cache=TensorCache(st.root / "cache" / "tables"))
     with traced_track(target, spec, st, levels, waypoints, seed=seed, name=f"execute {track_name} seed {seed}") as trace:
-        result = follow_track(env, spec, controller, waypoints, seed=seed, max_steps=steps or 1000, observer=trace,
+        result = follow_track(env, spec, controller, seed=seed, max_steps=steps or 1000, observer=trace,
                               step_timeout=step_timeout)
         if trace is not None:
             if result.failure is not None:
@@ -310,12 +323,14 @@ def execute(
     m = result.metrics
     if json_out:
         emit_json({"pipeline": spec.name, "track": track_name, "store": str(store), "seed": seed,
+                   "controller": controller_kind,
                    "record": str(record) if record else None, "failure": result.failure,
                    "rerun": str(target.arg) if target.kind == "save" else str(target), **m})
     else:
         out_console.print(f"{track_name}: {m['steps']} steps, mean error {m['mean_error_px']:.3f} px "
                           f"(max {m['max_error_px']:.2f}), coverage {100 * m['coverage']:.1f} %, "
-                          f"controller {m['compute_ms_per_step']:.2f} ms/step"
+                          f"{controller_kind} controller {m['compute_ms_per_step']:.2f} ms/step "
+                          f"(p99 {m['compute_ms_p99']:.2f})"
                           + ("" if m["success"] or result.failure else f" — not finished within {steps or 1000} steps"))
     end_run(result, record, trace, json_out)
 
@@ -399,6 +414,7 @@ PAPER_ERRORS_PX = (0.790, 1.248, 1.866)  # Sect. 5.1, its three "complex traject
 def demo(
     out: Path = typer.Option(Path("out/demo"), "--out", "-o", help="Folder for the store, plans and recorded runs."),
     seed: int = typer.Option(0, "--seed", help="Seed of the simulator's resets."),
+    controller_kind: str = ControllerOption,
     json_out: bool = JsonOption,
 ) -> None:
     """The paper's car game end to end on the bundled sample logs.
@@ -409,13 +425,15 @@ def demo(
 
     Example: ichain demo --out out/demo
     """
+    check_controller(controller_kind, "--controller")
     spec = load_pipeline("car_game")
     store = out / "store"
     _, learned, _ = fit_store(spec, None, store, refit=False, quiet=json_out)
     if not json_out:
         err_console.print(f"learned {store}: fitted {len(learned.fitted)} models, reused {len(learned.reused)}")
     st, levels = open_chain(spec, store)
-    controller = ChainController(spec, levels, st.model, margin=MARGIN)
+    chain = ChainModel(spec, levels, st.model, st.support, TensorCache(st.root / "cache" / "tables")) \
+        if controller_kind != "greedy" else None
     env, _ = resolve_simulator(spec.simulator or spec.name, str(spec.source))
     rows = []
     for name, task in ((n, t) for n, t in spec.tasks.items() if t.track):
@@ -427,7 +445,8 @@ def demo(
         trace_file = out / "runs" / f"{name}.rrd"
         with traced_track(RerunTarget("save", str(trace_file)), spec, st, levels, waypoints, seed=seed,
                           name=f"demo {name} seed {seed}") as trace:
-            result = follow_track(env, spec, controller, waypoints, seed=seed, observer=trace)
+            controller = build_track_controller(spec, st.manifest, st.model, waypoints, controller_kind, chain=chain)
+            result = follow_track(env, spec, controller, seed=seed, observer=trace)
             if trace is not None:
                 trace.finish(result.metrics)
         record_run(out / "runs" / f"{name}.mcap", spec, result, seed, f"demo: {name}")
@@ -435,12 +454,12 @@ def demo(
                      **result.metrics})
     ok = all(r["success"] for r in rows)
     if json_out:
-        emit_json({"store": str(store), "runs": rows, "paper_errors_px": list(PAPER_ERRORS_PX), "ok": ok})
+        emit_json({"store": str(store), "controller": controller_kind, "runs": rows, "paper_errors_px": list(PAPER_ERRORS_PX), "ok": ok})
     else:
-        out_console.print(f"{'track':<14} {'mean error':>11} {'max':>7} {'coverage':>9} {'steps':>6}")
+        out_console.print(f"{'track':<14} {'mean error':>11} {'max':>7} {'coverage':>9} {'steps':>6} {'ms/step p99':>12}")
         for r in rows:
             out_console.print(f"{r['task']:<14} {r['mean_error_px']:>8.3f} px {r['max_error_px']:>7.2f} "
-                              f"{100 * r['coverage']:>8.1f}% {r['steps']:>6}")
+                              f"{100 * r['coverage']:>8.1f}% {r['steps']:>6} {r['compute_ms_p99']:>12.2f}")
         out_console.print("paper (Sect. 5.1, its three trajectories): "
                           + ", ".join(f"{e:.3f}" for e in PAPER_ERRORS_PX) + " px")
         out_console.print(f"runs recorded in {out / 'runs'} (see them with: ichain logs info {out / 'runs'}; "

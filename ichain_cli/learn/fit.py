@@ -276,11 +276,15 @@ class _Fitter:
             if role == "inverse" and forward is not None:
                 metrics["effect_rmse"] = effect_rmse(*forward, X, fitted.oof)
             model, entry_params, noise = fitted.model, fitted.params, fitted.covariance.tolist()
-        limits = None
+        limits, step_norm = None, None
         if role in ("forward", "passive", "joint"):
             # the first inputs are s_j(t), in the order of the outputs s_j(t+1)
             step = np.abs(Y - X[:, : Y.shape[1]])
-            limits = {name.rsplit("[", 1)[0]: float(v) for name, v in zip(ts.outputs, np.percentile(step, 99, axis=0))}
+            per_var = np.percentile(step, 99, axis=0)
+            limits = {name.rsplit("[", 1)[0]: float(v) for name, v in zip(ts.outputs, per_var)}
+            moving = per_var > 0
+            if moving.any():
+                step_norm = float(np.percentile(np.linalg.norm(step[:, moving] / per_var[moving], axis=1), 99))
         try:
             blob = dump_model(model)
         except StoreError as err:
@@ -293,7 +297,7 @@ class _Fitter:
             execution = execution_noise(ts, limits)
         entry = ModelEntry(file=blob_path(digest, "model"), sha256=digest, estimator=estimator, params=entry_params,
                            noise_covariance=noise, execution_noise_covariance=execution, metrics=metrics,
-                           step_limits=limits, support=self._support(role, X, Y), **common)
+                           step_limits=limits, step_norm=step_norm, support=self._support(role, X, Y), **common)
         return entry, model, None
 
     def _support(self, role: str, X: np.ndarray, Y: np.ndarray) -> ArrayFile | None:

@@ -58,15 +58,16 @@ def chain_top(p: Pipeline) -> str:
     return node
 
 
-def build_levels(p: Pipeline, manifest: Manifest, chain: list[str]) -> list[Level]:
-    """Levels robot..top with their stored models; a missing model is a PlanError naming the edge."""
+def build_levels(p: Pipeline, manifest: Manifest, chain: list[str], *, inverses: bool = True) -> list[Level]:
+    """Levels robot..top with their stored models; a missing model is a PlanError naming the edge. Without
+    `inverses` only forward models are needed (controllers that search through them)."""
     levels = []
     for k, obj in enumerate(chain):
         edge = robot_edge(p) if k == 0 else f"{chain[k - 1]}/{obj}"
         entry = manifest.edges.get(edge)
         forward = entry.models.get("forward") if entry else None
         inverse = entry.models.get("inverse") if entry else None
-        if forward is None or (k > 0 and inverse is None):
+        if forward is None or (inverses and k > 0 and inverse is None):
             why = "; ".join(f"{r}: {w}" for r, w in entry.missing.items()) if entry else "not in the store"
             raise PlanError(f"the store has no {'forward' if forward is None else 'inverse'} model for edge {edge} "
                             f"({why})", hint="learn it from logs that cover both objects")

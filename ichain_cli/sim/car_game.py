@@ -15,6 +15,7 @@ from ichain_cli.sim.demos import Demonstration, Step, rollout
 SCREEN = (800.0, 600.0)
 CAR_START = (400.0, 300.0)
 HAND_LIMIT = 5.0
+CURVES = ("tanh", "power")     # the shapes a joystick axis may have (CarGame `curve`)
 
 
 class CarGame(InteractionEnv):
@@ -27,6 +28,29 @@ class CarGame(InteractionEnv):
     deflection times `max_speed` px per frame (holonomic; forward is up the screen), with position
     noise per control step, clipped to the screen. The joystick holds its new position for the whole
     step, so the car's step is driven by the joystick state at t+1 (the paper's timing convention).
+
+    Parameters (the defaults are the game of the sample logs; every one is keyword-only):
+
+    - `max_step_cm` (2.0): the farthest the hand moves toward its target in one control step, cm.
+    - `hand_noise_cm` (0.02): standard deviation of the hand's Gaussian landing noise per axis, cm.
+    - `joystick_noise` (0.01): standard deviation of the noise on each joystick reading (deflection units).
+    - `dead_zone_cm` (0.3): hand offsets up to this size (per axis) leave the stick at 0, cm.
+    - `saturation_cm` (4.0): the offset at which an axis reaches full deflection 1, cm (> `dead_zone_cm`).
+    - `curve` ("tanh"): the shape of an axis between dead zone and saturation, with excess =
+      |offset| - dead_zone_cm and span = saturation_cm - dead_zone_cm: "tanh" is
+      tanh(gain * excess) / tanh(gain * span), "power" is (excess / span) ** exponent; both capped at 1
+      and signed like the offset.
+    - `gain` (0.6): the tanh curve's stiffness, 1/cm (larger: steeper near the dead zone); tanh only.
+    - `exponent` (1.0): the power curve's exponent (< 1: steep near the dead zone, > 1: soft); power only.
+    - `cross_talk` (0.0): how much each axis's deflection leaks into the other when the hand moves the
+      stick: lr' = lr + cross_talk * fb, fb' = fb + cross_talk * lr, after each axis's curve, clipped to
+      [-1, 1]; |cross_talk| < 1. A person moving the stick directly (`drive_joystick`) sets it as is.
+    - `max_speed_px` (3.0): the car's speed per game frame at full deflection, px.
+    - `ticks` (10): game frames per control step.
+    - `car_noise_px` (0.5): standard deviation of the car's position noise per control step and axis, px.
+
+    Invalid parameters (a negative noise, an unknown curve, a dead zone not below the saturation, a
+    non-positive step, speed, gain or exponent, ...) raise ValueError naming the parameter.
     """
 
     pipeline: ClassVar[str] = "car_game"
@@ -34,29 +58,49 @@ class CarGame(InteractionEnv):
     def __init__(self, *, max_step_cm: float = 2.0, hand_noise_cm: float = 0.02,
                  joystick_noise: float = 0.01, dead_zone_cm: float = 0.3, gain: float = 0.6,
                  saturation_cm: float = 4.0, max_speed_px: float = 3.0, ticks: int = 10,
-                 car_noise_px: float = 0.5) -> None:
+                 car_noise_px: float = 0.5, curve: str = "tanh", exponent: float = 1.0,
+                 cross_talk: float = 0.0) -> None:
+        _check_parameters(max_step_cm=max_step_cm, hand_noise_cm=hand_noise_cm, joystick_noise=joystick_noise,
+                          dead_zone_cm=dead_zone_cm, gain=gain, saturation_cm=saturation_cm,
+                          max_speed_px=max_speed_px, ticks=ticks, car_noise_px=car_noise_px, curve=curve,
+                          exponent=exponent, cross_talk=cross_talk)
         super().__init__()
-        self.max_step_cm = max_step_cm
-        self.hand_noise_cm = hand_noise_cm
-        self.joystick_noise = joystick_noise
-        self.dead_zone_cm = dead_zone_cm
-        self.gain = gain
-        self.saturation_cm = saturation_cm
-        self.max_speed_px = max_speed_px
-        self.ticks = ticks
-        self.car_noise_px = car_noise_px
+        self.max_step_cm = float(max_step_cm)
+        self.hand_noise_cm = float(hand_noise_cm)
+        self.joystick_noise = float(joystick_noise)
+        self.dead_zone_cm = float(dead_zone_cm)
+        self.gain = float(gain)
+        self.saturation_cm = float(saturation_cm)
+        self.max_speed_px = float(max_speed_px)
+        self.ticks = int(ticks)
+        self.car_noise_px = float(car_noise_px)
+        self.curve = curve
+        self.exponent = float(exponent)
+        self.cross_talk = float(cross_talk)
         self.hand = np.zeros(2)
         self.stick = np.zeros(2)
         self.car = np.array(CAR_START)
         self.stick_reading = np.zeros(2)
 
     def joystick_axis(self, offset_cm: float) -> float:
-        """Deflection in [-1, 1] for a hand offset: 0 in the dead zone, tanh-shaped, saturating."""
+        """Deflection in [-1, 1] for a hand offset along one axis: 0 in the dead zone, then the `curve`
+        (tanh-shaped or a power law), saturating at `saturation_cm`. No cross-talk (`stick_for`)."""
         excess = abs(offset_cm) - self.dead_zone_cm
         if excess <= 0:
             return 0.0
+        if self.curve == "power":
+            return math.copysign(min(1.0, (excess / (self.saturation_cm - self.dead_zone_cm)) ** self.exponent),
+                                 offset_cm)
         full = math.tanh(self.gain * (self.saturation_cm - self.dead_zone_cm))
         return math.copysign(min(1.0, math.tanh(self.gain * excess) / full), offset_cm)
+
+    def stick_for(self, hand: np.ndarray) -> np.ndarray:
+        """The stick's true deflection (lr, fb) with the hand at `hand` (x, y): each axis's curve, then cross-talk."""
+        stick = np.array([self.joystick_axis(v) for v in hand])
+        if self.cross_talk != 0.0:  # skipped at 0 so the default game's arithmetic is exactly the old one
+            lr, fb = stick
+            stick = np.clip([lr + self.cross_talk * fb, fb + self.cross_talk * lr], -1.0, 1.0)
+        return stick
 
     # -- InteractionEnv ----------------------------------------------------------------------
     def _reset_state(self, overrides: dict[str, dict[str, Any]]) -> None:
@@ -64,7 +108,7 @@ class CarGame(InteractionEnv):
         car = overrides.get("car", {})
         self.hand = np.array([hand.get("x", 0.0), hand.get("y", 0.0)], dtype=float)
         self.car = np.array([car.get("x", CAR_START[0]), car.get("y", CAR_START[1])], dtype=float)
-        self._set_stick(np.array([self.joystick_axis(v) for v in self.hand]))
+        self._set_stick(self.stick_for(self.hand))
         if "joystick" in overrides:
             js = overrides["joystick"]
             self._set_stick(np.array([js.get("lr", self.stick[0]), js.get("fb", self.stick[1])]))
@@ -77,7 +121,7 @@ class CarGame(InteractionEnv):
             move *= self.max_step_cm / dist
         noise = self.np_random.normal(0.0, self.hand_noise_cm, 2)
         self.hand = np.clip(self.hand + move + noise, -HAND_LIMIT, HAND_LIMIT)
-        self._set_stick(np.array([self.joystick_axis(v) for v in self.hand]))
+        self._set_stick(self.stick_for(self.hand))
         self._run_game()
 
     def _observe(self) -> dict[str, dict[str, Any]]:
@@ -108,6 +152,35 @@ class CarGame(InteractionEnv):
         velocity = self.max_speed_px * np.array([self.stick[0], -self.stick[1]])
         noise = self.np_random.normal(0.0, self.car_noise_px, 2)
         self.car = np.clip(self.car + self.ticks * velocity + noise, (0.0, 0.0), SCREEN)
+
+
+def _check_parameters(**params: Any) -> None:
+    """ValueError naming the first CarGame parameter that makes no game (see CarGame's docstring)."""
+    curve = params.pop("curve")
+    if curve not in CURVES:
+        raise ValueError(f"CarGame: unknown curve {curve!r} (valid: {', '.join(map(repr, CURVES))})")
+    ticks = params.pop("ticks")
+    if isinstance(ticks, bool) or not isinstance(ticks, (int, np.integer)) or ticks < 1:
+        raise ValueError(f"CarGame: ticks must be a positive whole number of game frames, got {ticks!r}")
+    for name, value in params.items():
+        if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)) \
+                or not math.isfinite(value):
+            raise ValueError(f"CarGame: {name} must be a finite number, got {value!r}")
+    for name in ("hand_noise_cm", "joystick_noise", "car_noise_px", "dead_zone_cm"):
+        if params[name] < 0:
+            raise ValueError(f"CarGame: {name} must be >= 0, got {params[name]!r}")
+    for name in ("max_step_cm", "max_speed_px", "gain", "exponent", "saturation_cm"):
+        if params[name] <= 0:
+            raise ValueError(f"CarGame: {name} must be > 0, got {params[name]!r}")
+    if params["dead_zone_cm"] >= params["saturation_cm"]:
+        raise ValueError(f"CarGame: dead_zone_cm ({params['dead_zone_cm']!r}) must be below saturation_cm "
+                         f"({params['saturation_cm']!r}), or the stick jumps from 0 to full deflection")
+    if params["dead_zone_cm"] >= HAND_LIMIT:
+        raise ValueError(f"CarGame: dead_zone_cm ({params['dead_zone_cm']!r}) must be below the hand's reach "
+                         f"({HAND_LIMIT} cm), or the stick never moves")
+    if not -1.0 < params["cross_talk"] < 1.0:
+        raise ValueError(f"CarGame: cross_talk must lie in (-1, 1), got {params['cross_talk']!r} "
+                         "(at +-1 the two axes can no longer be told apart)")
 
 
 def _self_play(env: gym.Env, rng: np.random.Generator, steps: int) -> Iterator[Step]:

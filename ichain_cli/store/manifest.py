@@ -52,6 +52,10 @@ class ModelEntry(_Model):
     step_limits: dict[str, float] | None = Field(
         default=None, description="forward only: 99th percentile of |s(t+1) - s(t)| per variable in the training "
                                   "data, what the level can do in one step")
+    step_norm: float | None = Field(
+        default=None, description="forward only: 99th percentile of the Euclidean norm of (s(t+1) - s(t)) / "
+                                  "step_limits: the shape of what the level reaches in one step (1 for a round "
+                                  "reach, sqrt(n) for a box)")
     support: ArrayFile | None = Field(
         default=None, description="where planning may trust the model: for activation/deactivation the training "
                                   "inputs at which the edge switched (on, resp. off); for forward models their "

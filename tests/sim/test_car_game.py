@@ -1,6 +1,8 @@
-"""The car game simulator: the dynamics of DESIGN.md §4, determinism, and its demonstrators."""
+"""The car game simulator: the dynamics of DESIGN.md §4, its parameters, determinism, and its demonstrators."""
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 import pytest
@@ -100,3 +102,96 @@ def test_demonstrators_cover_their_levels():
     stick = np.array([[s.obs["joystick"]["lr"], s.obs["joystick"]["fb"]] for s in drive])
     assert np.abs(stick).max() > 0.6
     assert len(play) == len(drive) == 101
+
+
+def _old_joystick_axis(offset_cm: float) -> float:
+    """The default game's stick as it was before the curve was a parameter (the sample logs' game)."""
+    excess = abs(offset_cm) - 0.3
+    if excess <= 0:
+        return 0.0
+    full = math.tanh(0.6 * (4.0 - 0.3))
+    return math.copysign(min(1.0, math.tanh(0.6 * excess) / full), offset_cm)
+
+
+def test_default_parameters_reproduce_the_old_stick_exactly():
+    env = CarGame()
+    assert (env.curve, env.exponent, env.cross_talk) == ("tanh", 1.0, 0.0)
+    for v in np.linspace(-5.0, 5.0, 1001):
+        assert env.joystick_axis(float(v)) == _old_joystick_axis(float(v))
+    # hand-computed: tanh(0.6 * 1.7) / tanh(0.6 * 3.7), and 0.7 cm of excess backwards
+    assert env.joystick_axis(2.0) == pytest.approx(0.7882459348, abs=1e-9)
+    assert env.joystick_axis(-1.0) == pytest.approx(-0.4064065456, abs=1e-9)
+    hand = np.array([2.0, -1.0])
+    assert env.stick_for(hand).tolist() == [_old_joystick_axis(2.0), _old_joystick_axis(-1.0)]
+
+
+def test_power_law_with_known_answers():
+    env = CarGame(curve="power", exponent=2.0, dead_zone_cm=0.5, saturation_cm=4.5)
+    axis = env.joystick_axis
+    assert axis(0.4) == 0.0 and axis(-0.5) == 0.0             # dead zone
+    assert axis(2.5) == pytest.approx(0.25)                   # (2 / 4) ** 2
+    assert axis(-3.5) == pytest.approx(-0.5625)               # -(3 / 4) ** 2
+    assert axis(4.5) == pytest.approx(1.0) and axis(-5.0) == -1.0   # saturated
+    root = CarGame(curve="power", exponent=0.5, dead_zone_cm=0.5, saturation_cm=4.5).joystick_axis
+    assert root(1.5) == pytest.approx(0.5)                    # (1 / 4) ** 0.5: steep near the dead zone
+    linear = CarGame(curve="power", dead_zone_cm=0.0, saturation_cm=4.0).joystick_axis
+    assert linear(1.0) == pytest.approx(0.25) and linear(-3.0) == pytest.approx(-0.75)
+    # the tanh gain has no say in the power law
+    assert CarGame(curve="power", gain=5.0).joystick_axis(2.0) == CarGame(curve="power").joystick_axis(2.0)
+
+
+def test_cross_talk_mixes_the_axes_with_known_answers():
+    # a linear stick with no dead zone (offset / 4) and no noise, so the readings are the true deflection
+    env = CarGame(curve="power", dead_zone_cm=0.0, saturation_cm=4.0, cross_talk=0.1, max_step_cm=10.0,
+                  hand_noise_cm=0.0, joystick_noise=0.0)
+    np.testing.assert_allclose(env.stick_for(np.array([2.0, 1.0])), [0.5 + 0.1 * 0.25, 0.25 + 0.1 * 0.5])
+    np.testing.assert_allclose(env.stick_for(np.array([4.0, -2.0])), [0.95, -0.4])
+    np.testing.assert_allclose(env.stick_for(np.array([4.0, 4.0])), [1.0, 1.0])      # 1.1 clipped
+    np.testing.assert_allclose(env.stick_for(np.array([-4.0, 0.0])), [-1.0, -0.1])
+    env.reset(seed=0)
+    obs, *_ = env.step({"x": 2.0, "y": 1.0})
+    assert (obs["joystick"]["lr"], obs["joystick"]["fb"]) == pytest.approx((0.525, 0.30))
+    # a person moving the stick directly sets it as is: the leak is in the hand's grip on it
+    obs, *_ = env.drive_joystick(0.5, 0.25)
+    assert (obs["joystick"]["lr"], obs["joystick"]["fb"]) == (0.5, 0.25)
+    obs, _ = env.reset(seed=0, options={"state": {"hand": {"x": 0.0, "y": 2.0}}})
+    assert (obs["joystick"]["lr"], obs["joystick"]["fb"]) == pytest.approx((0.05, 0.5))
+
+
+@pytest.mark.parametrize("params, words", [
+    ({"hand_noise_cm": -0.1}, "hand_noise_cm must be >= 0"),
+    ({"joystick_noise": -1e-3}, "joystick_noise must be >= 0"),
+    ({"car_noise_px": -0.5}, "car_noise_px must be >= 0"),
+    ({"dead_zone_cm": -0.1}, "dead_zone_cm must be >= 0"),
+    ({"curve": "cubic"}, "unknown curve 'cubic' (valid: 'tanh', 'power')"),
+    ({"dead_zone_cm": 4.0}, "dead_zone_cm (4.0) must be below saturation_cm (4.0)"),
+    ({"dead_zone_cm": 5.0, "saturation_cm": 6.0}, "below the hand's reach"),
+    ({"saturation_cm": 0.0}, "saturation_cm must be > 0"),
+    ({"max_step_cm": 0.0}, "max_step_cm must be > 0"),
+    ({"max_speed_px": -3.0}, "max_speed_px must be > 0"),
+    ({"gain": 0.0}, "gain must be > 0"),
+    ({"curve": "power", "exponent": -1.0}, "exponent must be > 0"),
+    ({"cross_talk": 1.0}, "cross_talk must lie in (-1, 1)"),
+    ({"ticks": 0}, "ticks must be a positive whole number"),
+    ({"ticks": 2.5}, "ticks must be a positive whole number"),
+    ({"gain": float("nan")}, "gain must be a finite number"),
+    ({"max_step_cm": "2"}, "max_step_cm must be a finite number"),
+])
+def test_invalid_parameters_raise(params, words):
+    with pytest.raises(ValueError) as err:
+        CarGame(**params)
+    assert words in str(err.value)
+
+
+@pytest.mark.parametrize("params", [
+    {"curve": "power", "exponent": 0.6, "cross_talk": 0.08, "dead_zone_cm": 0.2, "saturation_cm": 3.2},
+    {"curve": "power", "exponent": 1.4, "max_step_cm": 1.3, "max_speed_px": 2.1, "car_noise_px": 0.2},
+    {"gain": 1.2, "dead_zone_cm": 0.6, "saturation_cm": 4.5, "cross_talk": 0.1, "joystick_noise": 0.02,
+     "hand_noise_cm": 0.03, "max_speed_px": 4.0},
+    {"hand_noise_cm": 0.0, "joystick_noise": 0.0, "car_noise_px": 0.0, "ticks": 3, "cross_talk": -0.05},
+])
+def test_non_default_games_follow_the_protocol(car, params):
+    check_simulator(CarGame(**params), car, steps=30)
+    env = CarGame(**params)
+    for kind in env.demonstrations:   # the demonstrators run on any game of the family
+        assert len(list(kind.run(env, np.random.default_rng(1), 20))) == 21

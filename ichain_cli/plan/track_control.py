@@ -1,0 +1,454 @@
+"""Following a track down an interaction chain in real time: a feasibility-aware Algorithm 1 and an MPC baseline.
+
+The paper's Algorithm 1 (Sect. 3.2.2) plans the top object's next state, inverts it into the
+predecessor's, and recurses down to the robot. Asking the top for a full step along the path fails
+where the levels below cannot change fast enough (a slow hand cannot swing a stick round a bend in
+one step). `FollowController` keeps every level's next state inside what the levels below can
+reach from where they are now:
+
+- what the robot reaches in one step is learned (`Reach`: the per-variable step limits and the shape
+  of the observed steps, round or box);
+- every level's forward model is compiled into a table (`plan.compiled`), so the whole chain's
+  answer to a robot state is a few interpolations: the top's reachable set is the image of the
+  robot's reachable set pushed up the chain;
+- at plan time a speed profile along the path (`SpeedProfile`, a dynamic programme over arc position
+  and speed) finds where the path must be taken slowly: consecutive steps must ask the robot for
+  states within its reach of each other, so the car slows before bends the hand cannot turn through
+  in time;
+- each control step picks the fastest speed whose robot state is reachable now and from which the rest
+  of the path stays feasible, looks up the robot state for that step (the noise-robust inverse as a
+  table) and refines it locally, minimising the expected error under the robot's learned execution
+  noise (errors across the path count fully, along it a quarter: the metric is the distance to the
+  path).
+
+`MPCController` is what a robotics user would pick instead: a cross-entropy-method model-predictive
+controller over the robot's next states, horizon 4, through the same compiled models, with a
+contouring cost (squared distance to the path, minus progress along it). `GreedyController` is the
+previous Algorithm 1 (per-level step boxes, `follow.ChainController`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+
+from ichain_cli.errors import TrackError, UsageError, did_you_mean
+from ichain_cli.plan.collapsed import TensorCache
+from ichain_cli.plan.compiled import Compiled, compile_forward
+from ichain_cli.plan.follow import ChainController, Level, PathTracker, build_levels, chain_to, chain_top
+from ichain_cli.spec import Pipeline
+from ichain_cli.store.manifest import Manifest, ModelEntry
+
+CONTROLLERS = ("follow", "mpc", "greedy")
+DEFAULT_CONTROLLER = "follow"
+MARGIN = 0.9            # of the top level's learned step limit: how far the greedy controller heads per step
+PLAN_REACH = 0.8        # the speed profile asks the robot for at most this share of its reach per step
+ALONG_WEIGHT = 0.25     # along-path error counts a quarter of cross-path error (the metric ignores it)
+SPEEDS = 24
+NOISE_SAMPLES = 8
+
+
+@dataclass(frozen=True)
+class Reach:
+    """What a position-controlled robot reaches in one step, learned from its own level's training steps:
+    |delta_i| <= limits_i and |delta / limits|_2 <= norm (norm ~ 1 for a round reach, sqrt(n) for a box)."""
+
+    limits: np.ndarray
+    norm: float
+    low: np.ndarray         # the robot's variable ranges
+    high: np.ndarray
+
+    @classmethod
+    def of(cls, level: Level) -> Reach:
+        limits = np.where(np.isfinite(level.limits), level.limits, level.high - level.low)
+        norm = level.forward.step_norm or float(np.sqrt(len(limits)))
+        return cls(np.maximum(limits, 1e-12), float(norm), level.low, level.high)
+
+    def size(self, delta: np.ndarray) -> np.ndarray:
+        """How much of the reach each row of `delta` uses (<= 1: reachable)."""
+        scaled = np.abs(delta) / self.limits
+        return np.maximum(scaled.max(axis=-1), np.linalg.norm(scaled, axis=-1) / self.norm)
+
+    def project(self, current: np.ndarray, targets: np.ndarray, share: float = 1.0) -> np.ndarray:
+        """Targets pulled back toward `current` (direction kept) into `share` of the reach, within range."""
+        delta = targets - current
+        used = self.size(delta) / share
+        scale = np.where(used > 1.0, 1.0 / np.maximum(used, 1e-12), 1.0)
+        return np.clip(current + delta * scale[..., None], self.low, self.high)
+
+
+class ChainModel:
+    """The chain's compiled forward models: robot states pushed up to the top, level by level."""
+
+    def __init__(self, p: Pipeline, levels: list[Level], load: Callable[[ModelEntry], Any],
+                 support: Callable[[ModelEntry], np.ndarray | None] | None = None,
+                 cache: TensorCache | None = None) -> None:
+        self.p = p
+        self.levels = levels
+        self.reach = Reach.of(levels[0])
+        self.tables: list[Compiled] = []
+        for k in range(1, len(levels)):
+            level, below = levels[k], levels[k - 1]
+            ranges = [(float(lo), float(hi)) for lo, hi in zip(level.low, level.high)]
+            ranges += [(float(lo), float(hi)) for lo, hi in zip(below.low, below.high)]
+            self.tables.append(compile_forward(load(level.forward), level.forward, ranges,
+                                               support=support(level.forward) if support else None,
+                                               cache=cache))
+        cov = levels[0].forward.execution_noise_covariance
+        d = len(levels[0].variables)
+        cov = np.asarray(cov, dtype=float) if cov is not None else np.zeros((d, d))
+        w, v = np.linalg.eigh((cov + cov.T) / 2)
+        z = np.random.default_rng(0).standard_normal((NOISE_SAMPLES // 2, d))
+        self.noise = np.vstack([z, -z]) @ (v * np.sqrt(np.clip(w, 0.0, None))).T   # fixed, antithetic draws
+        top = levels[-1]
+        if not {"x", "y"} <= set(top.variables):
+            raise TrackError(f"a track moves x and y, and '{top.obj}' has {top.variables}", file=p.name)
+        self.xy = [top.variables.index("x"), top.variables.index("y")]
+
+    def states(self, obs: dict[str, dict[str, Any]]) -> list[np.ndarray]:
+        return [np.array([float(obs[lv.obj][v]) for v in lv.variables]) for lv in self.levels]
+
+    def up(self, states: list[np.ndarray], robot: np.ndarray) -> list[np.ndarray]:
+        """Every level's next state (rows) for robot next states `robot` (rows), from the current `states`."""
+        out = [robot]
+        for k, table in enumerate(self.tables, start=1):
+            out.append(table.at(states[k])(out[-1]))
+        return out
+
+    def rollout_step(self, states: list[np.ndarray], robot: np.ndarray) -> list[np.ndarray]:
+        """Like `up`, with each row's own current states (rows of `states[k]`): one step of many rollouts."""
+        out = [robot]
+        for k, table in enumerate(self.tables, start=1):
+            out.append(table(states[k], out[-1]))
+        return out
+
+
+def _robot_grid(reach: Reach, n: int = 81, samples: int = 20000) -> np.ndarray:
+    """Robot states covering its range: a grid for up to three variables, random draws beyond."""
+    d = len(reach.low)
+    if d <= 3:
+        per = int(round(n if d <= 2 else 31))
+        axes = [np.linspace(lo, hi, per) for lo, hi in zip(reach.low, reach.high)]
+        return np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, d)
+    return np.random.default_rng(0).uniform(reach.low, reach.high, (samples, d))
+
+
+class StepMap:
+    """The top level's one-step displacement (x, y) as a function of the robot's next state, with the other
+    levels at reference states, and its inverse as a table: for a wanted displacement the robot state
+    nearest the robot's rest state among those that give it (the least deflected, so the most responsive),
+    or the closest one can get."""
+
+    def __init__(self, chain: ChainModel, reference: list[np.ndarray], *, nodes: int = 61) -> None:
+        self.chain = chain
+        robot = _robot_grid(chain.reach)
+        top = chain.up(reference, robot)[-1]
+        disp = top[:, chain.xy] - reference[-1][chain.xy]
+        centre = (chain.reach.low + chain.reach.high) / 2
+        scale = chain.reach.limits
+        still = np.linalg.norm(disp, axis=1)
+        rest_cost = still / max(float(still.max()), 1e-12) + 1e-3 * np.linalg.norm((robot - centre) / scale, axis=1)
+        self.rest = robot[int(np.argmin(rest_cost))]
+        self.vmax = float(np.max(np.abs(disp))) * 1.0 + 1e-9
+        self.axis = np.linspace(-self.vmax, self.vmax, nodes)
+        wanted = np.stack(np.meshgrid(self.axis, self.axis, indexing="ij"), axis=-1).reshape(-1, 2)
+        self.resolution = float(self.axis[1] - self.axis[0])
+        noise = chain.levels[-1].forward.noise_covariance
+        tol = max(self.resolution / 4, 0.25 * float(np.sqrt(np.mean(np.diag(np.asarray(noise))[chain.xy])))
+                  if noise else self.resolution / 4)
+        deflection = np.linalg.norm((robot - self.rest) / scale, axis=1)
+        best = np.zeros((len(wanted), robot.shape[1]))
+        for start in range(0, len(wanted), 128):
+            part = wanted[start:start + 128]
+            err = np.linalg.norm(disp[None, :, :] - part[:, None, :], axis=2)
+            cost = np.maximum(err - tol, 0.0) ** 2 * 1e6 + deflection[None, :] ** 2
+            best[start:start + 128] = robot[np.argmin(cost, axis=1)]
+        # the grid is coarse where the chain is steep: refine each pick locally, twice, through the chain
+        cell = (chain.reach.high - chain.reach.low) / (len(np.unique(robot[:, 0])) - 1 if robot.shape[1] <= 3 else 20)
+        offsets = np.stack(np.meshgrid(*[np.linspace(-1, 1, 9)] * robot.shape[1], indexing="ij"),
+                           axis=-1).reshape(-1, robot.shape[1]) if robot.shape[1] <= 3 else \
+            np.random.default_rng(1).uniform(-1, 1, (128, robot.shape[1]))
+        for shrink in (1.0, 1 / 8):
+            cands = np.clip(best[:, None, :] + offsets[None, :, :] * cell * shrink, chain.reach.low, chain.reach.high)
+            flat = cands.reshape(-1, robot.shape[1])
+            got = chain.up(reference, flat)[-1][:, chain.xy] - reference[-1][chain.xy]
+            err = np.linalg.norm(got.reshape(len(wanted), len(offsets), 2) - wanted[:, None, :], axis=2)
+            dev = np.linalg.norm((cands - self.rest) / scale, axis=2)
+            pick = np.argmin(np.maximum(err - tol, 0.0) ** 2 * 1e6 + dev**2, axis=1)
+            best = cands[np.arange(len(wanted)), pick]
+            miss = err[np.arange(len(wanted)), pick]
+        self.robot = best.reshape(nodes, nodes, -1)
+        self.miss = miss.reshape(nodes, nodes)
+        self.tol = tol
+
+    def inverse(self, disp: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(robot state, how far its displacement misses the wanted one) for wanted displacements (rows)."""
+        from ichain_cli.plan.compiled import interpolate
+        axes = [self.axis, self.axis]
+        values = np.concatenate([self.robot, self.miss[..., None]], axis=-1)
+        out = interpolate(axes, values, disp)
+        outside = np.maximum(np.abs(disp) - self.vmax, 0.0).max(axis=1)
+        return out[:, :-1], out[:, -1] + outside
+
+
+class SpeedProfile:
+    """How fast to take each part of the path (a dynamic programme over arc position and speed).
+
+    A step from arc position i at speed j asks the robot for the state `robot[i, j]` that moves the top
+    from P[i] to P[i + n_j]. From arriving at i with speed j_in (the robot at the state that step asked
+    for), the next step's robot state must lie within PLAN_REACH of the robot's reach; `cost[i, j_in]`
+    is the least number of steps (plus a small price on the robot's moves) to the end of the path.
+    """
+
+    def __init__(self, points: np.ndarray, step_map: StepMap, reach: Reach, *, speeds: int = SPEEDS,
+                 smooth: float = 0.05) -> None:
+        self.points = points
+        m = len(points) - 1
+        self.speeds = np.arange(1, speeds + 1) * step_map.vmax / speeds
+        self.n = np.maximum(1, np.round(self.speeds).astype(int))
+        i = np.arange(m + 1)
+        self.next = np.minimum(i[:, None] + self.n[None, :], m)                     # (M+1, J)
+        disp = (points[self.next] - points[i][:, None, :]).reshape(-1, 2)
+        robot, miss = step_map.inverse(disp)
+        self.robot = robot.reshape(m + 1, speeds, -1)
+        self.valid = (miss <= max(2 * step_map.tol, 0.5 * step_map.resolution)).reshape(m + 1, speeds)
+        self.reach = reach
+        self.smooth = smooth
+        previous = np.maximum(i[:, None] - self.n[None, :], 0)
+        arriving = self.robot[previous, np.arange(speeds)[None, :]]                  # (M+1, J_in, d)
+        arriving[i[:, None] - self.n[None, :] < 0] = step_map.rest
+        cost = np.full((m + 1, speeds), np.inf)
+        cost[m] = 0.0
+        for k in range(m - 1, -1, -1):
+            cost[k] = self._best(k, arriving[k], cost)[1]
+        self.cost = cost
+
+    def _best(self, k: int, robot_now: np.ndarray, cost: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(best speed index, its cost) per row of `robot_now` at arc index k."""
+        ahead = cost[self.next[k], np.arange(len(self.speeds))]
+        ahead = np.where(self.valid[k], ahead, np.inf)
+        delta = self.robot[k][None, :, :] - robot_now[:, None, :]
+        used = self.reach.size(delta)
+        scaled = (delta / self.reach.limits) ** 2
+        total = 1.0 + self.smooth * scaled.sum(axis=-1) + ahead[None, :]
+        total = np.where(used <= PLAN_REACH, total, np.inf)
+        pick = np.argmin(total, axis=1)
+        return pick, total[np.arange(len(robot_now)), pick]
+
+    def choose(self, k: int, robot_now: np.ndarray) -> int:
+        """The speed index to take from arc index k with the robot at `robot_now`: the best feasible one;
+        where none is (the robot is behind the plan), the one whose robot state is nearest in reach."""
+        pick, value = self._best(k, robot_now[None, :], self.cost)
+        if np.isfinite(value[0]):
+            return int(pick[0])
+        used = self.reach.size(self.robot[k] - robot_now)
+        ahead = np.where(np.isfinite(self.cost[self.next[k], np.arange(len(self.speeds))]), 0.0, 1.0)
+        return int(np.argmin(used + ahead + np.where(self.valid[k], 0.0, 10.0)))
+
+
+class TrackController(Protocol):
+    """Follows one track: `command(obs)` is (the robot command, the next state planned per level), or
+    (None, {}) once the path is finished; `tracker` says how far along the path the top object is."""
+
+    levels: list[Level]
+    tracker: PathTracker
+
+    def command(self, obs: dict[str, dict[str, Any]]) -> tuple[dict[str, Any] | None, dict[str, np.ndarray]]: ...
+
+
+def _as_command(p: Pipeline, robot: Level, state: np.ndarray) -> dict[str, Any]:
+    values = {v: state[i] for i, v in enumerate(robot.variables)}
+    return {v: (bool(values[v]) if p.command[v].type == "bool" else float(values[v])) for v in p.command}
+
+
+def _resample(dense: np.ndarray, arc: np.ndarray, spacing: float = 1.0) -> np.ndarray:
+    at = np.arange(0.0, arc[-1] + 1e-9, spacing)
+    if at[-1] < arc[-1]:
+        at = np.append(at, arc[-1])
+    return np.column_stack([np.interp(at, arc, dense[:, 0]), np.interp(at, arc, dense[:, 1])])
+
+
+class FollowController:
+    """The feasibility-aware Algorithm 1 (see the module's docstring)."""
+
+    def __init__(self, chain: ChainModel, waypoints: np.ndarray, *, step_map: StepMap | None = None,
+                 refine: float = 0.2) -> None:
+        self.chain = chain
+        self.levels = chain.levels
+        self.p = chain.p
+        self.step_map = step_map or StepMap(chain, reference_states(chain))
+        self.tracker = PathTracker(waypoints, self.step_map.vmax)
+        self.points = _resample(self.tracker.dense, self.tracker.arc)
+        self.profile = SpeedProfile(self.points, self.step_map, chain.reach)
+        self.refine = refine
+        self.last_speed: float | None = None
+        axis = np.linspace(-1.0, 1.0, 7)
+        d = len(chain.reach.limits)
+        self.offsets = np.stack(np.meshgrid(*[axis] * d, indexing="ij"), axis=-1).reshape(-1, d) if d <= 3 else \
+            np.random.default_rng(0).uniform(-1.0, 1.0, (256, d))
+
+    def _score(self, states: list[np.ndarray], cands: np.ndarray, target: np.ndarray, tangent: np.ndarray
+               ) -> np.ndarray:
+        """Expected weighted squared error at the target of each candidate robot state, under the learned
+        execution noise (the robot lands around where it is sent, within its range)."""
+        reach = self.chain.reach
+        noisy = np.clip((cands[:, None, :] + self.chain.noise[None, :, :]).reshape(-1, cands.shape[1]),
+                        reach.low, reach.high)
+        top = self.chain.up(states, noisy)[-1][:, self.chain.xy] - target
+        along = top @ tangent
+        across = top - along[:, None] * tangent
+        err = np.sum(across**2, axis=1) + ALONG_WEIGHT * along**2
+        return err.reshape(len(cands), -1).mean(axis=1)
+
+    def command(self, obs: dict[str, dict[str, Any]]) -> tuple[dict[str, Any] | None, dict[str, np.ndarray]]:
+        chain, profile = self.chain, self.profile
+        states = chain.states(obs)
+        here = states[-1][chain.xy]
+        _, done = self.tracker.target(here)
+        if done:
+            return None, {}
+        m = len(self.points) - 1
+        k = min(int(round(self.tracker.progress)), m - 1)
+        j = profile.choose(k, states[0])
+        goal_index = int(profile.next[k, j])
+        target = self.points[goal_index]
+        tangent = self.points[min(goal_index + 1, m)] - self.points[max(goal_index - 1, 0)]
+        tangent = tangent / max(float(np.linalg.norm(tangent)), 1e-12)
+        seed, _ = self.step_map.inverse((target - here)[None, :])
+        reach = chain.reach
+        seed = reach.project(states[0], seed)[0]
+        radius = self.refine * reach.limits
+        best = seed
+        for shrink in (1.0, 0.25):
+            cands = reach.project(states[0], best + self.offsets * radius * shrink)
+            cands = np.vstack([best[None, :], cands])
+            best = cands[int(np.argmin(self._score(states, cands, target, tangent)))]
+        self.last_speed = float(profile.speeds[j])
+        planned = {lv.obj: s[0] for lv, s in zip(self.levels, chain.up(states, best[None, :]))}
+        return _as_command(self.p, self.levels[0], best), planned
+
+
+class MPCController:
+    """Sampling MPC (the cross-entropy method) over the robot's next states for `horizon` steps, through the
+    compiled models; cost: squared distance of the top to the path at each step, minus `progress_weight`
+    times the arc gained by the end of the horizon. The first state of the best plan is sent; the plan is
+    shifted to warm-start the next step."""
+
+    def __init__(self, chain: ChainModel, waypoints: np.ndarray, *, horizon: int = 4, samples: int = 128,
+                 iterations: int = 4, elites: int = 12, progress_weight: float = 0.1, seed: int = 0,
+                 step_map: StepMap | None = None) -> None:
+        self.chain = chain
+        self.levels = chain.levels
+        self.p = chain.p
+        vmax = (step_map or StepMap(chain, reference_states(chain))).vmax
+        self.tracker = PathTracker(waypoints, vmax)
+        self.points = _resample(self.tracker.dense, self.tracker.arc)
+        self.vmax = vmax
+        self.horizon, self.samples, self.iterations, self.elites = horizon, samples, iterations, elites
+        self.progress_weight = progress_weight
+        self.rng = np.random.default_rng(seed)
+        self.mean: np.ndarray | None = None
+
+    def command(self, obs: dict[str, dict[str, Any]]) -> tuple[dict[str, Any] | None, dict[str, np.ndarray]]:
+        chain = self.chain
+        states = chain.states(obs)
+        here = states[-1][chain.xy]
+        _, done = self.tracker.target(here)
+        if done:
+            return None, {}
+        m = len(self.points) - 1
+        k = min(int(round(self.tracker.progress)), m)
+        window = self.points[max(0, k - 5): min(m, k + int(self.horizon * self.vmax) + 10) + 1]
+        base = max(0, k - 5)
+        reach = chain.reach
+        d = len(reach.limits)
+        mean = np.zeros((self.horizon, d)) if self.mean is None else np.vstack([self.mean[1:], self.mean[-1:] * 0])
+        std = np.tile(0.5 * reach.limits, (self.horizon, 1))
+        best_plan, best_cost = None, np.inf
+        for _ in range(self.iterations):
+            moves = mean[None] + std[None] * self.rng.standard_normal((self.samples, self.horizon, d))
+            moves[0] = mean
+            cost = np.zeros(self.samples)
+            now = [np.repeat(s[None, :], self.samples, 0) for s in states]
+            robot = now[0]
+            for h in range(self.horizon):
+                robot = reach.project(robot, robot + moves[:, h])
+                moves[:, h] = robot - now[0]
+                now = chain.rollout_step(now, robot)
+                top = now[-1][:, chain.xy]
+                dist = np.sum((top[:, None, :] - window[None, :, :]) ** 2, axis=2)
+                nearest = np.argmin(dist, axis=1)
+                cost += dist[np.arange(self.samples), nearest]
+            cost -= self.progress_weight * (base + nearest - k)
+            order = np.argsort(cost)[: self.elites]
+            if cost[order[0]] < best_cost:
+                best_cost, best_plan = float(cost[order[0]]), moves[order[0]].copy()
+            mean = moves[order].mean(axis=0)
+            std = moves[order].std(axis=0) + 1e-3 * reach.limits
+        assert best_plan is not None
+        self.mean = best_plan
+        target = reach.project(states[0], states[0] + best_plan[0][None, :])[0]
+        planned = {lv.obj: s[0] for lv, s in zip(self.levels, chain.up(states, target[None, :]))}
+        return _as_command(self.p, self.levels[0], target), planned
+
+
+class GreedyController:
+    """The previous Algorithm 1: per-level step boxes, heading as far along the path as one step goes
+    (`follow.ChainController` with `PathTracker`)."""
+
+    def __init__(self, p: Pipeline, levels: list[Level], load: Callable[[ModelEntry], Any],
+                 waypoints: np.ndarray, margin: float = MARGIN) -> None:
+        self.inner = ChainController(p, levels, load, margin=margin)
+        self.levels = levels
+        self.tracker = PathTracker(waypoints, float(np.min(levels[-1].limits)) * margin)
+        top = levels[-1]
+        if not {"x", "y"} <= set(top.variables):
+            raise TrackError(f"a track moves x and y, and '{top.obj}' has {top.variables}", file=p.name)
+        self.xy = [top.variables.index("x"), top.variables.index("y")]
+
+    def command(self, obs: dict[str, dict[str, Any]]) -> tuple[dict[str, Any] | None, dict[str, np.ndarray]]:
+        top = self.levels[-1]
+        current = self.inner.state(obs, top)
+        goal, done = self.tracker.target(current[self.xy])
+        if done:
+            return None, {}
+        full = current.copy()
+        full[self.xy] = goal
+        return self.inner.command(obs, full)
+
+
+def reference_states(chain: ChainModel) -> list[np.ndarray]:
+    """Each level's state where the step map is drawn: the middle of its range."""
+    return [(lv.low + lv.high) / 2 for lv in chain.levels]
+
+
+def check_controller(kind: str, where: str | None = None) -> str:
+    """`kind` if it names a controller, else a UsageError naming the choices and the closest one."""
+    if kind not in CONTROLLERS:
+        raise UsageError(f"unknown controller '{kind}' ({did_you_mean(kind, CONTROLLERS)})", where=where)
+    return kind
+
+
+def build_track_controller(p: Pipeline, manifest: Manifest, load: Callable[[ModelEntry], Any],
+                           waypoints: np.ndarray, kind: str = DEFAULT_CONTROLLER, *,
+                           support: Callable[[ModelEntry], np.ndarray | None] | None = None,
+                           chain: ChainModel | None = None, cache: TensorCache | None = None) -> TrackController:
+    """A controller of `kind` (follow | mpc | greedy) for the pipeline's chain, from the store's models.
+    `chain` reuses compiled models across tracks; `cache` keeps the compiled tables between runs."""
+    check_controller(kind)
+    levels = chain.levels if chain is not None else \
+        build_levels(p, manifest, chain_to(p, chain_top(p)), inverses=kind == "greedy")
+    if kind == "greedy":
+        return GreedyController(p, levels, load, waypoints)
+    chain = chain or ChainModel(p, levels, load, support, cache)
+    if kind == "mpc":
+        return MPCController(chain, waypoints)
+    return FollowController(chain, waypoints)
+
+
+__all__ = ["CONTROLLERS", "ChainModel", "DEFAULT_CONTROLLER", "FollowController", "GreedyController",
+           "MPCController", "Reach", "SpeedProfile", "StepMap", "TrackController", "build_track_controller",
+           "check_controller", "reference_states"]
