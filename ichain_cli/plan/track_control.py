@@ -37,7 +37,7 @@ import numpy as np
 
 from ichain_cli.errors import TrackError, UsageError, did_you_mean
 from ichain_cli.plan.collapsed import TensorCache
-from ichain_cli.plan.compiled import Compiled, compile_forward
+from ichain_cli.plan.compiled import Compiled, compile_forward, interpolate
 from ichain_cli.plan.follow import ChainController, Level, PathTracker, build_levels, chain_to, chain_top
 from ichain_cli.spec import Pipeline
 from ichain_cli.store.manifest import Manifest, ModelEntry
@@ -126,14 +126,15 @@ class ChainModel:
         return out
 
 
-def _robot_grid(reach: Reach, n: int = 81, samples: int = 20000) -> np.ndarray:
-    """Robot states covering its range: a grid for up to three variables, random draws beyond."""
+def _robot_grid(reach: Reach, samples: int = 20000) -> tuple[np.ndarray, np.ndarray]:
+    """(robot states covering its range, the spacing between neighbours per variable): a grid for up to three
+    variables (81 or 31 nodes each), random draws beyond."""
     d = len(reach.low)
     if d <= 3:
-        per = int(round(n if d <= 2 else 31))
+        per = 81 if d <= 2 else 31
         axes = [np.linspace(lo, hi, per) for lo, hi in zip(reach.low, reach.high)]
-        return np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, d)
-    return np.random.default_rng(0).uniform(reach.low, reach.high, (samples, d))
+        return np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, d), (reach.high - reach.low) / (per - 1)
+    return np.random.default_rng(0).uniform(reach.low, reach.high, (samples, d)), (reach.high - reach.low) / 20
 
 
 class StepMap:
@@ -144,7 +145,7 @@ class StepMap:
 
     def __init__(self, chain: ChainModel, reference: list[np.ndarray], *, nodes: int = 61) -> None:
         self.chain = chain
-        robot = _robot_grid(chain.reach)
+        robot, cell = _robot_grid(chain.reach)
         top = chain.up(reference, robot)[-1]
         disp = top[:, chain.xy] - reference[-1][chain.xy]
         centre = (chain.reach.low + chain.reach.high) / 2
@@ -152,7 +153,7 @@ class StepMap:
         still = np.linalg.norm(disp, axis=1)
         rest_cost = still / max(float(still.max()), 1e-12) + 1e-3 * np.linalg.norm((robot - centre) / scale, axis=1)
         self.rest = robot[int(np.argmin(rest_cost))]
-        self.vmax = float(np.max(np.abs(disp))) * 1.0 + 1e-9
+        self.vmax = float(np.max(np.abs(disp))) + 1e-9
         self.axis = np.linspace(-self.vmax, self.vmax, nodes)
         wanted = np.stack(np.meshgrid(self.axis, self.axis, indexing="ij"), axis=-1).reshape(-1, 2)
         self.resolution = float(self.axis[1] - self.axis[0])
@@ -167,7 +168,6 @@ class StepMap:
             cost = np.maximum(err - tol, 0.0) ** 2 * 1e6 + deflection[None, :] ** 2
             best[start:start + 128] = robot[np.argmin(cost, axis=1)]
         # the grid is coarse where the chain is steep: refine each pick locally, twice, through the chain
-        cell = (chain.reach.high - chain.reach.low) / (len(np.unique(robot[:, 0])) - 1 if robot.shape[1] <= 3 else 20)
         offsets = np.stack(np.meshgrid(*[np.linspace(-1, 1, 9)] * robot.shape[1], indexing="ij"),
                            axis=-1).reshape(-1, robot.shape[1]) if robot.shape[1] <= 3 else \
             np.random.default_rng(1).uniform(-1, 1, (128, robot.shape[1]))
@@ -182,14 +182,12 @@ class StepMap:
             miss = err[np.arange(len(wanted)), pick]
         self.robot = best.reshape(nodes, nodes, -1)
         self.miss = miss.reshape(nodes, nodes)
+        self.table = np.concatenate([self.robot, self.miss[..., None]], axis=-1)
         self.tol = tol
 
     def inverse(self, disp: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(robot state, how far its displacement misses the wanted one) for wanted displacements (rows)."""
-        from ichain_cli.plan.compiled import interpolate
-        axes = [self.axis, self.axis]
-        values = np.concatenate([self.robot, self.miss[..., None]], axis=-1)
-        out = interpolate(axes, values, disp)
+        out = interpolate([self.axis, self.axis], self.table, disp)
         outside = np.maximum(np.abs(disp) - self.vmax, 0.0).max(axis=1)
         return out[:, :-1], out[:, -1] + outside
 
@@ -312,14 +310,13 @@ class FollowController:
             return None, {}
         m = len(self.points) - 1
         k = min(int(round(self.tracker.progress)), m - 1)
+        reach = chain.reach
         j = profile.choose(k, states[0])
         goal_index = int(profile.next[k, j])
         target = self.points[goal_index]
         tangent = self.points[min(goal_index + 1, m)] - self.points[max(goal_index - 1, 0)]
         tangent = tangent / max(float(np.linalg.norm(tangent)), 1e-12)
-        seed, _ = self.step_map.inverse((target - here)[None, :])
-        reach = chain.reach
-        seed = reach.project(states[0], seed)[0]
+        seed = reach.project(states[0], self.step_map.inverse((target - here)[None, :])[0])[0]
         radius = self.refine * reach.limits
         best = seed
         for shrink in (1.0, 0.25):

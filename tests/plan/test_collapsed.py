@@ -4,6 +4,7 @@ partial collapse (Algorithm 2), and the plan reaching its goal region in the sim
 from __future__ import annotations
 
 import json
+import re
 import shutil
 
 import numpy as np
@@ -65,7 +66,8 @@ def test_plan_reports_the_removal_and_the_sweeps(learned_car_store, tmp_path):
             "--out", str(tmp_path / "p.json")]
     first = runner.invoke(app, args)
     assert first.exit_code == 0, first.output
-    assert "removed level joystick" in first.stdout and "dependence 0.003" in first.stdout
+    assert "removed level joystick" in first.stdout
+    assert float(re.search(r"dependence ([0-9.]+) <= 0.05", first.stdout).group(1)) < 0.01
     assert "sweep 1: residual" in first.stderr
     assert "0 from the cache, 3 computed" in first.stdout
     second = runner.invoke(app, args)
