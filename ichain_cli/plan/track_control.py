@@ -262,6 +262,16 @@ def _as_command(p: Pipeline, robot: Level, state: np.ndarray) -> dict[str, Any]:
     return {v: (bool(values[v]) if p.command[v].type == "bool" else float(values[v])) for v in p.command}
 
 
+def _progress(chain: ChainModel, tracker: PathTracker, obs: dict[str, dict[str, Any]]
+              ) -> tuple[list[np.ndarray], np.ndarray, int] | None:
+    """(every level's state, the top's x and y, its arc position in whole px) with the tracker moved on to
+    where the top is; None once the path is finished."""
+    states = chain.states(obs)
+    here = states[-1][chain.xy]
+    _, done = tracker.target(here)
+    return None if done else (states, here, int(round(tracker.progress)))
+
+
 def _resample(dense: np.ndarray, arc: np.ndarray, spacing: float = 1.0) -> np.ndarray:
     at = np.arange(0.0, arc[-1] + 1e-9, spacing)
     if at[-1] < arc[-1]:
@@ -303,13 +313,12 @@ class FollowController:
 
     def command(self, obs: dict[str, dict[str, Any]]) -> tuple[dict[str, Any] | None, dict[str, np.ndarray]]:
         chain, profile = self.chain, self.profile
-        states = chain.states(obs)
-        here = states[-1][chain.xy]
-        _, done = self.tracker.target(here)
-        if done:
+        where = _progress(chain, self.tracker, obs)
+        if where is None:
             return None, {}
+        states, here, k = where
         m = len(self.points) - 1
-        k = min(int(round(self.tracker.progress)), m - 1)
+        k = min(k, m - 1)
         reach = chain.reach
         j = profile.choose(k, states[0])
         goal_index = int(profile.next[k, j])
@@ -351,13 +360,12 @@ class MPCController:
 
     def command(self, obs: dict[str, dict[str, Any]]) -> tuple[dict[str, Any] | None, dict[str, np.ndarray]]:
         chain = self.chain
-        states = chain.states(obs)
-        here = states[-1][chain.xy]
-        _, done = self.tracker.target(here)
-        if done:
+        where = _progress(chain, self.tracker, obs)
+        if where is None:
             return None, {}
+        states, _, k = where
         m = len(self.points) - 1
-        k = min(int(round(self.tracker.progress)), m)
+        k = min(k, m)
         window = self.points[max(0, k - 5): min(m, k + int(self.horizon * self.vmax) + 10) + 1]
         base = max(0, k - 5)
         reach = chain.reach
