@@ -45,6 +45,7 @@ from ichain_cli.plan.collapsed import TensorCache
 from ichain_cli.plan.track_control import (
     CONTROLLERS,
     DEFAULT_CONTROLLER,
+    MARGIN,
     ChainModel,
     build_track_controller,
     check_controller,
@@ -61,7 +62,6 @@ from ichain_cli.trace.target import (
 if TYPE_CHECKING:
     from ichain_cli.trace.sink import ExecutionTrace
 
-MARGIN = 0.9
 
 
 def resolve_track(spec: Pipeline, track: str | None, task: str | None) -> Path:
@@ -270,6 +270,7 @@ def execute(
 
     Example: ichain execute water_dispenser --task hot_water --store stores/water --seed 3 --record runs/hot.mcap
     """
+    check_controller(controller_kind, "--controller")
     spec = load_pipeline(pipeline)
     target = rerun_target(rerun, record, json_out)
     if task is not None and task in spec.tasks and spec.tasks[task].goal and plan_file is None:
@@ -289,7 +290,6 @@ def execute(
                                 hint="make the plan again with ichain plan")
             execute_goal_task(spec, made.task, st, sim, seed, steps, record, target, json_out, step_timeout)
             return
-    check_controller(controller_kind, "--controller")
     st, levels = open_chain(spec, store)
     if plan_file is not None:
         if track is not None or task is not None:

@@ -129,7 +129,7 @@ class DirectModel:
         return predict(self.model, self.entry, np.hstack([own, actions]))
 
 
-def _bounds(entry: ModelEntry, support: np.ndarray | None, ranges: list[tuple[float, float]]) -> list[np.ndarray]:
+def _bounds(support: np.ndarray | None, ranges: list[tuple[float, float]]) -> list[np.ndarray]:
     """Per input, the span to tabulate: where the training data lay (its support), within the variable's range."""
     out = []
     for d, (lo, hi) in enumerate(ranges):
@@ -162,7 +162,7 @@ def compile_forward(model: Any, entry: ModelEntry, ranges: list[tuple[float, flo
     n_out = len(entry.outputs)
     n_in = len(entry.inputs)
     n_act = n_in - n_out
-    spans = _bounds(entry, support, ranges)
+    spans = _bounds(support, ranges)
     rng = np.random.default_rng(seed)
     centre = np.array([s.mean() for s in spans])
     noise = np.sqrt(np.clip(np.diag(np.asarray(entry.noise_covariance, dtype=float)), 0.0, None)) \

@@ -72,12 +72,19 @@ class Reach:
         scaled = np.abs(delta) / self.limits
         return np.maximum(scaled.max(axis=-1), np.linalg.norm(scaled, axis=-1) / self.norm)
 
-    def project(self, current: np.ndarray, targets: np.ndarray, share: float = 1.0) -> np.ndarray:
-        """Targets pulled back toward `current` (direction kept) into `share` of the reach, within range."""
+    def project(self, current: np.ndarray, targets: np.ndarray) -> np.ndarray:
+        """Targets pulled back toward `current` (direction kept) into the reach, within range."""
         delta = targets - current
-        used = self.size(delta) / share
+        used = self.size(delta)
         scale = np.where(used > 1.0, 1.0 / np.maximum(used, 1e-12), 1.0)
         return np.clip(current + delta * scale[..., None], self.low, self.high)
+
+
+def track_axes(p: Pipeline, top: Level) -> list[int]:
+    """Where x and y are among the top level's variables; a TrackError if it has no x and y."""
+    if not {"x", "y"} <= set(top.variables):
+        raise TrackError(f"a track moves x and y, and '{top.obj}' has {top.variables}", file=p.name)
+    return [top.variables.index("x"), top.variables.index("y")]
 
 
 class ChainModel:
@@ -103,10 +110,15 @@ class ChainModel:
         w, v = np.linalg.eigh((cov + cov.T) / 2)
         z = np.random.default_rng(0).standard_normal((NOISE_SAMPLES // 2, d))
         self.noise = np.vstack([z, -z]) @ (v * np.sqrt(np.clip(w, 0.0, None))).T   # fixed, antithetic draws
-        top = levels[-1]
-        if not {"x", "y"} <= set(top.variables):
-            raise TrackError(f"a track moves x and y, and '{top.obj}' has {top.variables}", file=p.name)
-        self.xy = [top.variables.index("x"), top.variables.index("y")]
+        self.xy = track_axes(p, levels[-1])
+        self._step_map: StepMap | None = None
+
+    @property
+    def step_map(self) -> StepMap:
+        """The chain's step map (built once, on first use: it depends on the models, not on a track)."""
+        if self._step_map is None:
+            self._step_map = StepMap(self, reference_states(self))
+        return self._step_map
 
     def states(self, obs: dict[str, dict[str, Any]]) -> list[np.ndarray]:
         return [np.array([float(obs[lv.obj][v]) for v in lv.variables]) for lv in self.levels]
@@ -203,7 +215,6 @@ class SpeedProfile:
 
     def __init__(self, points: np.ndarray, step_map: StepMap, reach: Reach, *, speeds: int = SPEEDS,
                  smooth: float = 0.05) -> None:
-        self.points = points
         m = len(points) - 1
         self.speeds = np.arange(1, speeds + 1) * step_map.vmax / speeds
         self.n = np.maximum(1, np.round(self.speeds).astype(int))
@@ -282,17 +293,15 @@ def _resample(dense: np.ndarray, arc: np.ndarray, spacing: float = 1.0) -> np.nd
 class FollowController:
     """The feasibility-aware Algorithm 1 (see the module's docstring)."""
 
-    def __init__(self, chain: ChainModel, waypoints: np.ndarray, *, step_map: StepMap | None = None,
-                 refine: float = 0.2) -> None:
+    def __init__(self, chain: ChainModel, waypoints: np.ndarray, *, refine: float = 0.2) -> None:
         self.chain = chain
         self.levels = chain.levels
         self.p = chain.p
-        self.step_map = step_map or StepMap(chain, reference_states(chain))
+        self.step_map = chain.step_map
         self.tracker = PathTracker(waypoints, self.step_map.vmax)
         self.points = _resample(self.tracker.dense, self.tracker.arc)
         self.profile = SpeedProfile(self.points, self.step_map, chain.reach)
         self.refine = refine
-        self.last_speed: float | None = None
         axis = np.linspace(-1.0, 1.0, 7)
         d = len(chain.reach.limits)
         self.offsets = np.stack(np.meshgrid(*[axis] * d, indexing="ij"), axis=-1).reshape(-1, d) if d <= 3 else \
@@ -332,7 +341,6 @@ class FollowController:
             cands = reach.project(states[0], best + self.offsets * radius * shrink)
             cands = np.vstack([best[None, :], cands])
             best = cands[int(np.argmin(self._score(states, cands, target, tangent)))]
-        self.last_speed = float(profile.speeds[j])
         planned = {lv.obj: s[0] for lv, s in zip(self.levels, chain.up(states, best[None, :]))}
         return _as_command(self.p, self.levels[0], best), planned
 
@@ -344,12 +352,11 @@ class MPCController:
     shifted to warm-start the next step."""
 
     def __init__(self, chain: ChainModel, waypoints: np.ndarray, *, horizon: int = 4, samples: int = 128,
-                 iterations: int = 4, elites: int = 12, progress_weight: float = 0.1, seed: int = 0,
-                 step_map: StepMap | None = None) -> None:
+                 iterations: int = 4, elites: int = 12, progress_weight: float = 0.1, seed: int = 0) -> None:
         self.chain = chain
         self.levels = chain.levels
         self.p = chain.p
-        vmax = (step_map or StepMap(chain, reference_states(chain))).vmax
+        vmax = chain.step_map.vmax
         self.tracker = PathTracker(waypoints, vmax)
         self.points = _resample(self.tracker.dense, self.tracker.arc)
         self.vmax = vmax
@@ -409,10 +416,7 @@ class GreedyController:
         self.inner = ChainController(p, levels, load, margin=margin)
         self.levels = levels
         self.tracker = PathTracker(waypoints, float(np.min(levels[-1].limits)) * margin)
-        top = levels[-1]
-        if not {"x", "y"} <= set(top.variables):
-            raise TrackError(f"a track moves x and y, and '{top.obj}' has {top.variables}", file=p.name)
-        self.xy = [top.variables.index("x"), top.variables.index("y")]
+        self.xy = track_axes(p, levels[-1])
 
     def command(self, obs: dict[str, dict[str, Any]]) -> tuple[dict[str, Any] | None, dict[str, np.ndarray]]:
         top = self.levels[-1]
@@ -454,6 +458,6 @@ def build_track_controller(p: Pipeline, manifest: Manifest, load: Callable[[Mode
     return FollowController(chain, waypoints)
 
 
-__all__ = ["CONTROLLERS", "ChainModel", "DEFAULT_CONTROLLER", "FollowController", "GreedyController",
+__all__ = ["CONTROLLERS", "track_axes", "ChainModel", "DEFAULT_CONTROLLER", "FollowController", "GreedyController",
            "MPCController", "Reach", "SpeedProfile", "StepMap", "TrackController", "build_track_controller",
            "check_controller", "reference_states"]
