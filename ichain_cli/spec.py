@@ -17,7 +17,7 @@ from ichain_cli.resources import builtin_pipelines
 
 NAME = r"^[a-z][a-z0-9_]*$"
 RESERVED_OBJECTS = frozenset({"command", "interaction"})
-ESTIMATORS = ("polynomial", "knn", "gradient_boosting", "gaussian_process", "decision_tree")
+ESTIMATORS = ("polynomial", "knn", "gradient_boosting", "gaussian_process", "mlp", "decision_tree")
 CLASSIFIERS = ("logistic", "knn", "gradient_boosting", "gaussian_process", "decision_tree")
 _CONDITION = re.compile(r"^\s*([a-z][a-z0-9_]*)\.([a-z][a-z0-9_]*)\s*(<=|>=|==|!=|<|>)\s*(\S+)\s*$")
 
@@ -52,8 +52,11 @@ class ObjectSpec(_Strict):
 class EstimatorChoice(_Strict):
     """Which estimator learns each model of an edge (DESIGN.md §7); `params` are passed to it."""
 
-    forward: Literal[ESTIMATORS] = "polynomial"  # type: ignore[valid-type]
-    inverse: Literal[ESTIMATORS] = "polynomial"  # type: ignore[valid-type]
+    forward: Literal[ESTIMATORS] | list[Literal[ESTIMATORS]] = Field(  # type: ignore[valid-type]
+        default="polynomial",
+        description="one estimator, or a list for cross-validation to choose from (params: keys shared by all, "
+                    "and per estimator a mapping under its name)")
+    inverse: Literal[ESTIMATORS] | list[Literal[ESTIMATORS]] = "polynomial"  # type: ignore[valid-type]
     inverse_method: Literal["learned", "numeric"] = Field(
         default="learned", description="learn the inverse directly (the paper's way) or invert the forward model")
     inverse_noise: Literal["ignore", "expected"] = Field(

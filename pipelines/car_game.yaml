@@ -38,8 +38,8 @@ interactions:
     # is steep: choose the hand target with the least expected error under that noise.
     # Leaves of at least 20 samples (scikit-learn's default) or of 5, by cross-validation: a stick whose
     # curve turns sharply needs the finer leaves, a smooth one does better with the default.
-    estimator: {forward: gradient_boosting, inverse_method: numeric, inverse_noise: expected,
-                params: {forward: {min_samples_leaf: [20, 5]}}}
+    estimator: {forward: [gradient_boosting, mlp], inverse_method: numeric, inverse_noise: expected,
+                params: {forward: {inputs: action, gradient_boosting: {min_samples_leaf: [20, 5]}}}}
   - from: joystick
     to: car
     always_active: true

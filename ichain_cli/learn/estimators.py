@@ -1,8 +1,8 @@
 """Estimators: regressors and classifiers chosen per edge, hyper-parameters by cross-validation (paper Sect. 3.1).
 
 The default is the paper's polynomial regression (degree chosen by cross-validation); the pipeline
-may choose k-nearest neighbours, gradient boosting, a Gaussian process or a decision tree per
-model. Classifiers are class-weighted, since activations are rare events.
+may choose k-nearest neighbours, gradient boosting, a Gaussian process, a neural network (mlp) or a
+decision tree per model. Classifiers are class-weighted, since activations are rare events.
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 from scipy.linalg import LinAlgWarning
 from sklearn.base import BaseEstimator
-from sklearn.compose import TransformedTargetRegressor
+from sklearn.compose import ColumnTransformer, TransformedTargetRegressor
 from sklearn.dummy import DummyClassifier
 from sklearn.ensemble import HistGradientBoostingClassifier, HistGradientBoostingRegressor
 from sklearn.exceptions import ConvergenceWarning
@@ -28,12 +28,14 @@ from sklearn.model_selection import GridSearchCV, KFold, StratifiedKFold, cross_
 from sklearn.multioutput import MultiOutputRegressor
 from sklearn.neighbors import KNeighborsClassifier, KNeighborsRegressor
 from sklearn.pipeline import Pipeline
+from sklearn.neural_network import MLPRegressor
 from sklearn.preprocessing import PolynomialFeatures, StandardScaler
 from sklearn.tree import DecisionTreeClassifier, DecisionTreeRegressor
 
 from ichain_cli.spec import Variable
 
 SEED = 0
+INPUTS = ("all", "action")   # what a forward model sees: s_j(t) and the action, or the action only
 MIN_SAMPLES = 8
 
 
@@ -49,10 +51,22 @@ def _n_poly(n: int, d: int) -> int:
     return comb(n + d, d)
 
 
-def regressor(name: str, params: dict[str, Any], n_features: int, n_samples: int
+def regressor(name: str, params: dict[str, Any], n_features: int, n_samples: int, own: int = 0
               ) -> tuple[BaseEstimator, dict[str, list[Any]]]:
-    """An unfitted regressor (targets standardised) and its cross-validation grid."""
+    """An unfitted regressor (targets standardised) and its cross-validation grid.
+
+    `inputs` (a forward model's parameter: "all", "action" or both as a list, for cross-validation to
+    choose) says whether the model sees its level's own state s_j(t) (the first `own` columns) or only the
+    action: a joystick's reading is a function of where the hand holds it, whatever it read before, and a
+    model that must learn to ignore s_j(t) from a few hundred samples learns it less well.
+    """
     params = dict(params)
+    inputs = params.pop("inputs", "all")
+    for choice in inputs if isinstance(inputs, list) else [inputs]:
+        if choice not in INPUTS:
+            raise ValueError(f"inputs must be one of {', '.join(INPUTS)} (or a list of them), got {choice!r}")
+        if choice == "action" and not 0 < own < n_features:
+            raise ValueError("inputs: action is for forward models, whose first inputs are the level's own state")
     if name == "polynomial":
         grid = {"regressor__poly__degree": params.pop("degree", None) or _degrees(n_features, n_samples),
                 "regressor__ridge__alpha": params.pop("alpha", None) or [1e-6, 1e-3, 1e-1]}
@@ -73,12 +87,32 @@ def regressor(name: str, params: dict[str, Any], n_features: int, n_samples: int
         kernel = ConstantKernel() * RBF(length_scale=np.ones(n_features)) + WhiteKernel()
         model = Pipeline([("scale", StandardScaler()),
                           ("gp", GaussianProcessRegressor(kernel=kernel, random_state=SEED, **params))])
+    elif name == "mlp":
+        # a ReLU network is piecewise linear: it bends at a dead zone or a saturation where a polynomial
+        # smooths over it and boosted trees leave steps; L-BFGS suits a few thousand samples
+        grid = {}
+        width, layers = params.pop("width", 64), params.pop("layers", 2)
+        if isinstance(width, list) or isinstance(layers, list):
+            grid["regressor__mlp__hidden_layer_sizes"] = [(w,) * n for w in _listed(width) for n in _listed(layers)]
+            shape = {}
+        else:
+            shape = {"hidden_layer_sizes": (width,) * layers}
+        params = _split({"alpha": 1e-2, "max_iter": 500, **shape, **params}, "regressor__mlp__", grid)
+        model = Pipeline([("scale", StandardScaler()),
+                          ("mlp", MLPRegressor(solver="lbfgs", random_state=SEED, **params))])
     elif name == "decision_tree":
         grid = {"regressor__max_depth": params.pop("max_depth", None) or [4, 8, 16]}
         params = _split(params, "regressor__", grid)
         model = DecisionTreeRegressor(random_state=SEED, **params)
     else:
         raise ValueError(f"unknown estimator {name!r}")
+    if inputs != "all":
+        columns = {"all": list(range(n_features)), "action": list(range(own, n_features))}
+        choices = inputs if isinstance(inputs, list) else [inputs]
+        grid = {k.replace("regressor__", "regressor__model__", 1): v for k, v in grid.items()}
+        grid["regressor__inputs__transformers"] = [[(c, "passthrough", columns[c])] for c in choices]
+        model = Pipeline([("inputs", ColumnTransformer([(choices[0], "passthrough", columns[choices[0]])])),
+                          ("model", model)])
     return TransformedTargetRegressor(regressor=model, transformer=StandardScaler()), _as_lists(grid)
 
 
@@ -120,6 +154,10 @@ def _split(params: dict[str, Any], prefix: str, grid: dict[str, Any]) -> dict[st
     for key in [k for k, v in params.items() if isinstance(v, list)]:
         grid[prefix + key] = params.pop(key)
     return params
+
+
+def _listed(value: Any) -> list[Any]:
+    return value if isinstance(value, list) else [value]
 
 
 def _as_lists(grid: dict[str, Any]) -> dict[str, list[Any]]:
@@ -167,9 +205,10 @@ def _quiet() -> Iterator[None]:
 
 
 def fit_regressor(name: str, params: dict[str, Any], X: np.ndarray, Y: np.ndarray,
-                  types: list[Variable]) -> FittedRegressor:
-    """Fit with hyper-parameters by K-fold cross-validation; noise from out-of-fold residuals."""
-    model, grid = regressor(name, params, X.shape[1], len(X))
+                  types: list[Variable], own: int = 0) -> FittedRegressor:
+    """Fit with hyper-parameters by K-fold cross-validation; noise from out-of-fold residuals. `own`: how
+    many leading columns of X are the level's own state (a forward model's s_j(t))."""
+    model, grid = regressor(name, params, X.shape[1], len(X), own)
     folds = KFold(n_splits=min(5, len(X)), shuffle=True, random_state=SEED)
     with _quiet():
         if grid and sum(len(v) for v in grid.values()) > len(grid):
@@ -183,7 +222,30 @@ def fit_regressor(name: str, params: dict[str, Any], X: np.ndarray, Y: np.ndarra
         model.fit(X, Y)
     residual = Y - oof
     cov = np.atleast_2d(np.cov(residual, rowvar=False)) if len(X) > 1 else np.zeros((Y.shape[1], Y.shape[1]))
-    return FittedRegressor(model, {k.split("__")[-1]: v for k, v in best.items()}, oof, cov)
+    chosen = {k.split("__")[-1]: v for k, v in best.items()}
+    if "transformers" in chosen:
+        chosen["inputs"] = chosen.pop("transformers")[0][0]
+    return FittedRegressor(model, chosen, oof, cov)
+
+
+def choose_regressor(names: str | list[str], params: dict[str, Any], X: np.ndarray, Y: np.ndarray,
+                     types: list[Variable], own: int = 0) -> tuple[str, FittedRegressor, dict[str, float]]:
+    """(the estimator, fitted, and every candidate's cross-validated error) for one estimator or the best of a
+    list. `params` holds the keys all candidates share and, under a candidate's name, its own. The error
+    compared is the out-of-fold mean squared error, each output scaled by its variance."""
+    names = [names] if isinstance(names, str) else list(names)
+    shared = {k: v for k, v in params.items() if k not in names}
+    scale = np.maximum(np.var(Y, axis=0), 1e-12)
+    best: tuple[str, FittedRegressor] | None = None
+    scores: dict[str, float] = {}
+    for name in names:
+        own_params = params.get(name, {}) if len(names) > 1 else {}
+        fitted = fit_regressor(name, {**shared, **own_params}, X, Y, types, own)
+        scores[name] = float(np.mean(np.mean((Y - fitted.oof) ** 2, axis=0) / scale))
+        if best is None or scores[name] < scores[best[0]]:
+            best = (name, fitted)
+    assert best is not None
+    return best[0], best[1], scores
 
 
 def fit_classifier(name: str, params: dict[str, Any], X: np.ndarray, y: np.ndarray) -> FittedClassifier:

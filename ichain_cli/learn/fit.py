@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from ichain_cli.learn.estimators import (
-    MIN_SAMPLES, balanced_accuracy, fit_classifier, fit_regressor, postprocess, regression_metrics,
+    MIN_SAMPLES, balanced_accuracy, choose_regressor, fit_classifier, postprocess, regression_metrics,
 )
 from ichain_cli.learn.segment import COMMAND, Segments, TrainingSet, robot_edge
 from ichain_cli.logs.schemas import command_schema, schema_fingerprint, state_schema
@@ -246,7 +246,7 @@ class _Fitter:
                             f"{type(err).__name__}: {err}".split("\n")[0],
                             file=self.p.source.name if self.p.source else self.p.name, where=where) from err
 
-    def _fit(self, label: str, role: str, ts: TrainingSet, numeric: bool, estimator: str,
+    def _fit(self, label: str, role: str, ts: TrainingSet, numeric: bool, estimator: str | list[str],
              params: dict[str, Any], data_hash: str, config_hash: str, forward: tuple[Any, ModelEntry] | None
              ) -> tuple[ModelEntry | None, Any, str | None]:
         X, Y = ts.x, ts.y
@@ -271,8 +271,11 @@ class _Fitter:
             self.result.fitted.append(label)
             return entry, fwd_model, None
         else:
-            fitted = fit_regressor(estimator, params, X, Y, list(ts.output_types))
+            estimator, fitted, scores = choose_regressor(estimator, params, X, Y, list(ts.output_types),
+                                                         own=Y.shape[1] if role == "forward" else 0)
             metrics = regression_metrics(Y, fitted.oof, ts.outputs)
+            if len(scores) > 1:
+                metrics["estimators"] = scores
             if role == "inverse" and forward is not None:
                 metrics["effect_rmse"] = effect_rmse(*forward, X, fitted.oof)
             model, entry_params, noise = fitted.model, fitted.params, fitted.covariance.tolist()

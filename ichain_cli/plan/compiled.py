@@ -37,9 +37,12 @@ class Slice(Protocol):
 
 class Compiled(Protocol):
     """A compiled forward model: `at(own)` fixes the level's own state for one control step; `__call__` takes
-    own states and actions row by row (a rollout, where own states differ per row)."""
+    own states and actions row by row (a rollout, where own states differ per row). `action_low` and
+    `action_high` bound the actions it was tabulated over: where its training data lay."""
 
     n_own: int
+    action_low: np.ndarray
+    action_high: np.ndarray
 
     def at(self, own: np.ndarray) -> Slice: ...
 
@@ -97,6 +100,14 @@ class Table:
     low: np.ndarray         # the outputs' ranges: predictions stay inside them
     high: np.ndarray
 
+    @property
+    def action_low(self) -> np.ndarray:
+        return np.array([a[0] for a in self.axes[self.n_own:]])
+
+    @property
+    def action_high(self) -> np.ndarray:
+        return np.array([a[-1] for a in self.axes[self.n_own:]])
+
     def at(self, own: np.ndarray) -> TableSlice:
         own = np.asarray(own, dtype=float)
         delta = self.delta
@@ -120,6 +131,8 @@ class DirectModel:
     model: Any
     entry: ModelEntry
     n_own: int
+    action_low: np.ndarray
+    action_high: np.ndarray
 
     def at(self, own: np.ndarray) -> Slice:
         own = np.asarray(own, dtype=float)
@@ -192,7 +205,8 @@ def compile_forward(model: Any, entry: ModelEntry, ranges: list[tuple[float, flo
     left = budget / float(np.prod(own_nodes))
     per_action = int(min(MAX_ACTION_NODES, np.floor(left ** (1.0 / n_act)))) if n_act else 1
     if n_act and per_action < MIN_ACTION_NODES:
-        return DirectModel(model, entry, n_out)
+        return DirectModel(model, entry, n_out, np.array([s[0] for s in spans[n_out:]]),
+                           np.array([s[1] for s in spans[n_out:]]))
     axes = [np.linspace(*spans[d], n) if n > 1 else np.array([spans[d].mean()]) for d, n in enumerate(own_nodes)]
     axes += [np.linspace(*spans[n_out + k], per_action) for k in range(n_act)]
     shape = (*[len(a) for a in axes], n_out)

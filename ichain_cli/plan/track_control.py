@@ -46,9 +46,13 @@ CONTROLLERS = ("follow", "mpc", "greedy")
 DEFAULT_CONTROLLER = "follow"
 MARGIN = 0.9            # of the top level's learned step limit: how far the greedy controller heads per step
 PLAN_REACH = 0.8        # the speed profile asks the robot for at most this share of its reach per step
+OUTSIDE_COST = 1e4      # px^2 per share of a model's span that a plan strays outside its data: a wall, graded
 ALONG_WEIGHT = 0.25     # along-path error counts a quarter of cross-path error (the metric ignores it)
 SPEEDS = 24
 NOISE_SAMPLES = 8
+BANDWIDTH = 0.05        # the online residuals' kernel width, as a share of the action's range
+MIN_SEEN = 8            # steps before the online residuals estimate their bias and noise
+MEMORY = 128            # the online residuals keep the latest steps only
 
 
 @dataclass(frozen=True)
@@ -123,12 +127,45 @@ class ChainModel:
     def states(self, obs: dict[str, dict[str, Any]]) -> list[np.ndarray]:
         return [np.array([float(obs[lv.obj][v]) for v in lv.variables]) for lv in self.levels]
 
-    def up(self, states: list[np.ndarray], robot: np.ndarray) -> list[np.ndarray]:
-        """Every level's next state (rows) for robot next states `robot` (rows), from the current `states`."""
+    def up(self, states: list[np.ndarray], robot: np.ndarray,
+           offsets: list[np.ndarray] | None = None) -> list[np.ndarray]:
+        """Every level's next state (rows) for robot next states `robot` (rows), from the current `states`;
+        `offsets` (one per level above the robot, rows or one row) are added to each level's prediction."""
         out = [robot]
         for k, table in enumerate(self.tables, start=1):
-            out.append(table.at(states[k])(out[-1]))
+            nxt = table.at(states[k])(out[-1])
+            if offsets is not None:
+                nxt = np.clip(nxt + offsets[k - 1], self.levels[k].low, self.levels[k].high)
+            out.append(nxt)
         return out
+
+    def outside(self, chain: list[np.ndarray]) -> np.ndarray:
+        """Per row of a pass up the chain (`up`'s or `rollout_step`'s answer), how far the levels' next states
+        lie outside where the models above them were learned (in shares of those spans; 0: inside). The
+        models are not trusted there: a table holds its edge value beyond its data, so a car whose driver
+        never pushed the stick past 0.9 looks as if it went no faster at 1.0."""
+        total = np.zeros(len(chain[0]))
+        for k, table in enumerate(self.tables, start=1):
+            a = chain[k - 1]
+            span = np.maximum(table.action_high - table.action_low, 1e-12)
+            total += np.sum((np.maximum(table.action_low - a, 0.0) + np.maximum(a - table.action_high, 0.0)) / span,
+                            axis=1)
+        return total
+
+    def corrections(self, states: list[np.ndarray], robot: np.ndarray, residuals: list[OnlineResidual]
+                    ) -> list[np.ndarray]:
+        """Per level above the robot, what its online residuals add to its prediction for robot next states
+        `robot` (rows), each level read where the corrected level below lands."""
+        out, below = [], robot
+        for k, table in enumerate(self.tables, start=1):
+            fix = residuals[k - 1](below)
+            out.append(fix)
+            below = np.clip(table.at(states[k])(below) + fix, self.levels[k].low, self.levels[k].high)
+        return out
+
+    def residuals(self) -> list[OnlineResidual]:
+        """A fresh online residual model per level above the robot, its kernel scaled by the level below's range."""
+        return [OnlineResidual(self.levels[k - 1].high - self.levels[k - 1].low) for k in range(1, len(self.levels))]
 
     def rollout_step(self, states: list[np.ndarray], robot: np.ndarray) -> list[np.ndarray]:
         """Like `up`, with each row's own current states (rows of `states[k]`): one step of many rollouts."""
@@ -136,6 +173,53 @@ class ChainModel:
         for k, table in enumerate(self.tables, start=1):
             out.append(table(states[k], out[-1]))
         return out
+
+
+class OnlineResidual:
+    """What one level's compiled model gets wrong on this run, learned while it runs: the residuals
+    r = observed s(t+1) - predicted s(t+1), kernel-averaged over the action (the level below's next state)
+    and shrunk toward zero by the ratio of noise to bias variance, both estimated from the residuals
+    themselves (bias persists from one step to the next, noise does not: the lag-one covariance of the
+    residuals is the bias's variance). A model that is right, or a level whose residuals are noise, gets no
+    correction; a biased one is corrected where the run has been.
+
+    Offline models come from little data (the paper's 500 steps per edge); the run visits a narrow part of
+    the action space over and over, and observes every level after every step.
+    """
+
+    def __init__(self, scale: np.ndarray, *, bandwidth: float = BANDWIDTH, min_seen: int = MIN_SEEN) -> None:
+        self.scale = np.maximum(np.asarray(scale, dtype=float), 1e-12) * bandwidth
+        self.min_seen = min_seen
+        self.x: list[np.ndarray] = []
+        self.r: list[np.ndarray] = []
+        self._prior: np.ndarray | None = None
+
+    def add(self, action: np.ndarray, residual: np.ndarray) -> None:
+        self.x.append(np.asarray(action, dtype=float) / self.scale)
+        self.r.append(np.asarray(residual, dtype=float))
+        del self.x[:-MEMORY], self.r[:-MEMORY]     # a bounded cost per control step
+        self._prior = None
+
+    def prior(self) -> np.ndarray:
+        """Per output, the pseudo-count noise/bias variance (inf: no correction)."""
+        if self._prior is None:
+            if len(self.r) < self.min_seen:
+                self._prior = np.full(len(self.r[0]) if self.r else 1, np.inf)
+            else:
+                r = np.array(self.r)
+                bias = np.maximum(np.mean(r[1:] * r[:-1], axis=0), 0.0)
+                noise = np.maximum(np.mean(r**2, axis=0) - bias, 1e-18)
+                self._prior = np.where(bias > 0, noise / np.maximum(bias, 1e-300), np.inf)
+        return self._prior
+
+    def __call__(self, actions: np.ndarray) -> np.ndarray:
+        prior = self.prior()
+        if not np.isfinite(prior).any():
+            return np.zeros((len(actions), len(prior)))
+        X, R = np.array(self.x), np.array(self.r)
+        d2 = np.sum((actions[:, None, :] / self.scale - X[None, :, :]) ** 2, axis=2)
+        w = np.exp(-0.5 * d2)
+        return np.where(np.isfinite(prior), (w @ R) / (w.sum(axis=1)[:, None] + prior), 0.0)
 
 
 def _robot_grid(reach: Reach, samples: int = 20000) -> tuple[np.ndarray, np.ndarray]:
@@ -158,7 +242,11 @@ class StepMap:
     def __init__(self, chain: ChainModel, reference: list[np.ndarray], *, nodes: int = 61) -> None:
         self.chain = chain
         robot, cell = _robot_grid(chain.reach)
-        top = chain.up(reference, robot)[-1]
+        passed = chain.up(reference, robot)
+        inside = chain.outside(passed) <= 0.0
+        if inside.any():    # only where every model was learned (else: all, and the models' edges)
+            robot, passed = robot[inside], [s[inside] for s in passed]
+        top = passed[-1]
         disp = top[:, chain.xy] - reference[-1][chain.xy]
         centre = (chain.reach.low + chain.reach.high) / 2
         scale = chain.reach.limits
@@ -186,8 +274,10 @@ class StepMap:
         for shrink in (1.0, 1 / 8):
             cands = np.clip(best[:, None, :] + offsets[None, :, :] * cell * shrink, chain.reach.low, chain.reach.high)
             flat = cands.reshape(-1, robot.shape[1])
-            got = chain.up(reference, flat)[-1][:, chain.xy] - reference[-1][chain.xy]
+            passed = chain.up(reference, flat)
+            got = passed[-1][:, chain.xy] - reference[-1][chain.xy]
             err = np.linalg.norm(got.reshape(len(wanted), len(offsets), 2) - wanted[:, None, :], axis=2)
+            err = err + OUTSIDE_COST * chain.outside(passed).reshape(len(wanted), len(offsets))
             dev = np.linalg.norm((cands - self.rest) / scale, axis=2)
             pick = np.argmin(np.maximum(err - tol, 0.0) ** 2 * 1e6 + dev**2, axis=1)
             best = cands[np.arange(len(wanted)), pick]
@@ -293,8 +383,10 @@ def _resample(dense: np.ndarray, arc: np.ndarray, spacing: float = 1.0) -> np.nd
 class FollowController:
     """The feasibility-aware Algorithm 1 (see the module's docstring)."""
 
-    def __init__(self, chain: ChainModel, waypoints: np.ndarray, *, refine: float = 0.2) -> None:
+    def __init__(self, chain: ChainModel, waypoints: np.ndarray, *, refine: float = 0.2, adapt: bool = True) -> None:
         self.chain = chain
+        self.residuals = chain.residuals() if adapt else None
+        self._last: list[np.ndarray] | None = None
         self.levels = chain.levels
         self.p = chain.p
         self.step_map = chain.step_map
@@ -314,10 +406,16 @@ class FollowController:
         reach = self.chain.reach
         noisy = np.clip((cands[:, None, :] + self.chain.noise[None, :, :]).reshape(-1, cands.shape[1]),
                         reach.low, reach.high)
-        top = self.chain.up(states, noisy)[-1][:, self.chain.xy] - target
+        offsets = None
+        if self.residuals is not None:
+            # read at each candidate, not at each noisy landing: the noise is far below the kernel's width
+            offsets = [np.repeat(c, len(self.chain.noise), axis=0)
+                       for c in self.chain.corrections(states, cands, self.residuals)]
+        passed = self.chain.up(states, noisy, offsets)
+        top = passed[-1][:, self.chain.xy] - target
         along = top @ tangent
         across = top - along[:, None] * tangent
-        err = np.sum(across**2, axis=1) + ALONG_WEIGHT * along**2
+        err = np.sum(across**2, axis=1) + ALONG_WEIGHT * along**2 + OUTSIDE_COST * self.chain.outside(passed)
         return err.reshape(len(cands), -1).mean(axis=1)
 
     def command(self, obs: dict[str, dict[str, Any]]) -> tuple[dict[str, Any] | None, dict[str, np.ndarray]]:
@@ -326,6 +424,7 @@ class FollowController:
         if where is None:
             return None, {}
         states, here, k = where
+        self._learn(states)
         m = len(self.points) - 1
         k = min(k, m - 1)
         reach = chain.reach
@@ -341,8 +440,18 @@ class FollowController:
             cands = reach.project(states[0], best + self.offsets * radius * shrink)
             cands = np.vstack([best[None, :], cands])
             best = cands[int(np.argmin(self._score(states, cands, target, tangent)))]
-        planned = {lv.obj: s[0] for lv, s in zip(self.levels, chain.up(states, best[None, :]))}
+        offsets = chain.corrections(states, best[None, :], self.residuals) if self.residuals is not None else None
+        planned = {lv.obj: s[0] for lv, s in zip(self.levels, chain.up(states, best[None, :], offsets))}
         return _as_command(self.p, self.levels[0], best), planned
+
+    def _learn(self, states: list[np.ndarray]) -> None:
+        """Feed the online residuals what each level's model would have predicted for the step just made,
+        given where the level below actually went."""
+        if self.residuals is not None and self._last is not None:
+            for k, table in enumerate(self.chain.tables, start=1):
+                predicted = table.at(self._last[k])(states[k - 1][None, :])[0]
+                self.residuals[k - 1].add(states[k - 1], states[k] - predicted)
+        self._last = states
 
 
 class MPCController:
@@ -393,7 +502,7 @@ class MPCController:
                 top = now[-1][:, chain.xy]
                 dist = np.sum((top[:, None, :] - window[None, :, :]) ** 2, axis=2)
                 nearest = np.argmin(dist, axis=1)
-                cost += dist[np.arange(self.samples), nearest]
+                cost += dist[np.arange(self.samples), nearest] + OUTSIDE_COST * chain.outside(now)
             cost -= self.progress_weight * (base + nearest - k)
             order = np.argsort(cost)[: self.elites]
             if cost[order[0]] < best_cost:
