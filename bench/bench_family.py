@@ -15,6 +15,7 @@ Games run in parallel processes (`--jobs`), each with BLAS/OpenMP held to one th
 from __future__ import annotations
 
 import argparse
+import hashlib
 import inspect
 import json
 import math
@@ -76,9 +77,12 @@ class GameJob:
 
 
 def game_key(job: GameJob) -> dict[str, Any]:
-    """What the logs and store of a game folder depend on; they are reused while game.json says this."""
+    """What the logs and store of a game folder depend on; they are reused while game.json says this
+    (the pipeline too: a changed estimator choice relearns)."""
+    spec = load_pipeline("car_game").model_dump_json(by_alias=True)
     return {"format": CACHE_FORMAT, "index": job.index, "seed": job.seed, "params": job.params,
-            "record_seed": record_seed(job.seed, job.index), "episodes": EPISODES, "steps": STEPS}
+            "record_seed": record_seed(job.seed, job.index), "episodes": EPISODES, "steps": STEPS,
+            "pipeline": hashlib.sha256(spec.encode()).hexdigest()}
 
 
 def record_seed(seed: int, index: int) -> int:

@@ -37,7 +37,7 @@ import numpy as np
 
 from ichain_cli.errors import TrackError, UsageError, did_you_mean
 from ichain_cli.plan.collapsed import TensorCache
-from ichain_cli.plan.compiled import Compiled, compile_forward, interpolate
+from ichain_cli.plan.compiled import Compiled, Slice, compile_forward, interpolate
 from ichain_cli.plan.follow import ChainController, Level, PathTracker, build_levels, chain_to, chain_top
 from ichain_cli.spec import Pipeline
 from ichain_cli.store.manifest import Manifest, ModelEntry
@@ -46,6 +46,7 @@ CONTROLLERS = ("follow", "mpc", "greedy")
 DEFAULT_CONTROLLER = "follow"
 MARGIN = 0.9            # of the top level's learned step limit: how far the greedy controller heads per step
 PLAN_REACH = 0.8        # the speed profile asks the robot for at most this share of its reach per step
+STOP_COST = 100.0       # steps a plan would give not to reach the end of the path too fast to stop there
 OUTSIDE_COST = 1e4      # px^2 per share of a model's span that a plan strays outside its data: a wall, graded
 ALONG_WEIGHT = 0.25     # along-path error counts a quarter of cross-path error (the metric ignores it)
 SPEEDS = 24
@@ -116,6 +117,7 @@ class ChainModel:
         self.noise = np.vstack([z, -z]) @ (v * np.sqrt(np.clip(w, 0.0, None))).T   # fixed, antithetic draws
         self.xy = track_axes(p, levels[-1])
         self._step_map: StepMap | None = None
+        self._slices: dict[bytes, list[Slice]] = {}
 
     @property
     def step_map(self) -> StepMap:
@@ -127,13 +129,23 @@ class ChainModel:
     def states(self, obs: dict[str, dict[str, Any]]) -> list[np.ndarray]:
         return [np.array([float(obs[lv.obj][v]) for v in lv.variables]) for lv in self.levels]
 
+    def slices(self, states: list[np.ndarray]) -> list[Slice]:
+        """Each level's table with its own state fixed at `states` (kept for the last two sets of states: a
+        control step asks for the same ones many times, and the next step for the previous ones)."""
+        key = b"".join(np.asarray(s, dtype=float).tobytes() for s in states[1:])
+        if key not in self._slices:
+            if len(self._slices) >= 2:
+                del self._slices[next(iter(self._slices))]
+            self._slices[key] = [table.at(states[k]) for k, table in enumerate(self.tables, start=1)]
+        return self._slices[key]
+
     def up(self, states: list[np.ndarray], robot: np.ndarray,
            offsets: list[np.ndarray] | None = None) -> list[np.ndarray]:
         """Every level's next state (rows) for robot next states `robot` (rows), from the current `states`;
         `offsets` (one per level above the robot, rows or one row) are added to each level's prediction."""
         out = [robot]
-        for k, table in enumerate(self.tables, start=1):
-            nxt = table.at(states[k])(out[-1])
+        for k, table in enumerate(self.slices(states), start=1):
+            nxt = table(out[-1])
             if offsets is not None:
                 nxt = np.clip(nxt + offsets[k - 1], self.levels[k].low, self.levels[k].high)
             out.append(nxt)
@@ -157,10 +169,10 @@ class ChainModel:
         """Per level above the robot, what its online residuals add to its prediction for robot next states
         `robot` (rows), each level read where the corrected level below lands."""
         out, below = [], robot
-        for k, table in enumerate(self.tables, start=1):
+        for k, table in enumerate(self.slices(states), start=1):
             fix = residuals[k - 1](below)
             out.append(fix)
-            below = np.clip(table.at(states[k])(below) + fix, self.levels[k].low, self.levels[k].high)
+            below = np.clip(table(below) + fix, self.levels[k].low, self.levels[k].high)
         return out
 
     def residuals(self) -> list[OnlineResidual]:
@@ -313,12 +325,17 @@ class SpeedProfile:
         disp = (points[self.next] - points[i][:, None, :]).reshape(-1, 2)
         robot, miss = step_map.inverse(disp)
         self.robot = robot.reshape(m + 1, speeds, -1)
-        self.valid = (miss <= max(2 * step_map.tol, 0.5 * step_map.resolution)).reshape(m + 1, speeds)
+        self.tolerance = max(2 * step_map.tol, 0.5 * step_map.resolution)    # how far a step may miss, px
+        self.valid = (miss <= self.tolerance).reshape(m + 1, speeds)
         self.reach = reach
         self.smooth = smooth
         previous = np.maximum(i[:, None] - self.n[None, :], 0)
         arriving = self.robot[previous, np.arange(speeds)[None, :]]                  # (M+1, J_in, d)
         arriving[i[:, None] - self.n[None, :] < 0] = step_map.rest
+        # the last step must leave the robot able to stop the top there: a car that reaches the end of its track
+        # at full speed lands past it whenever it falls a little short and needs one more step
+        self.end = m
+        self.stop = np.where(reach.size(step_map.rest - self.robot) <= PLAN_REACH, 0.0, STOP_COST)
         cost = np.full((m + 1, speeds), np.inf)
         cost[m] = 0.0
         for k in range(m - 1, -1, -1):
@@ -328,6 +345,7 @@ class SpeedProfile:
     def _best(self, k: int, robot_now: np.ndarray, cost: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(best speed index, its cost) per row of `robot_now` at arc index k."""
         ahead = cost[self.next[k], np.arange(len(self.speeds))]
+        ahead = np.where(self.next[k] == self.end, self.stop[k], ahead)
         ahead = np.where(self.valid[k], ahead, np.inf)
         delta = self.robot[k][None, :, :] - robot_now[:, None, :]
         used = self.reach.size(delta)
@@ -433,7 +451,10 @@ class FollowController:
         target = self.points[goal_index]
         tangent = self.points[min(goal_index + 1, m)] - self.points[max(goal_index - 1, 0)]
         tangent = tangent / max(float(np.linalg.norm(tangent)), 1e-12)
-        seed = reach.project(states[0], self.step_map.inverse((target - here)[None, :])[0])[0]
+        wanted, miss = self.step_map.inverse((target - here)[None, :])
+        # a displacement the chain cannot make (the car lags the plan at its top speed) would send the robot as
+        # deep as it goes for a sliver more, too deep to turn at the next bend: start from the plan's own state
+        seed = reach.project(states[0], wanted if miss[0] <= profile.tolerance else profile.robot[k, j][None, :])[0]
         radius = self.refine * reach.limits
         best = seed
         for shrink in (1.0, 0.25):
@@ -448,9 +469,8 @@ class FollowController:
         """Feed the online residuals what each level's model would have predicted for the step just made,
         given where the level below actually went."""
         if self.residuals is not None and self._last is not None:
-            for k, table in enumerate(self.chain.tables, start=1):
-                predicted = table.at(self._last[k])(states[k - 1][None, :])[0]
-                self.residuals[k - 1].add(states[k - 1], states[k] - predicted)
+            for k, table in enumerate(self.chain.slices(self._last), start=1):
+                self.residuals[k - 1].add(states[k - 1], states[k] - table(states[k - 1][None, :])[0])
         self._last = states
 
 
