@@ -51,6 +51,7 @@ OUTSIDE_COST = 1e4      # px^2 per share of a model's span that a plan strays ou
 ALONG_WEIGHT = 0.25     # along-path error counts a quarter of cross-path error (the metric ignores it)
 SPEEDS = 24
 NOISE_SAMPLES = 8
+REFINE_SHRINKS = (1.0, 0.25, 0.0625)   # the refinement's successive grids around the best so far, as shares of its radius
 BANDWIDTH = 0.05        # the online residuals' kernel width, as a share of the action's range
 MIN_SEEN = 8            # steps before the online residuals estimate their bias and noise
 MEMORY = 128            # the online residuals keep the latest steps only
@@ -457,7 +458,7 @@ class FollowController:
         seed = reach.project(states[0], wanted if miss[0] <= profile.tolerance else profile.robot[k, j][None, :])[0]
         radius = self.refine * reach.limits
         best = seed
-        for shrink in (1.0, 0.25):
+        for shrink in REFINE_SHRINKS:
             cands = reach.project(states[0], best + self.offsets * radius * shrink)
             cands = np.vstack([best[None, :], cands])
             best = cands[int(np.argmin(self._score(states, cands, target, tangent)))]
