@@ -10,7 +10,7 @@ from typing import Annotated, Any, Literal
 
 import numpy as np
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, ValidationError, field_validator
 
 from ichain_cli.errors import SpecError, did_you_mean
 from ichain_cli.resources import builtin_pipelines
@@ -52,11 +52,11 @@ class ObjectSpec(_Strict):
 class EstimatorChoice(_Strict):
     """Which estimator learns each model of an edge (DESIGN.md §7); `params` are passed to it."""
 
-    forward: Literal[ESTIMATORS] | list[Literal[ESTIMATORS]] = Field(  # type: ignore[valid-type]
+    forward: str | list[str] = Field(
         default="polynomial",
-        description="one estimator, or a list for cross-validation to choose from (params: keys shared by all, "
-                    "and per estimator a mapping under its name)")
-    inverse: Literal[ESTIMATORS] | list[Literal[ESTIMATORS]] = "polynomial"  # type: ignore[valid-type]
+        description=f"one estimator ({', '.join(ESTIMATORS)}), or a list of them for cross-validation to choose "
+                    "from (params: the keys all share, and under an estimator's name a mapping of its own)")
+    inverse: str | list[str] = Field(default="polynomial", description="as forward")
     inverse_method: Literal["learned", "numeric"] = Field(
         default="learned", description="learn the inverse directly (the paper's way) or invert the forward model")
     inverse_noise: Literal["ignore", "expected"] = Field(
@@ -67,6 +67,17 @@ class EstimatorChoice(_Strict):
     deactivation: Literal[CLASSIFIERS] = "logistic"  # type: ignore[valid-type]
     params: dict[str, dict[str, Any]] = Field(
         default_factory=dict, description="hyper-parameters per model: forward, inverse, activation, deactivation")
+
+    @field_validator("forward", "inverse")
+    @classmethod
+    def _known_estimators(cls, value: str | list[str]) -> str | list[str]:
+        names = [value] if isinstance(value, str) else value
+        if not names:
+            raise ValueError(f"an empty list: name at least one of {', '.join(ESTIMATORS)}")
+        for name in names:
+            if name not in ESTIMATORS:
+                raise ValueError(f"unknown estimator '{name}' ({did_you_mean(name, ESTIMATORS)})")
+        return value
 
 
 class Interaction(_Strict):
@@ -462,6 +473,8 @@ def _describe(err: Any) -> tuple[str, str]:
         return _key_path(parent), f"unknown key '{key}' ({did_you_mean(key, _known_keys(parent))})"
     if err["type"] == "missing":
         return _key_path(loc), "required key is missing"
+    if err["type"] == "value_error":    # a field validator's own message, without pydantic's prefix
+        return _key_path(loc), str(err["ctx"]["error"])
     return _key_path(loc), err["msg"]
 
 

@@ -31,13 +31,14 @@ interactions:
     to: joystick
     always_active: true
     description: the hand holds the joystick; learned from robot self-play
-    # The dead zone and the saturation are kinks a polynomial smooths over: on the sample logs the
-    # forward RMSE is 0.048 for a polynomial and 0.015 for boosted trees, and the inverse's hand
-    # positions move the real joystick within 0.034 of the wanted reading against 0.014.
-    # The hand lands only near its target (learned execution noise), and next to the dead zone the stick
-    # is steep: choose the hand target with the least expected error under that noise.
-    # Leaves of at least 20 samples (scikit-learn's default) or of 5, by cross-validation: a stick whose
-    # curve turns sharply needs the finer leaves, a smooth one does better with the default.
+    # The dead zone and the saturation are kinks a polynomial smooths over (forward RMSE 0.048 on the
+    # sample logs): boosted trees step through them, a ReLU network bends at them; cross-validation
+    # picks one per store (on the sample logs the network, RMSE 0.0125: out-of-fold error 3.2e-4 of
+    # the outputs' variance against 4.4e-4 for the trees; over the benchmark family either, game by game). The stick reads where the hand holds it, so the model
+    # sees the hand only (inputs: action). Leaves of at least 20 samples or 5 for the trees: a stick
+    # whose curve turns sharply needs the finer leaves. The hand lands only near its target (learned
+    # execution noise), and next to the dead zone the stick is steep: the greedy controller's inverse
+    # chooses the hand target with the least expected error under that noise.
     estimator: {forward: [gradient_boosting, mlp], inverse_method: numeric, inverse_noise: expected,
                 params: {forward: {inputs: action, gradient_boosting: {min_samples_leaf: [20, 5]}}}}
   - from: joystick

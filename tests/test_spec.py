@@ -62,6 +62,15 @@ def test_unknown_key_suggests(tmp_path):
     assert msg.startswith("car_game.yaml: (top level): unknown key 'rate' (did you mean 'rate_hz'?)")
 
 
+def test_estimators_are_one_name_or_a_list_and_unknown_ones_are_named(tmp_path, car):
+    assert car.edges["hand/joystick"].estimator.forward == ["gradient_boosting", "mlp"]
+    msg = _broken(tmp_path, lambda d: d["interactions"][0]["estimator"].update(forward=["gradient_boostin", "mlp"]))
+    assert msg == ("car_game.yaml: interactions[0].estimator.forward: unknown estimator 'gradient_boostin' "
+                   "(did you mean 'gradient_boosting'?)")
+    msg = _broken(tmp_path, lambda d: d["interactions"][1].update(estimator={"inverse": []}))
+    assert msg.startswith("car_game.yaml: interactions[1].estimator.inverse: an empty list: name at least one of ")
+
+
 def test_structural_errors_name_the_key(tmp_path):
     assert _broken(tmp_path, lambda d: d.update(rate_hz=-1)).startswith("car_game.yaml: rate_hz: ")
     assert _broken(tmp_path, lambda d: d["objects"]["car"]["variables"]["x"].update(type="double")) \

@@ -46,6 +46,7 @@ CONTROLLERS = ("follow", "mpc", "greedy")
 DEFAULT_CONTROLLER = "follow"
 MARGIN = 0.9            # of the top level's learned step limit: how far the greedy controller heads per step
 PLAN_REACH = 0.8        # the speed profile asks the robot for at most this share of its reach per step
+OVERREACH_COST = 100.0  # steps a plan would give per share of the robot's reach it asks beyond PLAN_REACH
 STOP_COST = 100.0       # steps a plan would give not to reach the end of the path too fast to stop there
 OUTSIDE_COST = 1e4      # px^2 per share of a model's span that a plan strays outside its data: a wall, graded
 ALONG_WEIGHT = 0.25     # along-path error counts a quarter of cross-path error (the metric ignores it)
@@ -314,45 +315,56 @@ class SpeedProfile:
     from P[i] to P[i + n_j]. From arriving at i with speed j_in (the robot at the state that step asked
     for), the next step's robot state must lie within PLAN_REACH of the robot's reach; `cost[i, j_in]`
     is the least number of steps (plus a small price on the robot's moves) to the end of the path.
+    Speed 0 stands still for a step (the robot at rest): a sharp bend can need it where the robot cannot
+    swing from one side of a dead zone to the other in one step.
     """
 
     def __init__(self, points: np.ndarray, step_map: StepMap, reach: Reach, *, speeds: int = SPEEDS,
                  smooth: float = 0.05) -> None:
         m = len(points) - 1
-        self.speeds = np.arange(1, speeds + 1) * step_map.vmax / speeds
-        self.n = np.maximum(1, np.round(self.speeds).astype(int))
+        self.speeds = np.arange(0, speeds + 1) * step_map.vmax / speeds
+        self.n = np.concatenate([[0], np.maximum(1, np.round(self.speeds[1:]).astype(int))])
+        count = speeds + 1
         i = np.arange(m + 1)
         self.next = np.minimum(i[:, None] + self.n[None, :], m)                     # (M+1, J)
         disp = (points[self.next] - points[i][:, None, :]).reshape(-1, 2)
         robot, miss = step_map.inverse(disp)
-        self.robot = robot.reshape(m + 1, speeds, -1)
+        self.robot = robot.reshape(m + 1, count, -1)
+        self.robot[:, 0] = step_map.rest
         self.tolerance = max(2 * step_map.tol, 0.5 * step_map.resolution)    # how far a step may miss, px
-        self.valid = (miss <= self.tolerance).reshape(m + 1, speeds)
+        self.valid = (miss <= self.tolerance).reshape(m + 1, count)
+        self.valid[:, 0] = True
         self.reach = reach
         self.smooth = smooth
         previous = np.maximum(i[:, None] - self.n[None, :], 0)
-        arriving = self.robot[previous, np.arange(speeds)[None, :]]                  # (M+1, J_in, d)
+        arriving = self.robot[previous, np.arange(count)[None, :]]                   # (M+1, J_in, d)
         arriving[i[:, None] - self.n[None, :] < 0] = step_map.rest
         # the last step must leave the robot able to stop the top there: a car that reaches the end of its track
         # at full speed lands past it whenever it falls a little short and needs one more step
         self.end = m
         self.stop = np.where(reach.size(step_map.rest - self.robot) <= PLAN_REACH, 0.0, STOP_COST)
-        cost = np.full((m + 1, speeds), np.inf)
+        cost = np.full((m + 1, count), np.inf)
         cost[m] = 0.0
         for k in range(m - 1, -1, -1):
-            cost[k] = self._best(k, arriving[k], cost)[1]
+            cost[k, 0] = self._best(k, arriving[k, :1], cost, stay=False)[1][0]   # after standing still: moving on
+            cost[k, 1:] = self._best(k, arriving[k, 1:], cost)[1]
         self.cost = cost
 
-    def _best(self, k: int, robot_now: np.ndarray, cost: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _best(self, k: int, robot_now: np.ndarray, cost: np.ndarray, stay: bool = True
+              ) -> tuple[np.ndarray, np.ndarray]:
         """(best speed index, its cost) per row of `robot_now` at arc index k."""
         ahead = cost[self.next[k], np.arange(len(self.speeds))]
         ahead = np.where(self.next[k] == self.end, self.stop[k], ahead)
         ahead = np.where(self.valid[k], ahead, np.inf)
+        if not stay:
+            ahead[0] = np.inf
         delta = self.robot[k][None, :, :] - robot_now[:, None, :]
         used = self.reach.size(delta)
         scaled = (delta / self.reach.limits) ** 2
-        total = 1.0 + self.smooth * scaled.sum(axis=-1) + ahead[None, :]
-        total = np.where(used <= PLAN_REACH, total, np.inf)
+        # asking for more than PLAN_REACH is priced, not forbidden: where a bend is too sharp for any plan
+        # (a wide dead zone to swing the hand across), the least bad one is still the plan
+        total = 1.0 + self.smooth * scaled.sum(axis=-1) + ahead[None, :] \
+            + OVERREACH_COST * np.maximum(used - PLAN_REACH, 0.0)
         pick = np.argmin(total, axis=1)
         return pick, total[np.arange(len(robot_now)), pick]
 

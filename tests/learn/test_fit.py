@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ichain_cli.learn.estimators import fit_classifier, fit_regressor, postprocess
+from ichain_cli.learn.estimators import choose_regressor, fit_classifier, fit_regressor, postprocess
 from ichain_cli.learn.fit import execution_noise, numeric_inverse, robust_numeric_inverse
 from ichain_cli.learn.segment import TrainingSet
 from ichain_cli.spec import Variable
@@ -21,6 +21,39 @@ def test_polynomial_degree_is_chosen_by_cross_validation():
     assert fitted.params["degree"] >= 3
     assert np.sqrt(np.mean((fitted.oof - Y) ** 2)) < 0.02
     assert fitted.covariance[0, 0] == pytest.approx(1e-4, rel=0.5)
+
+
+def test_cross_validation_chooses_between_estimators_by_their_held_out_error():
+    rng = np.random.default_rng(0)
+    X = rng.uniform(-2, 2, size=(200, 1))
+    smooth = X**3 + rng.normal(0, 0.01, size=(200, 1))
+    step = (np.abs(X) > 0.5).astype(float) + rng.normal(0, 0.01, size=(200, 1))
+    wide = [Variable(type="float", range=(-20.0, 20.0))]
+    name, fitted, scores = choose_regressor(["polynomial", "knn"], {"knn": {"n_neighbors": [3, 5]}}, X, smooth, wide)
+    assert name == "polynomial" and set(scores) == {"polynomial", "knn"} and scores["polynomial"] < scores["knn"]
+    assert "n_neighbors" not in fitted.params          # knn's own parameters stay knn's
+    name, fitted, _ = choose_regressor(["polynomial", "knn"], {"knn": {"n_neighbors": [3, 5]}}, X, step, wide)
+    assert name == "knn" and fitted.params["n_neighbors"] in (3, 5)
+    assert choose_regressor("polynomial", {}, X, smooth, wide)[2].keys() == {"polynomial"}
+
+
+def test_a_forward_model_may_see_the_action_only():
+    """s_j(t+1) depends on the action alone (a joystick held by a hand); the first two columns, s_j(t), are
+    noise to it. Nearest neighbours suffer from inputs that do not matter, so cross-validation drops them."""
+    rng = np.random.default_rng(1)
+    own, action = rng.uniform(-1, 1, size=(300, 2)), rng.uniform(-1, 1, size=(300, 2))
+    Y = np.tanh(2 * action) + rng.normal(0, 0.01, size=(300, 2))
+    X = np.hstack([own, action])
+    types = [Variable(type="float", range=(-1.0, 1.0))] * 2
+    chosen = fit_regressor("knn", {"inputs": ["all", "action"]}, X, Y, types, own=2)
+    assert chosen.params["inputs"] == "action"
+    both = fit_regressor("knn", {}, X, Y, types, own=2)
+    assert np.mean((chosen.oof - Y) ** 2) < 0.5 * np.mean((both.oof - Y) ** 2)
+    assert np.allclose(chosen.model.predict(X[:5]), chosen.model.predict(np.hstack([-own[:5], action[:5]])))
+    with pytest.raises(ValueError, match="inputs must be one of all, action"):
+        fit_regressor("knn", {"inputs": "hand"}, X, Y, types, own=2)
+    with pytest.raises(ValueError, match="for forward models"):
+        fit_regressor("knn", {"inputs": "action"}, X, Y, types)
 
 
 def test_outputs_keep_their_types_and_ranges():

@@ -12,8 +12,8 @@ from conftest import FIXTURES
 from ichain_cli.errors import UsageError
 from ichain_cli.plan.compiled import DirectModel, Table, compile_forward, interpolate
 from ichain_cli.plan.follow import build_levels, chain_to, tracking_error
-from ichain_cli.plan.track_control import ChainModel, FollowController, GreedyController, MPCController, Reach, \
-    check_controller
+from ichain_cli.plan.track_control import PLAN_REACH, ChainModel, FollowController, GreedyController, MPCController, \
+    OnlineResidual, Reach, check_controller
 from ichain_cli.spec import load_pipeline
 from ichain_cli.store.manifest import EdgeEntry, Manifest, ModelEntry, OutputType
 
@@ -108,6 +108,75 @@ def test_the_follow_controller_asks_each_level_only_what_it_can_reach_and_follow
     # it slowed for the corners: the puck ran at up to 4 px/cm x 5 cm = 20 px per step on the sides
     speeds = np.linalg.norm(np.diff(executed, axis=0), axis=1)
     assert speeds.max() > 10.0 and speeds.min() < 3.0
+
+
+def test_the_path_ends_with_the_robot_able_to_stop_the_top_there(plane):
+    manifest, load = plane_models(plane)
+    ctrl = FollowController(ChainModel(plane, build_levels(plane, manifest, chain_to(plane, "puck")), load), square())
+    executed, _ = run_plane(ctrl)
+    # the hand ends within PLAN_REACH of a standing stick: the last step moves the puck at most that far
+    last = float(np.linalg.norm(executed[-1] - executed[-2]))
+    assert last <= PLAN_REACH * HAND_STEP * PUCK_PER_CM + 1e-6
+    assert np.linalg.norm(executed[-1] - square()[-1]) < 1.0
+
+
+def test_a_biased_model_is_corrected_while_running(plane):
+    """The robot believes the stick is softer than it is (0.17 x hand, not 0.2): the online residuals learn the
+    difference from what each step did: the path is followed more closely, and the worst step (the overshoot
+    at a corner the robot believed it could take faster) shrinks to a quarter."""
+    manifest, load = plane_models(plane)
+    rng = np.random.default_rng(0)
+    hand, stick = rng.uniform(-5, 5, (60, 2)), rng.uniform(-1, 1, (60, 2))
+    soft = LinearRegression().fit(np.hstack([stick, hand]), 0.17 * hand)
+    errors = {}
+    for adapt in (False, True):
+        chain = ChainModel(plane, build_levels(plane, manifest, chain_to(plane, "puck")),
+                           lambda e: soft if e.file == "sf" else load(e))
+        ctrl = FollowController(chain, square(), adapt=adapt)
+        executed, _ = run_plane(ctrl)
+        assert ctrl.tracker.progress / ctrl.tracker.length > 0.99
+        errors[adapt] = tracking_error(executed, ctrl.tracker.dense)
+    assert errors[True][0] < 0.85 * errors[False][0]
+    assert errors[True][1] < 0.4 * errors[False][1]
+
+
+def test_online_residuals_learn_a_bias_and_leave_noise_alone():
+    rng = np.random.default_rng(0)
+    biased, noisy = OnlineResidual(np.array([10.0, 10.0])), OnlineResidual(np.array([10.0, 10.0]))
+    assert np.allclose(biased(np.zeros((1, 2))), 0.0)            # nothing seen yet: no correction
+    for t in range(40):
+        where = np.array([0.05 * t, 0.0])                       # a run creeping along x
+        biased.add(where, np.array([0.05, -0.02]) + rng.normal(0.0, 0.005, 2))
+        noisy.add(where, rng.normal(0.0, 0.05, 2))
+    assert np.allclose(biased(np.array([[1.0, 0.0]]))[0], [0.05, -0.02], atol=0.01)
+    assert np.allclose(biased(np.array([[1.0, 8.0]]))[0], 0.0, atol=1e-3)     # far from where the run has been
+    assert np.all(np.abs(noisy(np.array([[1.0, 0.0]]))) < 0.02)              # white noise: shrunk toward zero
+
+
+def test_plans_stay_where_the_models_were_learned(plane):
+    """The puck's model was learned from sticks within +-0.5 only: its table holds the edge value beyond, so
+    asking for more would look free. Neither controller plans the stick out there."""
+    manifest, load = plane_models(plane)
+    rng = np.random.default_rng(3)
+    seen = np.hstack([rng.uniform(100, 700, (200, 2)), rng.uniform(-0.5, 0.5, (200, 2))])
+    for make in (FollowController, MPCController):
+        chain = ChainModel(plane, build_levels(plane, manifest, chain_to(plane, "puck")), load,
+                           lambda e: seen if e.file == "pf" else None)
+        ctrl = make(chain, square())
+        sticks = []
+        ask = ctrl.command
+
+        def command(obs, ask=ask, sticks=sticks):
+            out = ask(obs)
+            if out[1]:
+                sticks.append(out[1]["stick"])
+            return out
+
+        ctrl.command = command
+        executed, asked_too_much = run_plane(ctrl)
+        assert asked_too_much == 0 and ctrl.tracker.progress / ctrl.tracker.length > 0.99
+        assert np.abs(np.array(sticks)).max() <= 0.5 + 1e-6, make.__name__
+        assert tracking_error(executed, ctrl.tracker.dense)[0] < 0.5
 
 
 def test_the_greedy_controller_overshoots_the_slow_chain_where_follow_does_not(plane):
