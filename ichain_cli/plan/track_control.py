@@ -11,15 +11,18 @@ reach from where they are now:
 - every level's forward model is compiled into a table (`plan.compiled`), so the whole chain's
   answer to a robot state is a few interpolations: the top's reachable set is the image of the
   robot's reachable set pushed up the chain;
+- plans stay where every model was learned (`ChainModel.outside`): a table holds its edge value beyond
+  its data, which would make a car whose driver never pushed the stick past 0.9 look no faster at 1.0;
 - at plan time a speed profile along the path (`SpeedProfile`, a dynamic programme over arc position
-  and speed) finds where the path must be taken slowly: consecutive steps must ask the robot for
-  states within its reach of each other, so the car slows before bends the hand cannot turn through
-  in time;
-- each control step picks the fastest speed whose robot state is reachable now and from which the rest
-  of the path stays feasible, looks up the robot state for that step (the noise-robust inverse as a
-  table) and refines it locally, minimising the expected error under the robot's learned execution
-  noise (errors across the path count fully, along it a quarter: the metric is the distance to the
-  path).
+  and speed, standing still included) finds where the path must be taken slowly: consecutive steps
+  must ask the robot for states within its reach of each other, so the car slows before bends the
+  hand cannot turn through in time, and the path ends where the robot can stop the car;
+- each control step picks the best speed from where the robot is now, looks up the robot state for
+  that step (the noise-robust inverse as a table) and refines it locally, minimising the expected
+  error under the robot's learned execution noise (errors across the path count fully, along it a
+  quarter: the metric is the distance to the path);
+- what each level's model gets wrong on this run is learned while it runs (`OnlineResidual`) and added
+  to its predictions where the run has been.
 
 `MPCController` is what a robotics user would pick instead: a cross-entropy-method model-predictive
 controller over the robot's next states, horizon 4, through the same compiled models, with a
@@ -179,7 +182,8 @@ class ChainModel:
 
     def residuals(self) -> list[OnlineResidual]:
         """A fresh online residual model per level above the robot, its kernel scaled by the level below's range."""
-        return [OnlineResidual(self.levels[k - 1].high - self.levels[k - 1].low) for k in range(1, len(self.levels))]
+        return [OnlineResidual(self.levels[k - 1].high - self.levels[k - 1].low, len(self.levels[k].variables))
+                for k in range(1, len(self.levels))]
 
     def rollout_step(self, states: list[np.ndarray], robot: np.ndarray) -> list[np.ndarray]:
         """Like `up`, with each row's own current states (rows of `states[k]`): one step of many rollouts."""
@@ -201,8 +205,10 @@ class OnlineResidual:
     the action space over and over, and observes every level after every step.
     """
 
-    def __init__(self, scale: np.ndarray, *, bandwidth: float = BANDWIDTH, min_seen: int = MIN_SEEN) -> None:
+    def __init__(self, scale: np.ndarray, outputs: int, *, bandwidth: float = BANDWIDTH, min_seen: int = MIN_SEEN
+                 ) -> None:
         self.scale = np.maximum(np.asarray(scale, dtype=float), 1e-12) * bandwidth
+        self.outputs = outputs
         self.min_seen = min_seen
         self.x: list[np.ndarray] = []
         self.r: list[np.ndarray] = []
@@ -218,7 +224,7 @@ class OnlineResidual:
         """Per output, the pseudo-count noise/bias variance (inf: no correction)."""
         if self._prior is None:
             if len(self.r) < self.min_seen:
-                self._prior = np.full(len(self.r[0]) if self.r else 1, np.inf)
+                self._prior = np.full(self.outputs, np.inf)
             else:
                 r = np.array(self.r)
                 bias = np.maximum(np.mean(r[1:] * r[:-1], axis=0), 0.0)
@@ -313,8 +319,9 @@ class SpeedProfile:
 
     A step from arc position i at speed j asks the robot for the state `robot[i, j]` that moves the top
     from P[i] to P[i + n_j]. From arriving at i with speed j_in (the robot at the state that step asked
-    for), the next step's robot state must lie within PLAN_REACH of the robot's reach; `cost[i, j_in]`
-    is the least number of steps (plus a small price on the robot's moves) to the end of the path.
+    for), the next step's robot state should lie within PLAN_REACH of the robot's reach (beyond, each
+    share of the reach costs OVERREACH_COST steps); `cost[i, j_in]` is the least number of steps (plus a
+    small price on the robot's moves) to the end of the path.
     Speed 0 stands still for a step (the robot at rest): a sharp bend can need it where the robot cannot
     swing from one side of a dead zone to the other in one step.
     """

@@ -142,8 +142,8 @@ def test_a_biased_model_is_corrected_while_running(plane):
 
 def test_online_residuals_learn_a_bias_and_leave_noise_alone():
     rng = np.random.default_rng(0)
-    biased, noisy = OnlineResidual(np.array([10.0, 10.0])), OnlineResidual(np.array([10.0, 10.0]))
-    assert np.allclose(biased(np.zeros((1, 2))), 0.0)            # nothing seen yet: no correction
+    biased, noisy = OnlineResidual(np.array([10.0, 10.0]), 2), OnlineResidual(np.array([10.0, 10.0]), 2)
+    assert biased(np.zeros((3, 2))).shape == (3, 2) and np.allclose(biased(np.zeros((3, 2))), 0.0)  # none seen yet
     for t in range(40):
         where = np.array([0.05 * t, 0.0])                       # a run creeping along x
         biased.add(where, np.array([0.05, -0.02]) + rng.normal(0.0, 0.005, 2))
