@@ -157,7 +157,7 @@ def plan(
     method: str = typer.Option(None, "--method", help="follow: successive trajectory following (Algorithm 1), the "
                                "default for tracks; collapsed: the optimal policy of the collapsed MDP; sequence: "
                                "a goal task's interaction sequence (Sect. 4.2.2), the default for goal tasks."),
-    seed: int = typer.Option(0, "--seed", help="sequence: the simulator reset whose start state is planned from."),
+    seed: int = typer.Option(0, "--seed", min=0, help="sequence: the simulator reset whose start state is planned from."),
     out: Path = typer.Option(..., "--out", "-o", help="Plan file to write (JSON, schemas/plan.schema.json)."),
     bins: list[str] = typer.Option([], "--bins", help="collapsed: grid cells per variable, e.g. car.x=20,car.y=15 "
                                                       "(command.x for the robot command; default: the task's, else 10)."),
@@ -230,7 +230,7 @@ def execute(
     store: Path = StoreOption,
     sim: str = typer.Option(None, "--sim", help="Simulator: registered id, pipeline name or package.module:Class "
                                                 "(default: the pipeline's)."),
-    seed: int = typer.Option(0, "--seed", help="Seed of the simulator's reset."),
+    seed: int = typer.Option(0, "--seed", min=0, help="Seed of the simulator's reset."),
     steps: int = typer.Option(None, "--steps", min=1, help="Give up after this many control steps "
                                                            "(default: the task's max_steps, else 1000)."),
     record: Path = typer.Option(None, "--record", help="Write the run as an ichain-log/1 log (learnable)."),
@@ -413,7 +413,7 @@ PAPER_ERRORS_PX = (0.790, 1.248, 1.866)  # Sect. 5.1, its three "complex traject
 @handles_errors
 def demo(
     out: Path = typer.Option(Path("out/demo"), "--out", "-o", help="Folder for the store, plans and recorded runs."),
-    seed: int = typer.Option(0, "--seed", help="Seed of the simulator's resets."),
+    seed: int = typer.Option(0, "--seed", min=0, help="Seed of the simulator's resets."),
     controller_kind: str = ControllerOption,
     json_out: bool = JsonOption,
 ) -> None:

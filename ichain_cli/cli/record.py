@@ -17,7 +17,7 @@ def record(
                                         "or package.module:Class of your own simulator."),
     out: Path = typer.Option(..., "--out", "-o", help="Folder to write the logs to (created if missing)."),
     episodes: int = typer.Option(5, "--episodes", "-n", min=1, help="Logs to write of EACH kind of demonstration."),
-    seed: int = typer.Option(0, "--seed", help="Seed: the same seed gives the same message data."),
+    seed: int = typer.Option(0, "--seed", min=0, help="Seed: the same seed gives the same message data."),
     kind: list[str] = typer.Option(None, "--kind", help="Only these kinds of demonstration (repeatable)."),
     steps: int = typer.Option(None, "--steps", min=1, help="Control steps per episode (default: each kind's own)."),
     pipeline: str = typer.Option(None, "--pipeline", help="Pipeline spec of a module:Class simulator "

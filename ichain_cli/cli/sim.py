@@ -58,7 +58,7 @@ def check(
     sim: str = typer.Argument(..., help="A registered id, a pipeline name, or package.module:Class."),
     pipeline: str = typer.Option(None, "--pipeline", help="The spec it follows, if not a built-in pipeline."),
     steps: int = typer.Option(20, "--steps", min=1, help="Steps per rollout."),
-    seed: int = typer.Option(0, "--seed"),
+    seed: int = typer.Option(0, "--seed", min=0, help="Seed of the simulator's resets."),
     json_out: bool = JsonOption,
 ) -> None:
     """Check a simulator against the protocol of DESIGN.md §5.

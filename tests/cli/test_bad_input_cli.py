@@ -91,3 +91,20 @@ def test_each_bad_log_in_the_other_commands_that_read_logs(tmp_path, name):
         if args[1] == "validate" or name not in ("wrong_schema", "no_metadata", "missing_field", "nan", "times",
                                                   "unknown_object", "always_active_label", "other_pipeline"):
             assert result.exit_code == 2, (args, result.output)  # info reads any MCAP; validate knows the pipeline
+
+
+@pytest.mark.parametrize("args", [
+    ["record", "car_game", "--seed", "-5", "--out", "OUT"],
+    ["sim", "check", "car_game", "--seed", "-1"],
+    ["plan", "water_dispenser", "--task", "hot_water", "--seed", "-1", "--store", "OUT"],
+    ["execute", "car_game", "--task", "circle", "--store", "OUT", "--seed", "-1"],
+    ["demo", "--seed", "-1", "--out", "OUT"],
+])
+def test_a_negative_seed_is_refused_before_any_work(tmp_path, args):
+    """Issue #23 item 3: numpy refuses negative seeds deep inside (a traceback, or after learning); the
+    option says so at once, exit 2, and nothing is written."""
+    result = runner.invoke(app, [str(tmp_path / "out") if a == "OUT" else a for a in args])
+    assert result.exit_code == 2, result.output
+    assert "--seed" in result.output and "greater than or equal to 0" in result.output
+    assert "Traceback" not in result.output
+    assert not (tmp_path / "out").exists()
