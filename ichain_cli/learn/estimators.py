@@ -239,8 +239,7 @@ def choose_regressor(names: str | list[str], params: dict[str, Any], X: np.ndarr
     best: tuple[str, FittedRegressor] | None = None
     scores: dict[str, float] = {}
     for name in names:
-        own_params = params.get(name, {}) if len(names) > 1 else {}
-        fitted = fit_regressor(name, {**shared, **own_params}, X, Y, types, own)
+        fitted = fit_regressor(name, {**shared, **params.get(name, {})}, X, Y, types, own)
         scores[name] = float(np.mean(np.mean((Y - fitted.oof) ** 2, axis=0) / scale))
         if best is None or scores[name] < scores[best[0]]:
             best = (name, fitted)
