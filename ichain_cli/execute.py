@@ -64,6 +64,7 @@ class RunResult:
     metrics: dict[str, Any] = field(default_factory=dict)
     failure: str | None = None
     failure_code: int = 1   # the exit code the failure calls for (that of its IchainError)
+    compute_ms: list[float] = field(default_factory=list)   # the controller's time per step
 
 
 class StepObserver(Protocol):
@@ -144,7 +145,7 @@ def follow_track(env: gym.Env, p: Pipeline, controller: TrackController, *, seed
                "coverage": tracker.progress / tracker.length if tracker.length else 1.0,
                "compute_ms_per_step": float(ms.mean()), "compute_ms_p50": float(np.percentile(ms, 50)),
                "compute_ms_p99": float(np.percentile(ms, 99)), "path_length": tracker.length}
-    return RunResult(steps, path, metrics, failure, failure_code)
+    return RunResult(steps, path, metrics, failure, failure_code, list(ms[:len(compute)]))
 
 
 @dataclass
@@ -238,12 +239,13 @@ def run_task(env: gym.Env, p: Pipeline, sequencer: Sequencer, controller: Callab
         if ended:
             break
     last_step(len(steps), obs, info, steps, observer)
+    ms = 1000 * np.array(compute) if compute else np.zeros(1)
     metrics = {"steps": len(steps) - 1, "finished": done, **task_outcome(sequencer.goals, obs),
-               "compute_ms_per_step": 1000 * float(np.mean(compute)) if compute else 0.0,
-               "relaxed": sorted(sequencer.relaxed), "phases": phases}
+               "compute_ms_per_step": float(ms.mean()), "compute_ms_p50": float(np.percentile(ms, 50)),
+               "compute_ms_p99": float(np.percentile(ms, 99)), "relaxed": sorted(sequencer.relaxed), "phases": phases}
     if failure is not None:
         metrics["success"] = False
-    return RunResult(steps, np.zeros((0, 2)), metrics, failure, failure_code)
+    return RunResult(steps, np.zeros((0, 2)), metrics, failure, failure_code, list(ms[:len(compute)]))
 
 
 def task_outcome(goals: list[Goal], end: dict[str, dict[str, Any]]) -> dict[str, Any]:

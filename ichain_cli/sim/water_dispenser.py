@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
+import difflib
 import math
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, replace
 from typing import Any, ClassVar
 
 import gymnasium as gym
@@ -41,9 +42,7 @@ FALL_EPS = 0.01                              # a released cup higher than rest +
 
 # -- camera: p_cam = R_z(CAMERA_YAW) @ (p_robot - CAMERA_ORIGIN) ----------------------------------
 CAMERA_YAW = 0.4
-CAMERA_ORIGIN = np.array([0.5, 0.0, -0.1])
-_C, _S = math.cos(CAMERA_YAW), math.sin(CAMERA_YAW)
-CAMERA_ROTATION = np.array([[_C, -_S, 0.0], [_S, _C, 0.0], [0.0, 0.0, 1.0]])
+CAMERA_ORIGIN = (0.5, 0.0, -0.1)
 
 # -- dynamics, per control step (1 s) -------------------------------------------------------------
 HAND_MAX_STEP_M = 0.05
@@ -59,14 +58,81 @@ CUP_OBS_NOISE_M = 0.002
 CUP_OBS_NOISE_RAD = 0.01
 
 
-def to_camera(p_robot: Any) -> np.ndarray:
+@dataclass(frozen=True)
+class DispenserParams:
+    """The physical constants of one dispenser; the defaults are the dispenser of the sample logs.
+
+    - `heat_rate` (1/80): tank temperature gained per second while the power button is down.
+    - `dispense_rate` (1/16): share of a full tank dispensed per second while the dispense button is down.
+    - `pour_rate` (0.25): water leaving a cup per second tilted `pour_full_rad` or more (none below
+      `pour_start_rad`, linear between).
+    - `pour_start_rad` (0.8), `pour_full_rad` (1.5): the tilts where pouring starts and is full.
+    - `tank_xy` ((0.55, 0.15)): the tank's axis, robot frame, m (the spout and drip tray are under it).
+    - `power_xy` ((0.65, 0.02)), `dispense_xy` ((0.65, 0.28)): the buttons' centres, robot frame, m.
+    - `trigger_depression` (3): a button acts while depressed more than this (px, below MAX_DEPRESSION).
+    - `camera_yaw` (0.4 rad), `camera_origin` ((0.5, 0.0, -0.1) m): the camera frame the cup is
+      tracked in, p_cam = R_z(camera_yaw) @ (p_robot - camera_origin).
+
+    Invalid values (a non-positive rate, pouring that is full before it starts, a trigger outside
+    0..MAX_DEPRESSION - 1) raise ValueError naming the parameter.
+    """
+
+    heat_rate: float = HEAT_RATE
+    dispense_rate: float = DISPENSE_RATE
+    pour_rate: float = POUR_RATE
+    pour_start_rad: float = POUR_START_RAD
+    pour_full_rad: float = POUR_FULL_RAD
+    tank_xy: tuple[float, float] = TANK_XY
+    power_xy: tuple[float, float] = POWER_XY
+    dispense_xy: tuple[float, float] = DISPENSE_XY
+    trigger_depression: int = TRIGGER_DEPRESSION
+    camera_yaw: float = CAMERA_YAW
+    camera_origin: tuple[float, float, float] = CAMERA_ORIGIN
+
+    def __post_init__(self) -> None:
+        for name in ("heat_rate", "dispense_rate", "pour_rate"):
+            if not 0.0 < getattr(self, name) <= 1.0:
+                raise ValueError(f"{name} must be in (0, 1], got {getattr(self, name)!r}")
+        if not 0.0 <= self.pour_start_rad < self.pour_full_rad <= 2.0:
+            raise ValueError(f"pour_start_rad < pour_full_rad within [0, 2] rad, got {self.pour_start_rad!r}, "
+                             f"{self.pour_full_rad!r}")
+        if not (isinstance(self.trigger_depression, int) and 0 <= self.trigger_depression < MAX_DEPRESSION):
+            raise ValueError(f"trigger_depression must be an integer in 0..{MAX_DEPRESSION - 1}, "
+                             f"got {self.trigger_depression!r}")
+        for name, n in (("tank_xy", 2), ("power_xy", 2), ("dispense_xy", 2), ("camera_origin", 3)):
+            value = tuple(float(v) for v in getattr(self, name))
+            if len(value) != n or not all(math.isfinite(v) for v in value):
+                raise ValueError(f"{name} must be {n} finite numbers, got {getattr(self, name)!r}")
+            object.__setattr__(self, name, value)
+
+    @property
+    def rotation(self) -> np.ndarray:
+        c, s = math.cos(self.camera_yaw), math.sin(self.camera_yaw)
+        return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+DEFAULT = DispenserParams()
+
+
+def make_params(params: dict[str, Any]) -> DispenserParams:
+    """DispenserParams from keyword arguments; an unknown name is a ValueError with the closest match."""
+    names = [f.name for f in fields(DispenserParams)]
+    for name in params:
+        if name not in names:
+            close = difflib.get_close_matches(name, names, n=1)
+            raise ValueError(f"unknown dispenser parameter {name!r}"
+                             + (f" (did you mean {close[0]!r}?)" if close else f"; known: {', '.join(names)}"))
+    return DispenserParams(**params)
+
+
+def to_camera(p_robot: Any, q: DispenserParams = DEFAULT) -> np.ndarray:
     """Robot-frame point(s) (..., 3) to the camera frame the cup is tracked in."""
-    return (np.asarray(p_robot, dtype=float) - CAMERA_ORIGIN) @ CAMERA_ROTATION.T
+    return (np.asarray(p_robot, dtype=float) - np.asarray(q.camera_origin)) @ q.rotation.T
 
 
-def to_robot(p_cam: Any) -> np.ndarray:
+def to_robot(p_cam: Any, q: DispenserParams = DEFAULT) -> np.ndarray:
     """Camera-frame point(s) (..., 3) back to the robot frame (inverse of `to_camera`)."""
-    return np.asarray(p_cam, dtype=float) @ CAMERA_ROTATION + CAMERA_ORIGIN
+    return np.asarray(p_cam, dtype=float) @ q.rotation + np.asarray(q.camera_origin)
 
 
 def mix(v_old: float, t_old: float, v_in: float, t_in: float) -> float:
@@ -82,9 +148,10 @@ def depression_at(hand_z: float) -> int:
     return int(np.clip(np.rint((BUTTON_TOP_Z - hand_z) / METRES_PER_PX), 0, MAX_DEPRESSION))
 
 
-def pour_amount(water: float, tilt: float) -> float:
-    """Water leaving a cup tilted by `tilt` in one step: none below 0.8 rad, 0.25 from 1.5 rad."""
-    return min(water, POUR_RATE * float(np.clip((tilt - POUR_START_RAD) / (POUR_FULL_RAD - POUR_START_RAD), 0, 1)))
+def pour_amount(water: float, tilt: float, q: DispenserParams = DEFAULT) -> float:
+    """Water leaving a cup tilted by `tilt` in one step: none below pour_start_rad, pour_rate from pour_full_rad."""
+    share = float(np.clip((tilt - q.pour_start_rad) / (q.pour_full_rad - q.pour_start_rad), 0, 1))
+    return min(water, q.pour_rate * share)
 
 
 def _xy_within(p: np.ndarray, xy: tuple[float, float], radius: float) -> bool:
@@ -95,12 +162,12 @@ def hand_above_button(hand: np.ndarray, button_xy: tuple[float, float]) -> bool:
     return _xy_within(hand, button_xy, BUTTON_RADIUS) and BUTTON_HAND_Z[0] <= float(hand[2]) <= BUTTON_HAND_Z[1]
 
 
-def cup_above_tank(cup: np.ndarray) -> bool:
-    return _xy_within(cup, TANK_XY, ABOVE_TANK_RADIUS) and float(cup[2]) >= ABOVE_TANK_MIN_Z
+def cup_above_tank(cup: np.ndarray, q: DispenserParams = DEFAULT) -> bool:
+    return _xy_within(cup, q.tank_xy, ABOVE_TANK_RADIUS) and float(cup[2]) >= ABOVE_TANK_MIN_Z
 
 
-def cup_under_spout(cup: np.ndarray) -> bool:
-    return _xy_within(cup, TANK_XY, SPOUT_RADIUS) and float(cup[2]) < SPOUT_MAX_Z
+def cup_under_spout(cup: np.ndarray, q: DispenserParams = DEFAULT) -> bool:
+    return _xy_within(cup, q.tank_xy, SPOUT_RADIUS) and float(cup[2]) < SPOUT_MAX_Z
 
 
 @dataclass
@@ -125,7 +192,7 @@ class WorldState:
         return replace(self, hand=self.hand.copy(), cup=self.cup.copy())
 
 
-def interaction_rules(s: WorldState) -> dict[str, bool]:
+def interaction_rules(s: WorldState, q: DispenserParams = DEFAULT) -> dict[str, bool]:
     """Which edges drive the step t -> t+1, from the configuration at t alone (paper Sect. 5.2).
 
     A deterministic function of the true states at t, so activation and deactivation classifiers
@@ -133,12 +200,12 @@ def interaction_rules(s: WorldState) -> dict[str, bool]:
     """
     return {
         "hand/cup": bool(s.hand_closed and float(np.linalg.norm(s.hand - s.cup)) <= GRASP_RADIUS),
-        "hand/power_button": hand_above_button(s.hand, POWER_XY),
-        "hand/dispense_button": hand_above_button(s.hand, DISPENSE_XY),
-        "power_button/tank": s.power > TRIGGER_DEPRESSION,
-        "dispense_button/tank": s.dispense > TRIGGER_DEPRESSION,
-        "cup/tank": cup_above_tank(s.cup),
-        "tank/cup": cup_under_spout(s.cup),
+        "hand/power_button": hand_above_button(s.hand, q.power_xy),
+        "hand/dispense_button": hand_above_button(s.hand, q.dispense_xy),
+        "power_button/tank": s.power > q.trigger_depression,
+        "dispense_button/tank": s.dispense > q.trigger_depression,
+        "cup/tank": cup_above_tank(s.cup, q),
+        "tank/cup": cup_under_spout(s.cup, q),
     }
 
 
@@ -155,19 +222,23 @@ class WaterDispenser(InteractionEnv):
 
     Reset overrides use the observation's frames: cup x, y, z are camera-frame coordinates. The
     dynamics use true values; the cup pose is observed with Gaussian noise, everything else exactly.
-    `noise_scale` multiplies every noise level (0 gives a noise-free world, for exact checks).
+    `noise_scale` multiplies every noise level (0 gives a noise-free world, for exact checks). The
+    other keyword arguments are the dispenser's physical constants (`DispenserParams`: rates, where
+    the tank and buttons stand, the trigger depression, the camera pose); the scripted demonstrators
+    follow the instance's values. Unknown or invalid ones raise ValueError naming the parameter.
     """
 
     pipeline: ClassVar[str] = "water_dispenser"
     demonstrations: ClassVar[tuple[Demonstration, ...]] = ()  # set below, after the demonstrators
 
-    def __init__(self, *, noise_scale: float = 1.0) -> None:
+    def __init__(self, *, noise_scale: float = 1.0, **params: Any) -> None:
+        self.params = make_params(params)
         super().__init__()
         self.noise_scale = noise_scale
         self._hand_ranges = {v: self.pipeline_spec.objects["hand"].variables[v].range for v in ("x", "y", "z", "theta")}
         self._cup_ranges = {v: self.pipeline_spec.objects["cup"].variables[v].range for v in ("x", "y", "z", "theta")}
         self._state = self._default_state()
-        self._active = interaction_rules(self._state)
+        self._active = interaction_rules(self._state, self.params)
         self._obs: Obs = {}
 
     @property
@@ -188,11 +259,11 @@ class WaterDispenser(InteractionEnv):
         cup = overrides.get("cup", {})
         if any(name in cup for name in "xyz"):
             # The cup's pose variables live in the camera frame, so their overrides do too.
-            cam = to_camera(s.cup)
+            cam = to_camera(s.cup, self.params)
             for i, name in enumerate("xyz"):
                 if name in cup:
                     cam[i] = cup[name]
-            s.cup = to_robot(cam)
+            s.cup = to_robot(cam, self.params)
         s.cup_theta = float(np.clip(cup.get("theta", s.cup_theta), 0.0, 2.0))
         s.cup_water = float(np.clip(cup.get("water", s.cup_water), 0.0, 1.0))
         s.cup_temp = float(np.clip(cup.get("temp", s.cup_temp), 0.0, 1.0))
@@ -206,12 +277,12 @@ class WaterDispenser(InteractionEnv):
         self._state = s
         # No step has been taken yet; we report the status the reset configuration gives, i.e. the
         # one that will drive the first step, so the labels are `interaction_rules` of the shown state.
-        self._active = interaction_rules(s)
+        self._active = interaction_rules(s, self.params)
         self._obs = self._make_observation()
 
     def _step(self, command: dict[str, Any]) -> None:
-        old = self._state
-        active = interaction_rules(old)  # decided by the configuration at t, before anything moves
+        old, q = self._state, self.params
+        active = interaction_rules(old, q)  # decided by the configuration at t, before anything moves
         s = old.copy()
 
         # Robot hand: toward the commanded target at a bounded speed, with noise.
@@ -230,7 +301,7 @@ class WaterDispenser(InteractionEnv):
         if active["hand/cup"]:
             s.cup = s.hand.copy()
             s.cup_theta = s.hand_theta
-            poured = pour_amount(old.cup_water, s.cup_theta)
+            poured = pour_amount(old.cup_water, s.cup_theta, q)
         elif s.cup[2] > CUP_REST_Z + FALL_EPS or s.cup[2] < CUP_REST_Z or s.cup_theta > 0.0:
             # A free cup in the air falls onto the table (or tray) below it and lands upright, its water
             # kept; one pushed into the table or left tilted settles upright on it too.
@@ -239,14 +310,14 @@ class WaterDispenser(InteractionEnv):
         s.cup_water = old.cup_water - poured
 
         # hand -> buttons: the hand's new height sets the depression; a button let go springs back.
-        s.power = self._button(active["hand/power_button"], s.hand, POWER_XY)
-        s.dispense = self._button(active["hand/dispense_button"], s.hand, DISPENSE_XY)
+        s.power = self._button(active["hand/power_button"], s.hand, q.power_xy)
+        s.dispense = self._button(active["hand/dispense_button"], s.hand, q.dispense_xy)
 
         # Buttons -> tank, by their depression at t.
-        dispensed = min(old.tank_water, DISPENSE_RATE) if active["dispense_button/tank"] else 0.0
+        dispensed = min(old.tank_water, q.dispense_rate) if active["dispense_button/tank"] else 0.0
         s.tank_water = old.tank_water - dispensed
         if active["power_button/tank"]:
-            s.tank_temp = min(1.0, old.tank_temp + HEAT_RATE)
+            s.tank_temp = min(1.0, old.tank_temp + q.heat_rate)
 
         # cup -> tank (pouring): what left the cup enters the tank if the cup was above it, else it is spilt.
         if active["cup/tank"] and poured > 0.0:
@@ -294,7 +365,7 @@ class WaterDispenser(InteractionEnv):
     def _make_observation(self) -> Obs:
         s = self._state
         r = self._cup_ranges
-        cam = to_camera(s.cup) + self.np_random.normal(0.0, CUP_OBS_NOISE_M * self.noise_scale, 3)
+        cam = to_camera(s.cup, self.params) + self.np_random.normal(0.0, CUP_OBS_NOISE_M * self.noise_scale, 3)
         theta = s.cup_theta + self.np_random.normal(0.0, CUP_OBS_NOISE_RAD * self.noise_scale)
         return {
             "hand": {"x": float(s.hand[0]), "y": float(s.hand[1]), "z": float(s.hand[2]),
@@ -404,13 +475,19 @@ class Teleop:
         return None
 
 
+def _params(env: gym.Env) -> DispenserParams:
+    """The constants of the dispenser a demonstration is recorded on (its own rates and places)."""
+    params = getattr(env.unwrapped, "params", DEFAULT)
+    return params if isinstance(params, DispenserParams) else DEFAULT
+
+
 def _hand_xyz(obs: Obs) -> np.ndarray:
     return np.array([obs["hand"]["x"], obs["hand"]["y"], obs["hand"]["z"]])
 
 
-def _cup_robot(obs: Obs) -> Vec3:
+def _cup_robot(obs: Obs, q: DispenserParams) -> Vec3:
     """Where the cup is, robot frame, from its camera-frame observation."""
-    p = to_robot([obs["cup"]["x"], obs["cup"]["y"], obs["cup"]["z"]])
+    p = to_robot([obs["cup"]["x"], obs["cup"]["y"], obs["cup"]["z"]], q)
     return (float(p[0]), float(p[1]), float(p[2]))
 
 
@@ -431,7 +508,7 @@ def _uniform(rng: np.random.Generator, bounds: tuple[float, float]) -> float:
     return float(rng.uniform(*bounds))
 
 
-def _grasp(approach: str = "above", angle: float = math.pi, miss: Vec3 | None = None) -> list[Leg]:
+def _grasp(q: DispenserParams, approach: str = "above", angle: float = math.pi, miss: Vec3 | None = None) -> list[Leg]:
     """Reach the cup (from above, or from the side at its height, coming from direction `angle`), close,
     and wait a step.
 
@@ -439,20 +516,20 @@ def _grasp(approach: str = "above", angle: float = math.pi, miss: Vec3 | None = 
     and then reaches the cup.
     """
     if approach == "above":
-        reach = [Leg(lambda o: (*_cup_robot(o)[:2], CLEAR_Z))]
+        reach = [Leg(lambda o: (*_cup_robot(o, q)[:2], CLEAR_Z))]
     else:
         def beside(z: float | None) -> Callable[[Obs], Vec3]:
             def target(o: Obs) -> Vec3:
-                c = _cup_robot(o)
+                c = _cup_robot(o, q)
                 return (*_toward(c[:2], angle, 0.12), c[2] if z is None else z)
             return target
         reach = [Leg(beside(CLEAR_Z)), Leg(beside(None))]
     if miss is not None:
         off = miss
-        reach += [Leg(lambda o: (_cup_robot(o)[0] + off[0], _cup_robot(o)[1] + off[1], _cup_robot(o)[2] + off[2]),
+        reach += [Leg(lambda o: (_cup_robot(o, q)[0] + off[0], _cup_robot(o, q)[1] + off[1], _cup_robot(o, q)[2] + off[2]),
                       aim_m=TELEOP_FINE_AIM_M),
                   Leg(_here(), closed=True, hold=1, aim_m=0.0), Leg(_here(), aim_m=0.0)]
-    return reach + [Leg(_cup_robot, aim_m=TELEOP_FINE_AIM_M),
+    return reach + [Leg(lambda o: _cup_robot(o, q), aim_m=TELEOP_FINE_AIM_M),
                     Leg(_here(), closed=True, hold=1, aim_m=0.0)]
 
 
@@ -482,7 +559,7 @@ def _release(shift: tuple[float, float] = (0.0, 0.0)) -> list[Leg]:
     return legs + [Leg(_here(RETREAT_Z))]
 
 
-def _regrip(rng: np.random.Generator, directions: tuple[float, float] = (0.0, 2 * math.pi)) -> list[Leg]:
+def _regrip(q: DispenserParams, rng: np.random.Generator, directions: tuple[float, float] = (0.0, 2 * math.pi)) -> list[Leg]:
     """Let go of the standing cup, back off a little (up, or sideways in `directions`), and grip it again."""
     if rng.random() < 0.5:
         off = [Leg(_here(CUP_REST_Z + _uniform(rng, (0.04, 0.07))))]
@@ -491,7 +568,7 @@ def _regrip(rng: np.random.Generator, directions: tuple[float, float] = (0.0, 2 
         r = _uniform(rng, (0.04, 0.06))
         off = [Leg(_here(dx=r * math.cos(a), dy=r * math.sin(a)))]
     return ([Leg(_here(), closed=False, aim_m=0.0)] + off
-            + [Leg(_cup_robot, aim_m=TELEOP_FINE_AIM_M), Leg(_here(), closed=True, hold=1, aim_m=0.0)])
+            + [Leg(lambda o: _cup_robot(o, q), aim_m=TELEOP_FINE_AIM_M), Leg(_here(), closed=True, hold=1, aim_m=0.0)])
 
 
 def _table_spot(rng: np.random.Generator, away_from: tuple[float, float] | None = None) -> tuple[float, float]:
@@ -502,33 +579,33 @@ def _table_spot(rng: np.random.Generator, away_from: tuple[float, float] | None 
             return xy
 
 
-def _spout_spot(rng: np.random.Generator) -> tuple[float, float]:
+def _spout_spot(q: DispenserParams, rng: np.random.Generator) -> tuple[float, float]:
     """A spot on the drip tray right under the spout (within 7 mm of the tank axis on each axis)."""
-    return (TANK_XY[0] + float(rng.uniform(-0.007, 0.007)), TANK_XY[1] + float(rng.uniform(-0.007, 0.007)))
+    return (q.tank_xy[0] + float(rng.uniform(-0.007, 0.007)), q.tank_xy[1] + float(rng.uniform(-0.007, 0.007)))
 
 
-def _beside_spout(rng: np.random.Generator, r: tuple[float, float] = SPOUT_BESIDE_M) -> tuple[float, float]:
+def _beside_spout(q: DispenserParams, rng: np.random.Generator, r: tuple[float, float] = SPOUT_BESIDE_M) -> tuple[float, float]:
     """A spot on the drip tray just beside the spout, on the operator's side."""
-    return _toward(TANK_XY, _uniform(rng, FRONT), _uniform(rng, r))
+    return _toward(q.tank_xy, _uniform(rng, FRONT), _uniform(rng, r))
 
 
-def _nudge(rng: np.random.Generator, spot: tuple[float, float]) -> list[Leg]:
+def _nudge(q: DispenserParams, rng: np.random.Generator, spot: tuple[float, float]) -> list[Leg]:
     """Adjust the held cup under the spout: lift it slightly (or slide it out) and set it back at `spot`."""
     if rng.random() < 0.5:
         out = Leg(_here(_uniform(rng, NUDGE_Z)), closed=True, hold=int(rng.integers(0, 3)), aim_m=TELEOP_FINE_AIM_M)
     else:   # slid out toward the operator (the dispenser's housing is behind and beside the tray)
-        xy = _toward(TANK_XY, _uniform(rng, TOWARD_OPERATOR), _uniform(rng, SPOUT_OUT_M))
+        xy = _toward(q.tank_xy, _uniform(rng, TOWARD_OPERATOR), _uniform(rng, SPOUT_OUT_M))
         out = Leg((xy[0], xy[1], CUP_REST_Z), closed=True, hold=int(rng.integers(0, 3)), aim_m=TELEOP_FINE_AIM_M)
     return [out, Leg((spot[0], spot[1], CUP_REST_Z), closed=True, aim_m=TELEOP_FINE_AIM_M)]
 
 
-def _start(rng: np.random.Generator, cup_xy: tuple[float, float] | None = None, **objects: dict[str, Any]) -> dict:
+def _start(q: DispenserParams, rng: np.random.Generator, cup_xy: tuple[float, float] | None = None, **objects: dict[str, Any]) -> dict:
     """Reset options: a randomised hand start, the cup at `cup_xy` on the table (camera frame), and `objects`."""
     hand = {"x": HAND_START[0] + float(rng.uniform(-0.05, 0.05)), "y": HAND_START[1] + float(rng.uniform(-0.05, 0.05)),
             "z": HAND_START[2] + float(rng.uniform(-0.05, 0.05))}
     state: dict[str, dict[str, Any]] = {"hand": hand, **{k: dict(v) for k, v in objects.items()}}
     if cup_xy is not None:
-        cam = to_camera([cup_xy[0], cup_xy[1], CUP_REST_Z])
+        cam = to_camera([cup_xy[0], cup_xy[1], CUP_REST_Z], q)
         state.setdefault("cup", {}).update({"x": float(cam[0]), "y": float(cam[1]), "z": float(cam[2])})
     return {"state": state}
 
@@ -653,33 +730,34 @@ def carry_cup(env: gym.Env, rng: np.random.Generator, steps: int) -> Iterator[St
     it stands (just set down) and gripped again. (In every demonstration a grasp sometimes first
     closes too early, short of the cup: a near miss.)
     """
+    q = _params(env)
     start = _table_spot(rng)
     goal = _table_spot(rng, away_from=start)
     cup = dict(CARRIED_CUP)
-    legs = _grasp(miss=_grasp_miss(rng))
+    legs = _grasp(q, miss=_grasp_miss(rng))
     for _ in range(int(rng.integers(1, 3))):
         if rng.random() < 0.5:
             mid = _table_spot(rng, away_from=goal)
             legs += (_carry_to(mid) + [Leg(_here(), closed=False, aim_m=0.0), Leg(_here(CLEAR_Z))]
-                     + _grasp(miss=_grasp_miss(rng)))
+                     + _grasp(q, miss=_grasp_miss(rng)))
         else:
             legs += [Leg(_here(CUP_REST_Z + _uniform(rng, (0.03, 0.06))), closed=True),
-                     Leg(_here(CUP_REST_Z), closed=True)] + _regrip(rng)
+                     Leg(_here(CUP_REST_Z), closed=True)] + _regrip(q, rng)
     legs += _carry_to(goal)
     a = _uniform(rng, (0.0, 2 * math.pi))
     legs += _release((0.06 * math.cos(a), 0.06 * math.sin(a)) if rng.random() < 0.5 else (0.0, 0.0))
-    yield from _run(legs, _start(rng, start, cup=cup), env, rng, steps)
+    yield from _run(legs, _start(q, rng, start, cup=cup), env, rng, steps)
 
 
-def _over_tank(rng: np.random.Generator, z: float) -> Vec3:
-    return (TANK_XY[0] + float(rng.uniform(-0.004, 0.004)), TANK_XY[1] + float(rng.uniform(-0.004, 0.004)), z)
+def _over_tank(q: DispenserParams, rng: np.random.Generator, z: float) -> Vec3:
+    return (q.tank_xy[0] + float(rng.uniform(-0.004, 0.004)), q.tank_xy[1] + float(rng.uniform(-0.004, 0.004)), z)
 
 
-def _leave_tank(rng: np.random.Generator, angle: float, z: float) -> list[Leg]:
+def _leave_tank(q: DispenserParams, rng: np.random.Generator, angle: float, z: float) -> list[Leg]:
     """Move the held cup from over the tank to beside it, in direction `angle`, at height `z`: toward
     the rim first (rising or sinking to `z`), then straight out, so it is clearly out once it crosses."""
-    rim = _toward(TANK_XY, angle, _uniform(rng, (0.038, 0.045)))
-    out = _toward(TANK_XY, angle, _uniform(rng, TANK_BESIDE_M))
+    rim = _toward(q.tank_xy, angle, _uniform(rng, (0.038, 0.045)))
+    out = _toward(q.tank_xy, angle, _uniform(rng, TANK_BESIDE_M))
     return [Leg((*rim, z), closed=True, aim_m=TELEOP_FINE_AIM_M), Leg((*out, z), closed=True, aim_m=TELEOP_FINE_AIM_M)]
 
 
@@ -692,10 +770,11 @@ def pour_into_tank(env: gym.Env, rng: np.random.Generator, steps: int) -> Iterat
     and moves it aside; before a go the cup is sometimes brought over and moved aside again. The ways
     out are spread round the tank, the last toward where the cup is put down.
     """
+    q = _params(env)
     cup, tank = dict(CARRIED_CUP), dict(EMPTY_TANK)
     start, end = _table_spot(rng), _table_spot(rng)
-    to_start = math.atan2(start[1] - TANK_XY[1], start[0] - TANK_XY[0])
-    to_end = math.atan2(end[1] - TANK_XY[1], end[0] - TANK_XY[0])
+    to_start = math.atan2(start[1] - q.tank_xy[1], start[0] - q.tank_xy[0])
+    to_end = math.atan2(end[1] - q.tank_xy[1], end[0] - q.tank_xy[0])
     pour_z = POUR_Z + float(rng.uniform(-0.01, 0.02))
     goes = 4 if rng.random() < 0.7 else 5
     left = [cup["water"] * float(f) for f in sorted(rng.uniform(0.1, 0.75, goes - 1), reverse=True)] + [1e-9]
@@ -704,30 +783,30 @@ def pour_into_tank(env: gym.Env, rng: np.random.Generator, steps: int) -> Iterat
     step = 2 * math.pi / n_out
     exits = [to_end + step * k + float(rng.uniform(-0.2, 0.2)) * step for k in rng.permutation(np.arange(1, n_out))]
     exits.append(to_end + float(rng.uniform(-0.5, 0.5)))   # the last one out toward where the cup goes down
-    side = _toward(TANK_XY, to_start + float(rng.uniform(-0.4, 0.4)), _uniform(rng, TANK_BESIDE_M))
+    side = _toward(q.tank_xy, to_start + float(rng.uniform(-0.4, 0.4)), _uniform(rng, TANK_BESIDE_M))
     # up and over to beside the tank in one sweep (it comes from the table's side, clear of the tank)
-    legs = _grasp(miss=_grasp_miss(rng)) + [Leg(_here(CLEAR_Z), closed=True),
+    legs = _grasp(q, miss=_grasp_miss(rng)) + [Leg(_here(CLEAR_Z), closed=True),
                        Leg((*side, pour_z), closed=True, hold=int(rng.integers(0, 3)), aim_m=TELEOP_FINE_AIM_M)]
     if rng.random() < 0.6:   # across the tank to its far side first
         far = to_start + math.pi + float(rng.uniform(-0.5, 0.5))
-        legs += _leave_tank(rng, far, pour_z + float(rng.uniform(-0.02, 0.03)))
+        legs += _leave_tank(q, rng, far, pour_z + float(rng.uniform(-0.02, 0.03)))
     for go, target in enumerate(left):
         last = go == goes - 1
         if again[go]:
-            legs += [Leg(_over_tank(rng, pour_z + float(rng.uniform(-0.01, 0.01))), closed=True,
+            legs += [Leg(_over_tank(q, rng, pour_z + float(rng.uniform(-0.01, 0.01))), closed=True,
                          hold=int(rng.integers(0, 2)), aim_m=TELEOP_FINE_AIM_M)]
-            legs += _leave_tank(rng, exits.pop(0), pour_z + float(rng.uniform(-0.03, 0.04)))
-        over = _over_tank(rng, pour_z + float(rng.uniform(-0.01, 0.01)))
+            legs += _leave_tank(q, rng, exits.pop(0), pour_z + float(rng.uniform(-0.03, 0.04)))
+        over = _over_tank(q, rng, pour_z + float(rng.uniform(-0.01, 0.01)))
         tilt = float(rng.uniform(1.55, 1.7)) if last else float(rng.uniform(0.95, 1.2))
         legs += [Leg(over, closed=True, aim_m=TELEOP_FINE_AIM_M),
                  Leg(_here(), theta=tilt, closed=True, until=lambda o, w=target: o["cup"]["water"] <= w,
                      max_hold=15 if last else 5, aim_m=0.0),
                  Leg(_here(), theta=0.0, closed=True, aim_m=0.0)]
-        legs += _leave_tank(rng, exits.pop(0), pour_z + float(rng.uniform(-0.03, 0.04)))
+        legs += _leave_tank(q, rng, exits.pop(0), pour_z + float(rng.uniform(-0.03, 0.04)))
         legs[-1].hold = 0 if last else int(rng.integers(0, 3))   # and wait there a moment
     # and down and away to the table in one sweep (leaving toward it, so clear of the tank)
     legs += [Leg((*end, CLEAR_Z), closed=True), Leg((*end, CUP_REST_Z), closed=True)] + _release()
-    yield from _run(legs, _start(rng, start, cup=cup, tank=tank), env, rng, steps)
+    yield from _run(legs, _start(q, rng, start, cup=cup, tank=tank), env, rng, steps)
 
 
 def place_under_spout(env: gym.Env, rng: np.random.Generator, steps: int) -> Iterator[Step]:
@@ -737,30 +816,32 @@ def place_under_spout(env: gym.Env, rng: np.random.Generator, steps: int) -> Ite
     nudged into place two to four times (lifted slightly, or slid out, and set back; the grip perhaps
     retaken in between) before the hand lets go and retreats sideways and up.
     """
+    q = _params(env)
     cup = dict(EMPTY_CUP)
-    spot = _spout_spot(rng)
-    legs = _grasp(miss=_grasp_miss(rng))
+    spot = _spout_spot(q, rng)
+    legs = _grasp(q, miss=_grasp_miss(rng))
     if rng.random() < 0.5:
         legs += _carry_to(spot)
     else:
-        beside = _beside_spout(rng)
+        beside = _beside_spout(q, rng)
         legs += _carry_to(beside) + [Leg((spot[0], spot[1], CUP_REST_Z), closed=True, aim_m=TELEOP_FINE_AIM_M)]
     regrip = int(rng.integers(1, 4)) if rng.random() < 0.5 else -1   # the grip retaken after this many nudges
     for k in range(int(rng.integers(2, 5))):
-        legs += _nudge(rng, _spout_spot(rng)) + (_regrip(rng, FRONT) if k + 1 == regrip else [])
+        legs += _nudge(q, rng, _spout_spot(q, rng)) + (_regrip(q, rng, FRONT) if k + 1 == regrip else [])
     a = _uniform(rng, FRONT)
     legs += _release((0.12 * math.cos(a), 0.12 * math.sin(a)))
-    yield from _run(legs, _start(rng, _table_spot(rng), cup=cup), env, rng, steps)
+    yield from _run(legs, _start(q, rng, _table_spot(rng), cup=cup), env, rng, steps)
 
 
 def hold_power_button(env: gym.Env, rng: np.random.Generator, steps: int) -> Iterator[Step]:
     """Heat the tank by holding the power button down in 3..4 presses of 2..12 s (at least 14 s in all),
     coming onto it and letting it go in varied ways; hover near it twice without pressing."""
+    q = _params(env)
     tank = {"water": FULL_TANK["water"], "temp": float(rng.uniform(0.0, 0.5))}   # part-heated already, or not
     holds = [int(rng.integers(2, 13)) for _ in range(int(rng.integers(3, 5)))]
     holds[int(rng.integers(len(holds)))] += max(0, 14 - sum(holds))
-    legs = _button_session(POWER_XY, rng, holds) + [_leave_buttons(rng)]
-    yield from _run(legs, _start(rng, tank=tank), env, rng, steps)
+    legs = _button_session(q.power_xy, rng, holds) + [_leave_buttons(rng)]
+    yield from _run(legs, _start(q, rng, tank=tank), env, rng, steps)
 
 
 def press_dispense(env: gym.Env, rng: np.random.Generator, steps: int) -> Iterator[Step]:
@@ -771,12 +852,13 @@ def press_dispense(env: gym.Env, rng: np.random.Generator, steps: int) -> Iterat
     sometimes retakes its grip, lets go and backs off. The presses come onto and leave the button in
     varied ways, the last held until the tank is empty; two hovers near the button come in between.
     """
+    q = _params(env)
     cup, tank = dict(EMPTY_CUP), dict(HOT_TANK)
-    spot = _spout_spot(rng)
+    spot = _spout_spot(q, rng)
     beside = rng.random() < 0.5
-    start = _beside_spout(rng) if beside else _spout_spot(rng)
+    start = _beside_spout(q, rng) if beside else _spout_spot(q, rng)
     a = _uniform(rng, FRONT)
-    legs = _grasp("side", angle=a, miss=_grasp_miss(rng, "side", a))
+    legs = _grasp(q, "side", angle=a, miss=_grasp_miss(rng, "side", a))
     if beside:
         if rng.random() < 0.5:
             legs.append(Leg((spot[0], spot[1], CUP_REST_Z), closed=True, aim_m=TELEOP_FINE_AIM_M))
@@ -785,18 +867,18 @@ def press_dispense(env: gym.Env, rng: np.random.Generator, steps: int) -> Iterat
                      Leg((spot[0], spot[1], _uniform(rng, NUDGE_Z)), closed=True, aim_m=TELEOP_FINE_AIM_M),
                      Leg((spot[0], spot[1], CUP_REST_Z), closed=True, aim_m=TELEOP_FINE_AIM_M)]
     for _ in range(int(rng.integers(1, 3)) if not beside or rng.random() < 0.5 else 0):
-        legs += _nudge(rng, spot)
+        legs += _nudge(q, rng, spot)
     if rng.random() < 0.5:
-        legs += _regrip(rng, FRONT)
+        legs += _regrip(q, rng, FRONT)
     legs += _release((0.12 * math.cos(a), 0.12 * math.sin(a)))
-    shots = int(math.ceil(tank["water"] / DISPENSE_RATE))       # steps of dispensing that empty the tank
+    shots = math.ceil(tank["water"] / q.dispense_rate)       # steps of dispensing that empty the tank
     n = int(rng.integers(3, 5))
     # a few steps each (held at least a step, so that even a press slid onto from the side gets down
     # past 3), leaving most of the tank to the last press
     holds = [int(rng.integers(1, max(2, (shots - 2) // n))) for _ in range(n - 1)] + [0]
-    legs += _button_session(DISPENSE_XY, rng, holds, last_until=lambda o: o["tank"]["water"] <= 1e-9, last_max_hold=20)
+    legs += _button_session(q.dispense_xy, rng, holds, last_until=lambda o: o["tank"]["water"] <= 1e-9, last_max_hold=20)
     legs.append(_leave_buttons(rng))
-    yield from _run(legs, _start(rng, start, cup=cup, tank=tank), env, rng, steps)
+    yield from _run(legs, _start(q, rng, start, cup=cup, tank=tank), env, rng, steps)
 
 
 def return_cup(env: gym.Env, rng: np.random.Generator, steps: int) -> Iterator[Step]:
@@ -806,19 +888,20 @@ def return_cup(env: gym.Env, rng: np.random.Generator, steps: int) -> Iterator[S
     retaken; it comes out lifted off the tray or slid out toward the operator, then is carried to its
     start.
     """
+    q = _params(env)
     cup = dict(HOT_CUP)
-    spot = _spout_spot(rng)
+    spot = _spout_spot(q, rng)
     a = _uniform(rng, FRONT)
-    legs = _grasp("side", angle=a, miss=_grasp_miss(rng, "side", a))
+    legs = _grasp(q, "side", angle=a, miss=_grasp_miss(rng, "side", a))
     for _ in range(int(rng.integers(1, 4))):
-        legs += _nudge(rng, spot)
+        legs += _nudge(q, rng, spot)
     if rng.random() < 0.5:
-        legs += _regrip(rng, FRONT)
+        legs += _regrip(q, rng, FRONT)
     if rng.random() < 0.5:
-        out = _toward(TANK_XY, _uniform(rng, TOWARD_OPERATOR), _uniform(rng, (0.08, 0.1)))
+        out = _toward(q.tank_xy, _uniform(rng, TOWARD_OPERATOR), _uniform(rng, (0.08, 0.1)))
         legs.append(Leg((out[0], out[1], CUP_REST_Z), closed=True, aim_m=TELEOP_FINE_AIM_M))
     legs += _carry_to(CUP_START[:2]) + _release()
-    yield from _run(legs, _start(rng, spot, cup=cup), env, rng, steps)
+    yield from _run(legs, _start(q, rng, spot, cup=cup), env, rng, steps)
 
 
 WaterDispenser.demonstrations = (

@@ -1,0 +1,227 @@
+"""Graph tasks on simulators nobody tuned for (issue #16): per drawn dispenser, learn from demonstrations
+recorded on it, run the task over several seeds, and judge each run from the simulator's true state.
+
+Run: .venv/bin/python bench/bench_graph_family.py --sim water_dispenser --members 20 --seeds 3 --seed 0 --work DIR
+
+Members come from bench/graph_family.py (`draw`); member i is drawn from the generator seeded by
+(seed, i), so the first members of a larger run are those of a smaller one. Per member, in
+DIR/<sim>-XX/: EPISODES logs of each demonstration kind recorded on that member by its own scripted
+demonstrators (`logs/`), the store learned from them (`store/`) and `member.json` (the parameters and
+seeds: the cache key; logs and store are reused while it matches, `--refresh` relearns). Each
+(member, seed) run resets to the task's start for that seed, as `ichain execute --task` does.
+
+hot_water is judged as issue #16 states it, from the true state at the end: cup temp >= 0.9, at least
+90 % of the water the cup started with, the cup within 2 cm of its start (robot frame), hand open.
+Members run in parallel processes (`--jobs`), each with BLAS/OpenMP held to one thread.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import multiprocessing
+import os
+import shutil
+import sys
+import time
+import traceback
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))   # graph_family, beside this file, in every process
+
+from bench_family import THREAD_VARS, _fmt, _limit_threads, log_stderr, write_json  # noqa: E402
+from graph_family import FAMILIES, describe, draw  # noqa: E402
+
+from ichain_cli.execute import run_goal_task  # noqa: E402
+from ichain_cli.learn.fit import learn  # noqa: E402
+from ichain_cli.learn.segment import segment  # noqa: E402
+from ichain_cli.logs.reader import iter_episodes  # noqa: E402
+from ichain_cli.record import record_demonstrations  # noqa: E402
+from ichain_cli.sim.water_dispenser import WaterDispenser  # noqa: E402
+from ichain_cli.spec import Pipeline, load_pipeline  # noqa: E402
+from ichain_cli.store.store import Store, open_store, save_store  # noqa: E402
+
+EPISODES = 2            # logs of each demonstration kind per member, as the sample logs
+CACHE_FORMAT = 1        # bump when what a member folder holds changes
+TASKS = {"water_dispenser": "hot_water"}
+SIMULATORS = {"water_dispenser": WaterDispenser}
+
+
+@dataclass(frozen=True)
+class MemberJob:
+    sim: str
+    index: int
+    seed: int
+    params: dict[str, Any]
+    work: Path
+    seeds: tuple[int, ...]
+    refresh: bool
+
+
+def member_key(job: MemberJob) -> dict[str, Any]:
+    """What a member folder's logs and store depend on (the pipeline too: a changed spec relearns)."""
+    spec = load_pipeline(job.sim).model_dump_json(by_alias=True)
+    return {"format": CACHE_FORMAT, "sim": job.sim, "index": job.index, "seed": job.seed, "params": job.params,
+            "record_seed": record_seed(job.seed, job.index), "episodes": EPISODES,
+            "pipeline": hashlib.sha256(spec.encode()).hexdigest()}
+
+
+def record_seed(seed: int, index: int) -> int:
+    return int(np.random.SeedSequence([seed, index, 2]).generate_state(1)[0])
+
+
+def prepare_member(job: MemberJob, p: Pipeline) -> tuple[Store, bool, float]:
+    """(the member's store, whether it came from the cache, seconds spent): record and learn unless
+    member.json matches."""
+    folder = job.work / f"{job.sim}-{job.index:02d}"
+    key_file, logs, store = folder / "member.json", folder / "logs", folder / "store"
+    start = time.perf_counter()
+    if not job.refresh and key_file.exists():
+        try:
+            if json.loads(key_file.read_text(encoding="utf-8")) == json.loads(json.dumps(member_key(job))):
+                return open_store(store), True, time.perf_counter() - start
+        except Exception as err:  # a damaged cache is redone, not trusted
+            log_stderr(f"{job.sim} {job.index:02d}: cache unusable ({type(err).__name__}: {err}); relearning")
+    key_file.unlink(missing_ok=True)
+    for old in (logs, store):
+        shutil.rmtree(old, ignore_errors=True)
+    folder.mkdir(parents=True, exist_ok=True)
+    record_demonstrations(SIMULATORS[job.sim](**job.params), p, logs, episodes=EPISODES,
+                          seed=record_seed(job.seed, job.index))
+    result = learn(p, segment(p, iter_episodes([logs], p)))
+    st = save_store(store, result.manifest, result.blobs)
+    write_json(key_file, member_key(job))
+    return st, False, time.perf_counter() - start
+
+
+def judge_hot_water(start: Any, end: Any) -> dict[str, Any]:
+    """Issue #16's judgement of hot_water from the dispenser's true states at the start and the end."""
+    moved = float(np.linalg.norm(end.cup - start.cup))
+    checks = {"hot": end.cup_temp >= 0.9, "full": end.cup_water >= 0.9 * start.cup_water,
+              "back": moved <= 0.02, "open": not end.hand_closed}
+    return {"judged": all(checks.values()), "checks": checks, "cup_temp": end.cup_temp, "cup_water": end.cup_water,
+            "cup_water_start": start.cup_water, "cup_moved_m": moved}
+
+
+JUDGES = {"hot_water": judge_hot_water}
+
+
+def run_member(job: MemberJob) -> dict[str, Any]:
+    """Prepare one member and run the task from every seed; the rows and the member's own record."""
+    p = load_pipeline(job.sim)
+    task = TASKS[job.sim]
+    member: dict[str, Any] = {"sim": job.sim, "member": job.index, "params": job.params}
+    rows: list[dict[str, Any]] = []
+    start = time.perf_counter()
+    try:
+        st, cached, prepare_s = prepare_member(job, p)
+        member.update(cached=cached, prepare_s=prepare_s)
+        log_stderr(f"{job.sim} {job.index:02d}: {'store reused' if cached else 'recorded and learned'} in "
+                   f"{prepare_s:.1f} s ({describe(job.sim, job.params)})")
+    except Exception as err:  # one broken member is reported, the others go on
+        member["error"] = f"{type(err).__name__}: {err}"
+        member["traceback"] = traceback.format_exc()
+        return {"member": member, "rows": rows, "wall_s": time.perf_counter() - start}
+    for seed in job.seeds:
+        row: dict[str, Any] = {"sim": job.sim, "member": job.index, "seed": seed, "task": task}
+        run_start = time.perf_counter()
+        try:
+            env = SIMULATORS[job.sim](**job.params)
+            result = run_goal_task(env, p, task, st.manifest, st.model, st.support, seed=seed)
+            begin = SIMULATORS[job.sim](**job.params)   # the same reset again, for the true start state
+            begin.reset(seed=seed, options={"state": p.tasks[task].reset_state(seed)})
+            row.update(steps=result.metrics["steps"], success_observed=bool(result.metrics["success"]),
+                       compute_ms_per_step=result.metrics["compute_ms_per_step"],
+                       compute_ms=[float(c) for c in result.compute_ms],
+                       **JUDGES[task](begin.true_state, env.unwrapped.true_state))
+            if result.failure:
+                row["failure"] = result.failure
+        except Exception as err:
+            row.update(error=f"{type(err).__name__}: {err}", judged=False, traceback=traceback.format_exc())
+        row["wall_s"] = time.perf_counter() - run_start
+        rows.append(row)
+    return {"member": member, "rows": rows, "wall_s": time.perf_counter() - start}
+
+
+def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    ok = [r for r in rows if r.get("judged")]
+    ms = np.array([c for r in rows for c in r.get("compute_ms", [])], dtype=float)
+    steps = np.array([r["steps"] for r in ok], dtype=float)
+    return {"runs": len(rows), "success": len(ok), "rate": len(ok) / len(rows) if rows else 0.0,
+            "errors": sum("error" in r for r in rows),
+            "steps_median": float(np.median(steps)) if steps.size else None,
+            "steps_max": float(steps.max()) if steps.size else None,
+            "compute_ms_p50": float(np.percentile(ms, 50)) if ms.size else None,
+            "compute_ms_p99": float(np.percentile(ms, 99)) if ms.size else None,
+            "compute_ms_mean": float(np.mean([r["compute_ms_per_step"] for r in rows if "compute_ms_per_step" in r]))
+            if any("compute_ms_per_step" in r for r in rows) else None}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--sim", default="water_dispenser", choices=sorted(FAMILIES), help="which family")
+    parser.add_argument("--members", type=int, default=20, help="simulators drawn from the family (default 20)")
+    parser.add_argument("--seeds", type=int, default=3, help="task seeds (reset draws) per member (default 3)")
+    parser.add_argument("--seed", type=int, default=0, help="draws the members and their logs")
+    parser.add_argument("--work", type=Path, required=True, help="folder for each member's logs and store")
+    parser.add_argument("--jobs", type=int, default=2, help="members run in parallel processes (default 2)")
+    parser.add_argument("--refresh", action="store_true", help="record and learn again even where member.json matches")
+    parser.add_argument("--json", type=Path, dest="json_out", help="write every run's row to this JSON file")
+    args = parser.parse_args(argv)
+    if args.members < 1 or args.seeds < 1 or args.jobs < 1 or args.seed < 0:
+        parser.error("--members, --seeds and --jobs must be >= 1, --seed >= 0")
+    args.work.mkdir(parents=True, exist_ok=True)
+    jobs = [MemberJob(args.sim, i, args.seed, draw(args.sim, np.random.default_rng([args.seed, i, 0])),
+                      args.work.resolve(), tuple(range(args.seeds)), args.refresh) for i in range(args.members)]
+    for var in THREAD_VARS:
+        os.environ[var] = "1"
+    start = time.perf_counter()
+    results: list[dict[str, Any]] = []
+    with ProcessPoolExecutor(max_workers=min(args.jobs, len(jobs)), mp_context=multiprocessing.get_context("spawn"),
+                             initializer=_limit_threads) as pool:
+        futures = [pool.submit(run_member, job) for job in jobs]
+        for n, future in enumerate(as_completed(futures), 1):
+            result = future.result()
+            results.append(result)
+            member, rows = result["member"], result["rows"]
+            if "error" in member:
+                log_stderr(f"[{n}/{len(jobs)}] {args.sim} {member['member']:02d} FAILED: {member['error']}")
+                continue
+            marks = " ".join(("ok" if r.get("judged") else "FAIL") + f"@{r.get('steps', '-')}" for r in rows)
+            log_stderr(f"[{n}/{len(jobs)}] {args.sim} {member['member']:02d} in {result['wall_s']:.1f} s: {marks}")
+    wall = time.perf_counter() - start
+    results.sort(key=lambda r: r["member"]["member"])
+    rows = [row for r in results for row in r["rows"]]
+    s = summarise(rows)
+    print(f"{args.sim} family: {args.members} members x {args.seeds} seeds, seed {args.seed}, {wall:.1f} s wall "
+          f"({args.jobs} jobs)\n")
+    print("| runs | success | rate | errors | steps median (successes) | steps max | ms/step p50 | p99 | mean |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    print(f"| {s['runs']} | {s['success']} | {100 * s['rate']:.0f} % | {s['errors']} | {_fmt(s['steps_median'], 0)} "
+          f"| {_fmt(s['steps_max'], 0)} | {_fmt(s['compute_ms_p50'], 1)} | {_fmt(s['compute_ms_p99'], 1)} "
+          f"| {_fmt(s['compute_ms_mean'], 1)} |")
+    failed = [r for r in rows if not r.get("judged")]
+    if failed:
+        print("\nfailed runs:")
+    for r in failed:
+        what = r.get("error") or r.get("failure") or ", ".join(k for k, v in r.get("checks", {}).items() if not v)
+        print(f"- {r['sim']} {r['member']:02d} seed {r['seed']}: {what} ({r.get('steps', '-')} steps; "
+              f"cup temp {_fmt(r.get('cup_temp'), 2)}, water {_fmt(r.get('cup_water'), 2)})\n"
+              f"    {describe(r['sim'], results[r['member']]['member']['params'])}")
+    broken = [r["member"] for r in results if "error" in r["member"]]
+    for m in broken:
+        print(f"\n{m['sim']} {m['member']:02d} failed: {m['error']}")
+    if args.json_out:
+        write_json(args.json_out, {"sim": args.sim, "seed": args.seed, "members": [r["member"] for r in results],
+                                   "wall_s": wall, "summary": s, "runs": rows})
+    return 1 if broken else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,100 @@
+"""Families of graph simulators nobody tuned for: WaterDispenser (and Microwave) constants drawn at random (issue #16).
+
+`draw(sim, rng)` gives a simulator's keyword arguments; `FamilyDispenser` / `FamilyMicrowave` serve a
+drawn member to the command line, which constructs simulators with no arguments: they read it from the
+environment variable GRAPH_FAMILY_MEMBER, a JSON object of parameters or the path of a file holding one
+(the `member.json` that bench_graph_family.py writes per member, parameters under "params"):
+
+    GRAPH_FAMILY_MEMBER=work/water_dispenser-03/member.json PYTHONPATH=bench \\
+        ichain execute water_dispenser --task hot_water --store work/water_dispenser-03/store \\
+        --sim graph_family:FamilyDispenser
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ichain_cli.sim import water_dispenser as wd
+
+ENV_VAR = "GRAPH_FAMILY_MEMBER"
+
+# The dispenser family's ranges (uniform draws), as issue #16 states them.
+HEAT_RATE = (1 / 120, 1 / 40)       # per second
+DISPENSE_RATE = (1 / 24, 1 / 8)     # share of a full tank per second
+POUR_RATE = (0.15, 0.4)             # per second at full tilt
+MOVE_M = 0.05                       # buttons and tank: moved up to this far (uniform in a disc)
+CAMERA_YAW = (0.2, 0.6)             # rad
+CAMERA_MOVE_M = 0.05                # camera origin: moved up to this far (uniform in a ball)
+
+
+def _disc(rng: np.random.Generator, radius: float) -> np.ndarray:
+    angle, r = rng.uniform(0.0, 2 * math.pi), radius * math.sqrt(rng.uniform())
+    return np.array([r * math.cos(angle), r * math.sin(angle)])
+
+
+def _ball(rng: np.random.Generator, radius: float) -> np.ndarray:
+    v = rng.normal(size=3)
+    return radius * rng.uniform() ** (1 / 3) * v / np.linalg.norm(v)
+
+
+def draw_dispenser(rng: np.random.Generator) -> dict[str, Any]:
+    """WaterDispenser keyword arguments of one dispenser of the family."""
+    q = wd.DEFAULT
+    return {
+        "heat_rate": float(rng.uniform(*HEAT_RATE)),
+        "dispense_rate": float(rng.uniform(*DISPENSE_RATE)),
+        "pour_rate": float(rng.uniform(*POUR_RATE)),
+        "tank_xy": [float(v) for v in np.add(q.tank_xy, _disc(rng, MOVE_M))],
+        "power_xy": [float(v) for v in np.add(q.power_xy, _disc(rng, MOVE_M))],
+        "dispense_xy": [float(v) for v in np.add(q.dispense_xy, _disc(rng, MOVE_M))],
+        "camera_yaw": float(rng.uniform(*CAMERA_YAW)),
+        "camera_origin": [float(v) for v in np.add(q.camera_origin, _ball(rng, CAMERA_MOVE_M))],
+    }
+
+
+def describe_dispenser(params: dict[str, Any]) -> str:
+    """One line naming a dispenser: its rates, how far things moved, its camera."""
+    q = wd.DEFAULT
+
+    def moved(name: str) -> float:
+        return 100 * float(np.linalg.norm(np.subtract(params[name], getattr(q, name))))
+
+    return (f"heat 1/{1 / params['heat_rate']:.0f} dispense 1/{1 / params['dispense_rate']:.1f} "
+            f"pour {params['pour_rate']:.2f}; tank {moved('tank_xy'):.1f} cm, power {moved('power_xy'):.1f} cm, "
+            f"dispense {moved('dispense_xy'):.1f} cm off; camera yaw {params['camera_yaw']:.2f}, "
+            f"origin {moved('camera_origin'):.1f} cm off")
+
+
+FAMILIES = {"water_dispenser": (draw_dispenser, describe_dispenser)}
+
+
+def draw(sim: str, rng: np.random.Generator) -> dict[str, Any]:
+    return FAMILIES[sim][0](rng)
+
+
+def describe(sim: str, params: dict[str, Any]) -> str:
+    return FAMILIES[sim][1](params)
+
+
+def params_from_env() -> dict[str, Any]:
+    """The member GRAPH_FAMILY_MEMBER names: inline JSON, or a JSON file (a bench member.json holds it under "params")."""
+    text = os.environ.get(ENV_VAR)
+    if not text:
+        raise ValueError(f"{ENV_VAR} is not set: give a JSON object of simulator parameters or the path of a member.json")
+    if not text.lstrip().startswith("{"):
+        text = Path(text).read_text(encoding="utf-8")
+    data = json.loads(text)
+    return dict(data.get("params", data))
+
+
+class FamilyDispenser(wd.WaterDispenser):
+    """The family dispenser named by GRAPH_FAMILY_MEMBER (for `--sim graph_family:FamilyDispenser`)."""
+
+    def __init__(self, **overrides: Any) -> None:
+        super().__init__(**{**params_from_env(), **overrides})
