@@ -54,8 +54,10 @@ command:
   closed: {type: bool}
 interactions:
   - {from: hand, to: cup, description: "grasped while inside the closed hand, released when it opens"}
-  - {from: hand, to: power_button, description: the hand above the button presses it by its height}
-  - {from: hand, to: dispense_button, description: the hand above the button presses it by its height}
+  - {from: hand, to: power_button, description: the hand above the button presses it by its height,
+     estimator: {forward: [polynomial, gradient_boosting], inverse: [polynomial, gradient_boosting]}}
+  - {from: hand, to: dispense_button, description: the hand above the button presses it by its height,
+     estimator: {forward: [polynomial, gradient_boosting], inverse: [polynomial, gradient_boosting]}}
   - {from: power_button, to: tank, description: depression > 3 heats the tank by 1/80 per second}
   - {from: dispense_button, to: tank, description: depression > 3 dispenses 1/16 of the tank per second}
   - {from: cup, to: tank, description: "pouring: while the cup is above the tank"}

@@ -9,6 +9,8 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from sklearn.compose import ColumnTransformer
+from sklearn.pipeline import Pipeline as SkPipeline
 
 from ichain_cli.learn.estimators import (
     MIN_SAMPLES, balanced_accuracy, choose_regressor, fit_classifier, postprocess, regression_metrics,
@@ -61,6 +63,26 @@ def predict(model: Any, entry: ModelEntry, X: np.ndarray, *, action_noise: np.nd
             return robust_numeric_inverse(model, X, types, action_noise)
         return numeric_inverse(model, X, types)
     return postprocess(model.predict(X), types)
+
+
+def predict_proba(model: Any, entry: ModelEntry, X: np.ndarray) -> np.ndarray:
+    """A stored classifier's probability that its label is True, per row, as a rate of the data it was
+    fitted on: the classifiers are fitted class-balanced (switches are rare), which multiplies the odds
+    of a switch by negatives/positives, so the odds are scaled back by positives/negatives."""
+    X = np.asarray(X, dtype=np.float64)
+    classes = [bool(c) for c in getattr(model, "classes_", [])]
+    proba = np.asarray(model.predict_proba(X), dtype=float)
+    if True not in classes:
+        return np.zeros(len(X))
+    p = proba[:, classes.index(True)]
+    final = model
+    while hasattr(final, "steps"):
+        final = final.steps[-1][1]
+    pos, neg = entry.metrics.get("positives"), entry.metrics.get("negatives")
+    if getattr(final, "class_weight", None) == "balanced" and pos and neg and len(classes) == 2:
+        odds = p / np.maximum(1.0 - p, 1e-12) * (float(pos) / float(neg))
+        p = odds / (1.0 + odds)
+    return p
 
 
 def _action_range(action_types: list[Variable]) -> tuple[np.ndarray, np.ndarray]:
@@ -252,8 +274,15 @@ class _Fitter:
         X, Y = ts.x, ts.y
         common = dict(role=role, inputs=ts.inputs, outputs=ts.outputs, output_types=_types(ts), n_samples=ts.n,
                       data_hash=data_hash, config_hash=config_hash)
+        # An inverse model or a classifier leaves out the inputs that are constant through every episode
+        # (TrainingSet.varying). A forward model keeps them: its outputs carry its own state on.
+        keep = ts.varying() if role in ("inverse", *CLASSIFIER_ROLES) else np.ones(len(ts.inputs), dtype=bool)
+        if not keep.any():
+            keep[:] = True
+        columns = [int(c) for c in np.flatnonzero(keep)]
+        Xk = X[:, columns]
         if role in CLASSIFIER_ROLES:
-            fitted = fit_classifier(estimator, params, X, Y)
+            fitted = fit_classifier(estimator, params, Xk, Y)
             metrics = {"balanced_accuracy": balanced_accuracy(Y, fitted.oof) if fitted.oof is not None else None,
                        "positives": int(Y.sum()), "negatives": int(len(Y) - Y.sum())}
             if "constant" in fitted.params:
@@ -271,7 +300,7 @@ class _Fitter:
             self.result.fitted.append(label)
             return entry, fwd_model, None
         else:
-            estimator, fitted, scores = choose_regressor(estimator, params, X, Y, list(ts.output_types),
+            estimator, fitted, scores = choose_regressor(estimator, params, Xk, Y, list(ts.output_types),
                                                          own=Y.shape[1] if role == "forward" else 0)
             metrics = regression_metrics(Y, fitted.oof, ts.outputs)
             if len(scores) > 1:
@@ -279,6 +308,10 @@ class _Fitter:
             if role == "inverse" and forward is not None:
                 metrics["effect_rmse"] = effect_rmse(*forward, X, fitted.oof)
             model, entry_params, noise = fitted.model, fitted.params, fitted.covariance.tolist()
+        if not keep.all():
+            model = SkPipeline([("inputs", ColumnTransformer([("varying", "passthrough", columns)]).fit(X)),
+                              ("model", model)])
+            metrics["ignored_inputs"] = [name for name, k in zip(ts.inputs, keep) if not k]
         limits, step_norm = None, None
         if role in ("forward", "passive", "joint"):
             # the first inputs are s_j(t), in the order of the outputs s_j(t+1)

@@ -42,6 +42,16 @@ class TrainingSet:
     def n(self) -> int:
         return sum(len(x) for x in self.X)
 
+    def varying(self) -> np.ndarray:
+        """Per input column, whether it varies within some episode. One that is constant through every
+        episode (what a cup held in one demonstration contains, another demonstration's tank level) can
+        only tell the episodes apart: a model that uses it learns which demonstration a sample came from,
+        not how the objects act, and is wrong on a value between those it saw."""
+        out = np.zeros(len(self.inputs), dtype=bool)
+        for chunk in self.X:
+            out |= np.ptp(chunk, axis=0) > 1e-9
+        return out
+
     def digest(self) -> str:
         """sha256 of the columns and the samples: equal exactly when the training data is."""
         h = hashlib.sha256("|".join(self.inputs + ["->"] + self.outputs).encode())

@@ -51,6 +51,14 @@ class NoPlanError(PlanError):
     exit_code = 1
 
 
+class CycleError(NoPlanError):
+    """The regression needs a goal to reach itself (`goal_key`)."""
+
+    def __init__(self, goal_key: str, what: str, **kwargs: Any) -> None:
+        self.goal_key = goal_key
+        super().__init__(what, **kwargs)
+
+
 @dataclass(frozen=True)
 class Goal:
     """A condition on one object: `var >= value`, `var <= value`, or each of `vars` within `tol` of `values`."""
@@ -295,7 +303,16 @@ class Sequencer:
             return eff.best
         succ = self.p.edges[eff.edges[0]].to
         n = len(self.names(succ))
+        # Each row as it would act on the successor as it is now, by the model: a row's own gain may come
+        # from the successor's state in it (a cup already tilted further than the hand that is untilting
+        # it), which the robot cannot reproduce by taking the row's pose. Of the rows strong both ways, the
+        # one seen nearest the successor's state now.
+        now = eff.rows.copy()
+        now[:, :n] = self.state(obs, succ)
+        gains = self.gain(eff, now)
         strong = eff.gains >= 0.5 * eff.gains.max()
+        if (strong & (gains >= 0.5 * gains.max())).any() and gains.max() > 0.0:
+            strong &= gains >= 0.5 * gains.max()
         d = (((eff.rows[:, :n] - self.state(obs, succ)) / _scale(self.types(succ))) ** 2).sum(axis=1)
         return eff.rows[strong][int(np.argmin(d[strong]))]
 
@@ -442,7 +459,7 @@ class Sequencer:
             raise NoPlanError(f"no plan: the regression for {why[0]} goes deeper than {MAX_DEPTH} steps",
                               file=self.p.name, hint=" <- ".join(why))
         if any(goal.key == g.key for g in self._path):
-            raise NoPlanError(f"no plan: {goal.text()} is needed to reach itself", file=self.p.name,
+            raise CycleError(goal.key, f"no plan: {goal.text()} is needed to reach itself", file=self.p.name,
                               hint=" <- ".join(why[::-1]))
         if self._outlined is not None:  # an outline expands each need once
             if goal.key in self._outlined:
@@ -510,10 +527,10 @@ class Sequencer:
         if not self._under_way(eff, goal, obs):  # an effect at work goes on where it is: only its drive matters
             for need, lasts in needs:
                 if lasts and not self.holds(need, obs):
-                    yield from self.achieve(need, obs, depth + 1, why)
+                    yield from self._need(eff, need, obs, depth, why)
             for need in self.successor_goals(eff, obs, goal.vars):
                 if not self.holds(need, obs):
-                    yield from self.achieve(need, obs, depth + 1, why)
+                    yield from self._need(eff, need, obs, depth, why)
         for edge in eff.edges:
             if not self.active.get(edge, False):
                 yield from self.activate(edge, obs, depth + 1, why)
@@ -530,6 +547,22 @@ class Sequencer:
             yield Leaf((robot,), self.state(obs, robot), why + ["wait"])
             return
         yield from self.achieve(drive[0], obs, depth + 1, why, force=True)
+
+    def _need(self, eff: Effect, need: Goal, obs: Obs, depth: int, why: list[str]) -> Iterator[Leaf]:
+        """Achieve a state the effect needs. A need read off where the effect was seen (`aim` None: heating
+        was only seen with a full tank), not off what the model says matters, is what worked, not what
+        must be: where reaching it would need itself (more water for the tank needs hot water from it), it
+        is waived for this effect, which is tried as things are."""
+        if (eff.name, need.key) in self._waived:
+            return
+        try:
+            yield from self.achieve(need, obs, depth + 1, why)
+        except CycleError as err:
+            if need.aim is not None or err.goal_key == need.key or self._outlined is not None:
+                raise
+            self._waived.add((eff.name, need.key))
+            self.events.append(f"{need.text()} for {eff.name}: not reachable ({err.what.removeprefix('no plan: ')}); "
+                               "trying without it")
 
     def _under_way(self, eff: Effect, goal: Goal, obs: Obs) -> bool:
         """Whether the effect is producing the goal right now: its edges on, and over the last step the goal
@@ -790,6 +823,7 @@ class Sequencer:
         self._path: list[Goal] = []
         self._outlined: set[str] | None = None
         self._tried: dict[tuple[str, bool], list[np.ndarray]] = {}
+        self._waived: set[tuple[str, str]] = set()   # (effect, need key): a seen-with need it goes without
         self._movable: dict[str, list[str]] = {}
         self._at_target = 0
         self._previous: Obs | None = None   # the observation of the step before, in execution

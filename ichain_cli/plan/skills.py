@@ -106,7 +106,7 @@ def find_switch(classify: Classify, s_i: np.ndarray, s_j: np.ndarray, variables:
     return best
 
 
-def typical_switch(support: np.ndarray, s_j: np.ndarray, n_i: int, successor_scale: np.ndarray, k: int = 8,
+def typical_switch(support: np.ndarray, s_j: np.ndarray, n_i: int, successor_scale: np.ndarray, k: int | None = None,
                    relevant: np.ndarray | None = None) -> np.ndarray | None:
     """The predecessor state at which the demonstrations switched the edge, for a successor at `s_j`:
     a local linear fit, over the `k` support rows whose successor state is nearest `s_j`, of the
@@ -114,20 +114,68 @@ def typical_switch(support: np.ndarray, s_j: np.ndarray, n_i: int, successor_sca
     took it — at a cup position between demonstrated ones too, as the fit carries the relation between
     the two objects' frames. None when `s_j` is far (more than 0.2 of the ranges) from every one.
     `relevant` (a mask over the successor's variables) restricts the fit to those: a hot dish is
-    taken where a cold one was, by where it stands."""
+    taken where a cold one was, by where it stands. Without `k`, the neighbourhood is the one that
+    predicts the demonstrations' own switching states best, left out one at a time (`neighbourhood`):
+    a relation that is one affine map everywhere (a cup taken where it stands, in another frame) is fitted
+    on all of them, a curved one locally."""
     S = np.asarray(support, dtype=float)
     if not len(S):
         return None
-    succ = (S[:, n_i:] - np.asarray(s_j, dtype=float)) / successor_scale
-    if relevant is not None and np.any(relevant):  # only where the successor is, not what else it holds
-        succ = succ[:, np.asarray(relevant, dtype=bool)]
+    succ = _relation_inputs(S, s_j, n_i, successor_scale, relevant)
     dist = np.sqrt((succ ** 2).sum(axis=1))
     if dist.min() > 0.2:
         return None
+    if k is None:
+        k = neighbourhood(S, n_i, successor_scale, relevant)
     hood = np.argsort(dist)[: min(k, len(S))]
-    A = np.hstack([np.ones((len(hood), 1)), succ[hood]])
-    coef, *_ = np.linalg.lstsq(A, S[hood, :n_i], rcond=1e-6)  # minimum norm: flat directions stay flat
-    return coef[0]  # the fit at s_j itself (offset 0)
+    return _local_fit(succ[hood], S[hood, :n_i])
+
+
+def _relation_inputs(S: np.ndarray, s_j: np.ndarray, n_i: int, successor_scale: np.ndarray,
+                     relevant: np.ndarray | None) -> np.ndarray:
+    succ = (S[:, n_i:] - np.asarray(s_j, dtype=float)) / successor_scale
+    if relevant is not None and np.any(relevant):  # only where the successor is, not what else it holds
+        succ = succ[:, np.asarray(relevant, dtype=bool)]
+    return succ
+
+
+def _local_fit(succ: np.ndarray, pred: np.ndarray) -> np.ndarray:
+    A = np.hstack([np.ones((len(succ), 1)), succ])
+    coef, *_ = np.linalg.lstsq(A, pred, rcond=1e-6)  # minimum norm: flat directions stay flat
+    return coef[0]  # the fit at the query itself (offset 0)
+
+
+NEIGHBOURHOODS = (8, 16, 32)   # the local fits' sizes tried, beside all the rows
+_NEIGHBOURHOOD_CACHE: dict[tuple[bytes, ...], int] = {}
+
+
+def neighbourhood(support: np.ndarray, n_i: int, successor_scale: np.ndarray, relevant: np.ndarray | None) -> int:
+    """How many support rows typical_switch fits on: of NEIGHBOURHOODS and all of them, the size whose
+    fits predict each row's predecessor state from the others best (in the predecessor's spread). Kept per
+    support, as the support of a run does not change."""
+    S = np.asarray(support, dtype=float)
+    key = (S.tobytes(), bytes([n_i]), np.asarray(successor_scale, dtype=float).tobytes(),
+           b"" if relevant is None else np.asarray(relevant, dtype=bool).tobytes())
+    if key in _NEIGHBOURHOOD_CACHE:
+        return _NEIGHBOURHOOD_CACHE[key]
+    n = len(S)
+    sizes = sorted({min(k, n - 1) for k in NEIGHBOURHOODS} | {n - 1})
+    spread = S[:, :n_i].std(axis=0) + 1e-9
+    best, best_err = NEIGHBOURHOODS[0], np.inf
+    if n >= 3:
+        for size in sizes:
+            err = 0.0
+            for r in range(n):
+                succ = _relation_inputs(np.delete(S, r, axis=0), S[r, n_i:], n_i, successor_scale, relevant)
+                hood = np.argsort(np.sqrt((succ ** 2).sum(axis=1)))[:size]
+                err += float((((_local_fit(succ[hood], np.delete(S, r, axis=0)[hood, :n_i]) - S[r, :n_i]) / spread) ** 2
+                              ).sum())
+            if err < best_err - 1e-12:
+                best, best_err = (n if size == n - 1 else size), err
+    if len(_NEIGHBOURHOOD_CACHE) > 64:
+        _NEIGHBOURHOOD_CACHE.clear()
+    _NEIGHBOURHOOD_CACHE[key] = best
+    return best
 
 
 def _near(X: np.ndarray, support: np.ndarray, scale: np.ndarray, radius: float) -> np.ndarray:

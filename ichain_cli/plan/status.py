@@ -1,0 +1,158 @@
+"""Which interactions are active, estimated step by step from observations and the learned models (paper Sect. 4, 4.2.1).
+
+A robot has no labels at run time: whether it holds the cup or the button is pressed must come from
+what it sees and what it learned. Each edge's bit I_ij is tracked as a probability, the way the
+collapsed MDP of Sect. 4.2.1 moves it: from the state at t, an inactive edge switches on with its
+activation classifier's probability Q_ij, an active one off with its deactivation classifier's
+(`learn.fit.predict_proba`, as rates of the data, not class-balanced votes). The step that follows is
+evidence: the successor's observed state at t+1 is more or less likely under the edge's forward model
+than under the successor's passive dynamics, each with its learned noise (the cup followed the hand,
+or stayed where it was; the tank warmed, or did not). Where the two predict alike (a cup held by a
+hand standing still) the classifiers decide alone.
+
+The estimate is the status that drove the step just observed — what a simulator's
+`info["interactions"]` reports (docs/simulators.md) — and the only one planning and execution use.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ichain_cli.learn.fit import predict, predict_proba
+from ichain_cli.spec import Pipeline
+from ichain_cli.store.manifest import Manifest, ModelEntry
+
+Obs = dict[str, dict[str, Any]]
+
+
+@dataclass(frozen=True)
+class StatusSettings:
+    """What the filter cannot read off the models, with the reason for each value."""
+
+    # One step's evidence moves the log-odds of a bit at most this far (nats). The models are fitted on a
+    # few demonstrations and are wrong somewhere; a single surprising step (a noise spike, a model
+    # guessing outside its data) must not outweigh everything else, while two or three agreeing steps do.
+    evidence_cap: float = 6.0
+    # No probability is held closer to 0 or 1 than this, so a bit believed for a long time can still
+    # be overturned by a few steps of evidence.
+    floor: float = 1e-4
+    # The smallest observation noise assumed for an integer variable (in its units): integers are read
+    # exactly, and half a unit is the resolution at which an integer model's prediction means anything.
+    int_resolution: float = 0.5
+
+
+@dataclass
+class _Edge:
+    name: str
+    succ: str
+    activation: ModelEntry | None
+    deactivation: ModelEntry | None
+    forward: ModelEntry | None
+    passive: ModelEntry | None
+    outputs: list[str]            # `obj.var[t+1]` both predictions give
+    sd: np.ndarray                # their noise per output
+
+
+class InteractionFilter:
+    """The interaction status of every edge, step by step, from observations only (never the simulator's
+    `info["interactions"]`). `reset(obs)` starts a run; `update(obs)` takes the next observation and
+    returns the status that drove the step into it. Chain edges (`always_active`) are always on; an edge
+    with nothing learned about its switching keeps the status it started with."""
+
+    def __init__(self, p: Pipeline, manifest: Manifest, load: Callable[[ModelEntry], Any],
+                 settings: StatusSettings | None = None) -> None:
+        self.p = p
+        self.load = load
+        self.settings = settings or StatusSettings()
+        self.edges: list[_Edge] = []
+        for e in p.interactions:
+            if e.always_active:
+                continue
+            models = manifest.edges[e.name].models if e.name in manifest.edges else {}
+            forward, passive = models.get("forward"), manifest.passive.get(e.to)
+            outputs = [o for o in forward.outputs if passive is None or o in passive.outputs] if forward else []
+            self.edges.append(_Edge(e.name, e.to, models.get("activation"), models.get("deactivation"), forward,
+                                    passive, outputs, self._noise(e.to, outputs, forward, passive)))
+        self.belief: dict[str, float] = {}
+        self._previous: Obs | None = None
+
+    def _noise(self, succ: str, outputs: list[str], *entries: ModelEntry | None) -> np.ndarray:
+        """Per output, the larger of the two models' learned noise, at least the variable's resolution."""
+        sd = np.zeros(len(outputs))
+        for entry in entries:
+            if entry is None or not entry.noise_covariance:
+                continue
+            var = np.diag(np.asarray(entry.noise_covariance, dtype=float))
+            for k, name in enumerate(outputs):
+                if name in entry.outputs:
+                    sd[k] = max(sd[k], float(np.sqrt(max(var[entry.outputs.index(name)], 0.0))))
+        for k, name in enumerate(outputs):
+            var = self.p.objects[succ].variables[name.rsplit("[", 1)[0].split(".", 1)[1]]
+            floor = self.settings.int_resolution if var.type in ("int", "bool") else 1e-6
+            sd[k] = max(sd[k], floor)
+        return sd
+
+    @property
+    def status(self) -> dict[str, bool]:
+        out = {e.name: True for e in self.p.interactions if e.always_active}
+        out.update({name: b > 0.5 for name, b in self.belief.items()})
+        return out
+
+    def reset(self, obs: Obs) -> dict[str, bool]:
+        """Start a run at `obs`: each edge on with its activation classifier's probability there."""
+        self.belief = {e.name: self._clip(self._switch(e.activation, obs)) if e.activation else 0.0
+                       for e in self.edges}
+        self._previous = obs
+        return self.status
+
+    def update(self, obs: Obs) -> dict[str, bool]:
+        """The status that drove the step from the previous observation to `obs`."""
+        if self._previous is None:
+            return self.reset(obs)
+        before = self._previous
+        cap = self.settings.evidence_cap
+        for e in self.edges:
+            b = self.belief[e.name]
+            on = self._switch(e.activation, before) if e.activation else 0.0
+            off = self._switch(e.deactivation, before) if e.deactivation else 0.0
+            prior = self._clip(b * (1.0 - off) + (1.0 - b) * on)
+            logit = float(np.log(prior / (1.0 - prior))) + float(np.clip(self._evidence(e, before, obs), -cap, cap))
+            self.belief[e.name] = self._clip(1.0 / (1.0 + np.exp(-logit)))
+        self._previous = obs
+        return self.status
+
+    def _clip(self, b: float) -> float:
+        return float(np.clip(b, self.settings.floor, 1.0 - self.settings.floor))
+
+    def _switch(self, entry: ModelEntry | None, obs: Obs) -> float:
+        if entry is None:
+            return 0.0
+        return float(predict_proba(self.load(entry), entry, _row(entry.inputs, obs, obs))[0])
+
+    def _evidence(self, e: _Edge, before: Obs, after: Obs) -> float:
+        """log p(after | edge drove the step) - log p(after | it did not), from the successor's outputs."""
+        if e.forward is None or not e.outputs:
+            return 0.0
+        observed = _row(e.outputs, after, after)[0]
+        active = predict(self.load(e.forward), e.forward, _row(e.forward.inputs, before, after))[0]
+        active = np.array([active[e.forward.outputs.index(o)] for o in e.outputs], dtype=float)
+        if e.passive is not None:
+            still = predict(self.load(e.passive), e.passive, _row(e.passive.inputs, before, after))[0]
+            still = np.array([still[e.passive.outputs.index(o)] for o in e.outputs], dtype=float)
+        else:
+            still = _row(e.outputs, before, before)[0]
+        return float(0.5 * np.sum(((observed - still) / e.sd) ** 2 - ((observed - active) / e.sd) ** 2))
+
+
+def _row(names: list[str], before: Obs, after: Obs) -> np.ndarray:
+    """One model row of `obj.var[t]` values (from `before`) and `obj.var[t+1]` values (from `after`)."""
+    out = []
+    for name in names:
+        base, when = name.rsplit("[", 1)
+        obj, var = base.split(".", 1)
+        out.append(float((after if when == "t+1]" else before)[obj][var]))
+    return np.array([out])
