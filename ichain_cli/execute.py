@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -18,6 +18,7 @@ from ichain_cli.logs.writer import write_steps
 from ichain_cli.plan.follow import ChainController, build_levels, tracking_error
 from ichain_cli.plan.track_control import TrackController
 from ichain_cli.plan.sequence import Goal, NoPlanError, Sequencer, task_goals
+from ichain_cli.plan.status import LabelSource, label_source
 from ichain_cli.sim.demos import Step
 from ichain_cli.sim.protocol import call_simulator, check_info, check_observation
 from ichain_cli.spec import Pipeline
@@ -65,6 +66,7 @@ class RunResult:
     failure: str | None = None
     failure_code: int = 1   # the exit code the failure calls for (that of its IchainError)
     compute_ms: list[float] = field(default_factory=list)   # the controller's time per step
+    infos: list[dict[str, Any]] = field(default_factory=list)   # the simulator's info per step, unread
 
 
 class StepObserver(Protocol):
@@ -75,40 +77,49 @@ class StepObserver(Protocol):
 
 
 def take_step(env: gym.Env, p: Pipeline, k: int, obs: dict[str, dict[str, Any]], info: dict[str, Any],
-              command: dict[str, Any], planned: dict[str, np.ndarray] | None, steps: list[Step],
-              observer: StepObserver | None, timeout: float | None = None
-              ) -> tuple[dict[str, dict[str, Any]], dict[str, Any], bool]:
-    """Control step k: record the state it starts from with its command, show it to the observer, step the
-    simulator (within `timeout` seconds) and check what it answers. Returns the next observation, info
-    and whether the episode ended; a SimulatorError if the simulator raised, hung or answered badly."""
-    steps.append(Step(float(info["time"]), obs, dict(info["interactions"]), command))
+              labels: dict[str, bool], command: dict[str, Any], planned: dict[str, np.ndarray] | None,
+              steps: list[Step], infos: list[dict[str, Any]], observer: StepObserver | None,
+              timeout: float | None = None) -> tuple[dict[str, dict[str, Any]], dict[str, Any], bool]:
+    """Control step k: record the state it starts from with the interaction status the run estimates
+    (`labels`) and its command, show it to the observer, step the simulator (within `timeout` seconds) and
+    check what it answers. Returns the next observation, info and whether the episode ended; a
+    SimulatorError if the simulator raised, hung or answered badly. `info` is kept as it came (`infos`),
+    for a recording to take ground-truth labels from; nothing here reads them."""
+    steps.append(Step(float(info["time"]), obs, dict(labels), command))
+    infos.append(info)
     if observer is not None:
         observer.on_step(k, steps[-1], planned)
     obs, _, terminated, truncated, info = call_simulator(env.step, f"step {k + 1}", command, timeout=timeout)
     check_observation(p, obs, f"step {k + 1}")
-    check_info(p, info, f"step {k + 1}")
+    check_info(p, info, f"step {k + 1}", labels=False)
     return obs, info, bool(terminated or truncated)
 
 
-def last_step(k: int, obs: dict[str, dict[str, Any]], info: dict[str, Any], steps: list[Step],
-              observer: StepObserver | None) -> None:
+def last_step(k: int, obs: dict[str, dict[str, Any]], info: dict[str, Any], labels: dict[str, bool],
+              steps: list[Step], infos: list[dict[str, Any]], observer: StepObserver | None) -> None:
     """The state a run ends in, recorded with no command."""
-    steps.append(Step(float(info["time"]), obs, dict(info["interactions"]), None))
+    steps.append(Step(float(info["time"]), obs, dict(labels), None))
+    infos.append(info)
     if observer is not None:
         observer.on_step(k, steps[-1], None)
 
 
 def follow_track(env: gym.Env, p: Pipeline, controller: TrackController, *, seed: int = 0, max_steps: int = 1000,
-                 observer: StepObserver | None = None, step_timeout: float | None = None) -> RunResult:
+                 observer: StepObserver | None = None, step_timeout: float | None = None,
+                 status: LabelSource | None = None) -> RunResult:
     """Drive the top object of the controller's chain along its track (`plan.track_control`). A simulator
     that fails midway (raises, hangs past `step_timeout`, answers badly) ends the run there: the steps so
-    far are kept, with the failure."""
+    far are kept, with the failure. The steps' labels come from `status` (the chain's edges, always
+    active, without one)."""
     top = controller.levels[-1]
     tracker = controller.tracker
     obs, info = call_simulator(env.reset, "reset", seed=seed)
     check_observation(p, obs, "reset")
-    check_info(p, info, "reset")
+    check_info(p, info, "reset", labels=False)
     steps: list[Step] = []
+    infos: list[dict[str, Any]] = []
+    chain = {e.name: True for e in p.interactions if e.always_active}
+    labels = status.reset(obs, info) if status is not None else chain
 
     def where(o: dict[str, dict[str, Any]]) -> np.ndarray:
         return np.array([float(o[top.obj]["x"]), float(o[top.obj]["y"])])
@@ -126,18 +137,21 @@ def follow_track(env: gym.Env, p: Pipeline, controller: TrackController, *, seed
             break
         compute.append(time.perf_counter() - start)
         try:
-            obs, info, ended = take_step(env, p, k, obs, info, command, planned, steps, observer, step_timeout)
+            obs, info, ended = take_step(env, p, k, obs, info, labels, command, planned, steps, infos, observer,
+                                         step_timeout)
         except SimulatorError as err:
             failure, failure_code, done = err.message(), err.exit_code, False
             steps.pop()  # its command never took effect: the run ends in the state it was issued from
+            infos.pop()
             break
+        labels = status.update(obs, info) if status is not None else chain
         executed.append(where(obs))
         if ended:
             break
     if not done and failure is None:
         tracker.target(executed[-1])   # the progress the last step made
         done = tracker.progress >= tracker.length - 0.5
-    last_step(len(steps), obs, info, steps, observer)
+    last_step(len(steps), obs, info, labels, steps, infos, observer)
     path = np.array(executed)
     mean, worst = tracking_error(path, tracker.dense)
     ms = 1000 * np.array(compute) if compute else np.zeros(1)
@@ -145,38 +159,17 @@ def follow_track(env: gym.Env, p: Pipeline, controller: TrackController, *, seed
                "coverage": tracker.progress / tracker.length if tracker.length else 1.0,
                "compute_ms_per_step": float(ms.mean()), "compute_ms_p50": float(np.percentile(ms, 50)),
                "compute_ms_p99": float(np.percentile(ms, 99)), "path_length": tracker.length}
-    return RunResult(steps, path, metrics, failure, failure_code, list(ms[:len(compute)]))
-
-
-@dataclass
-class SkillResult:
-    """What one activation (or deactivation) skill did: the steps, whether the edge switched, the last state."""
-
-    steps: list[Step]
-    switched: bool
-    obs: dict[str, dict[str, Any]]
-    info: dict[str, Any]
-
-
-def run_skill(env: gym.Env, p: Pipeline, controller: ChainController, obs: dict[str, dict[str, Any]],
-              info: dict[str, Any], edge: str, want: bool, target: np.ndarray, *, max_steps: int = 50,
-              observer: StepObserver | None = None, first_step: int = 0) -> SkillResult:
-    """Drive the controller's top object to `target` (a state found by plan.skills.find_switch) until the
-    simulator reports `edge` as `want` (on or off) — feedback, not dead reckoning (paper Sect. 4.2.2)."""
-    steps: list[Step] = []
-    for k in range(max_steps):
-        if bool(info["interactions"].get(edge, False)) == want:
-            return SkillResult(steps, True, obs, info)
-        command, planned = controller.command(obs, target)
-        obs, info, ended = take_step(env, p, first_step + k, obs, info, command, planned, steps, observer)
-        if ended:
-            break
-    return SkillResult(steps, bool(info["interactions"].get(edge, False)) == want, obs, info)
+    return RunResult(steps, path, metrics, failure, failure_code, list(ms[:len(compute)]), infos)
 
 
 def record_run(path: str | Path, p: Pipeline, result: RunResult, seed: int, description: str) -> None:
-    """The run as ichain-log/1 with ground-truth labels, so it can be learned from."""
-    write_steps(path, p, result.steps, source="sim", seed=seed, description=description)
+    """The run as ichain-log/1, so it can be learned from: with the simulator's ground-truth labels where it
+    reports them at every step, else with the labels the run estimated (and the log's metadata says so)."""
+    truth = len(result.infos) == len(result.steps) and all("interactions" in i for i in result.infos)
+    steps = [replace(s, interactions=dict(i["interactions"])) for s, i in zip(result.steps, result.infos)] \
+        if truth else result.steps
+    write_steps(path, p, steps, source="sim", seed=seed, description=description,
+                labels=None if truth else "estimated")
 
 
 class TaskObserver(StepObserver, Protocol):
@@ -186,13 +179,17 @@ class TaskObserver(StepObserver, Protocol):
 
 
 def run_task(env: gym.Env, p: Pipeline, sequencer: Sequencer, controller: Callable[[tuple[str, ...]], ChainController],
-             obs: dict[str, dict[str, Any]], info: dict[str, Any], *, max_steps: int = 1000,
-             observer: TaskObserver | None = None, step_timeout: float | None = None) -> RunResult:
-    """Run a goal task from a reset state: each step the sequencer regresses from the goals to one thing the
-    robot does now (paper Sect. 4.2.2), which the chain controller of that leaf turns into the command.
-    Stops when every goal holds, after `max_steps`, or where nothing learned goes on or the simulator
-    fails (the steps so far kept, with the failure)."""
+             status: LabelSource, obs: dict[str, dict[str, Any]], info: dict[str, Any], *,
+             max_steps: int = 1000, observer: TaskObserver | None = None, step_timeout: float | None = None
+             ) -> RunResult:
+    """Run a goal task from a reset state: each step the interaction status is estimated from what is
+    observed (`status`, plan.status), and the sequencer regresses from the goals to one thing the robot does
+    now (paper Sect. 4.2.2), which the chain controller of that leaf turns into the command. Stops when
+    every goal holds, after `max_steps`, or where nothing learned goes on or the simulator fails (the steps
+    so far kept, with the failure)."""
     steps: list[Step] = []
+    infos: list[dict[str, Any]] = []
+    labels = status.reset(obs, info)
     compute: list[float] = []
     phases: list[dict[str, Any]] = []
     phase: str | None = None
@@ -203,7 +200,7 @@ def run_task(env: gym.Env, p: Pipeline, sequencer: Sequencer, controller: Callab
     for k in range(max_steps):
         start = time.perf_counter()
         try:
-            leaf = sequencer.decide(obs, dict(info["interactions"]))
+            leaf = sequencer.decide(obs, labels)
         except NoPlanError as err:  # stop here, keeping the run so far (recorded and traced like any other)
             failure, failure_code = err.message(), err.exit_code
             if observer is not None:
@@ -229,23 +226,26 @@ def run_task(env: gym.Env, p: Pipeline, sequencer: Sequencer, controller: Callab
                     command[var] = bool(obs[p.robot][var])
         compute.append(time.perf_counter() - start)
         try:
-            obs, info, ended = take_step(env, p, k, obs, info, command, planned, steps, observer, step_timeout)
+            obs, info, ended = take_step(env, p, k, obs, info, labels, command, planned, steps, infos, observer,
+                                         step_timeout)
         except SimulatorError as err:
             failure, failure_code = err.message(), err.exit_code
             if observer is not None:
                 observer.on_event(failure)
             steps.pop()  # its command never took effect: the run ends in the state it was issued from
+            infos.pop()
             break
+        labels = status.update(obs, info)
         if ended:
             break
-    last_step(len(steps), obs, info, steps, observer)
+    last_step(len(steps), obs, info, labels, steps, infos, observer)
     ms = 1000 * np.array(compute) if compute else np.zeros(1)
     metrics = {"steps": len(steps) - 1, "finished": done, **task_outcome(sequencer.goals, obs),
                "compute_ms_per_step": float(ms.mean()), "compute_ms_p50": float(np.percentile(ms, 50)),
                "compute_ms_p99": float(np.percentile(ms, 99)), "relaxed": sorted(sequencer.relaxed), "phases": phases}
     if failure is not None:
         metrics["success"] = False
-    return RunResult(steps, np.zeros((0, 2)), metrics, failure, failure_code, list(ms[:len(compute)]))
+    return RunResult(steps, np.zeros((0, 2)), metrics, failure, failure_code, list(ms[:len(compute)]), infos)
 
 
 def task_outcome(goals: list[Goal], end: dict[str, dict[str, Any]]) -> dict[str, Any]:
@@ -263,29 +263,32 @@ def task_outcome(goals: list[Goal], end: dict[str, dict[str, Any]]) -> dict[str,
 
 
 def outline_goal_task(env: gym.Env, p: Pipeline, task: str, manifest: Manifest, load: Callable[[ModelEntry], Any],
-                      support: Callable[[ModelEntry], np.ndarray | None], *, seed: int = 0
+                      support: Callable[[ModelEntry], np.ndarray | None], *, seed: int = 0, labels: str = "auto"
                       ) -> tuple[list[Goal], list[dict[str, Any]]]:
     """The task's goals and its interaction sequence as regressed from the start state of `seed` (observed
     from a reset; nothing is stepped): one entry per step, each need expanded once. NoPlanError when
     nothing learned reaches a goal."""
     obs, info = call_simulator(env.reset, "reset", seed=seed, options={"state": p.tasks[task].reset_state(seed)})
     check_observation(p, obs, "reset")
-    check_info(p, info, "reset")
+    check_info(p, info, "reset", labels=False)
     goals = task_goals(p, p.tasks[task], obs)
-    leaves = Sequencer(p, manifest, load, support, goals).outline(obs, dict(info["interactions"]))
+    leaves = Sequencer(p, manifest, load, support, goals).outline(
+        obs, label_source(labels, p, manifest, load, support, info).reset(obs, info))
     return goals, [{"do": leaf.why[-1], "for": leaf.why[0].removeprefix("goal "), "why": leaf.why[::-1]}
                    for leaf in leaves]
 
 
 def run_goal_task(env: gym.Env, p: Pipeline, task: str, manifest: Manifest, load: Callable[[ModelEntry], Any],
                   support: Callable[[ModelEntry], np.ndarray | None], *, seed: int = 0, max_steps: int | None = None,
-                  observer: TaskObserver | None = None, step_timeout: float | None = None) -> RunResult:
+                  observer: TaskObserver | None = None, step_timeout: float | None = None,
+                  labels: str = "auto") -> RunResult:
     """Reset to the task's start for `seed` (its `initial` state with the `randomise` draws), sequence the
-    task with the store's models (Sect. 4.2.2) and run it."""
+    task with the store's models (Sect. 4.2.2) and run it, with the interaction status from `labels`
+    (plan.status.label_source: "estimated", "simulator", or "auto")."""
     spec = p.tasks[task]
     obs, info = call_simulator(env.reset, "reset", seed=seed, options={"state": spec.reset_state(seed)})
     check_observation(p, obs, "reset")
-    check_info(p, info, "reset")
+    check_info(p, info, "reset", labels=False)
     sequencer = Sequencer(p, manifest, load, support, task_goals(p, spec, obs))
     controllers: dict[tuple[str, ...], ChainController] = {}
 
@@ -294,5 +297,5 @@ def run_goal_task(env: gym.Env, p: Pipeline, task: str, manifest: Manifest, load
             controllers[chain] = ChainController(p, build_levels(p, manifest, list(chain)), load)
         return controllers[chain]
 
-    return run_task(env, p, sequencer, controller, obs, info, max_steps=max_steps or spec.max_steps or 1000,
-                    observer=observer, step_timeout=step_timeout)
+    return run_task(env, p, sequencer, controller, label_source(labels, p, manifest, load, support, info), obs, info,
+                    max_steps=max_steps or spec.max_steps or 1000, observer=observer, step_timeout=step_timeout)

@@ -179,7 +179,7 @@ def execute_collapsed(spec: Pipeline, plan: CollapsedPlan, plan_file: Path, st: 
     run = run_policy(env, spec, task, policy, grids, [g.object for g in plan.solved], action, plan.action.object,
                      controller, seed=seed, max_steps=limit)
     if record is not None:
-        record_run(record, spec, RunResult(run.steps, np.zeros((0, 2)), run.metrics), seed,
+        record_run(record, spec, RunResult(run.steps, np.zeros((0, 2)), run.metrics, infos=run.infos), seed,
                    f"execute collapsed plan {plan_file.name} (task {plan.task})")
     m = run.metrics
     if json_out:

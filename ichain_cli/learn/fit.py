@@ -275,8 +275,10 @@ class _Fitter:
         common = dict(role=role, inputs=ts.inputs, outputs=ts.outputs, output_types=_types(ts), n_samples=ts.n,
                       data_hash=data_hash, config_hash=config_hash)
         # An inverse model or a classifier leaves out the inputs that are constant through every episode
-        # (TrainingSet.varying). A forward model keeps them: its outputs carry its own state on.
-        keep = ts.varying() if role in ("inverse", *CLASSIFIER_ROLES) else np.ones(len(ts.inputs), dtype=bool)
+        # (TrainingSet.varying). A forward model keeps them (its outputs carry its own state on); they are
+        # listed, for whoever evaluates it where they differ (plan.status).
+        varying = ts.varying()
+        keep = varying.copy() if role in ("inverse", *CLASSIFIER_ROLES) else np.ones(len(ts.inputs), dtype=bool)
         if not keep.any():
             keep[:] = True
         columns = [int(c) for c in np.flatnonzero(keep)]
@@ -312,6 +314,8 @@ class _Fitter:
             model = SkPipeline([("inputs", ColumnTransformer([("varying", "passthrough", columns)]).fit(X)),
                               ("model", model)])
             metrics["ignored_inputs"] = [name for name, k in zip(ts.inputs, keep) if not k]
+        if not varying.all() and len(X):
+            metrics["episode_constant_inputs"] = [name for name, v in zip(ts.inputs, varying) if not v]
         limits, step_norm = None, None
         if role in ("forward", "passive", "joint"):
             # the first inputs are s_j(t), in the order of the outputs s_j(t+1)

@@ -33,7 +33,7 @@ class LogWriter:
     """
 
     def __init__(self, path: str | Path, pipeline: Pipeline, *, source: str, seed: int | None = None,
-                 description: str | None = None) -> None:
+                 description: str | None = None, labels: str | None = None) -> None:
         if source not in SOURCES:
             raise LogError(f"source must be one of {', '.join(SOURCES)}, not {source!r}", file=str(path))
         self.path = Path(path)
@@ -51,6 +51,8 @@ class LogWriter:
             metadata["seed"] = str(seed)
         if description:
             metadata["description"] = description
+        if labels:
+            metadata["labels"] = labels
         self._mcap.add_metadata(METADATA_NAME, metadata)
         self.closed = False
 
@@ -115,28 +117,29 @@ class LogWriter:
 
 def write_steps(path: str | Path, pipeline: Pipeline, steps: Iterable[Step], *, source: str,
                 objects: Iterable[str] | None = None, log_command: bool = True, seed: int | None = None,
-                description: str | None = None, start_ns: int = EPOCH_NS) -> int:
+                description: str | None = None, start_ns: int = EPOCH_NS, labels: str | None = None) -> int:
     """Write a stepped episode (a demonstration or a run) as ichain-log/1; returns the number of steps.
 
     Each step's states are stamped at its time; its command (issued then, driving it to the next
     step) too. Labels are written for every labelled edge whose two objects the log covers: at the
-    first step, then whenever they change (sample-and-hold).
+    first step, then whenever they change (sample-and-hold). `labels` says where they came from, in
+    the log's metadata ("estimated": a run's own estimate, where the simulator reports none).
     """
     covered = list(objects) if objects is not None else list(pipeline.objects)
     edges = [e for e in pipeline.labelled_edges if all(o in covered for o in e.split("/"))]
-    labels: dict[str, bool] = {}
+    shown: dict[str, bool] = {}
     n = 0
-    with LogWriter(path, pipeline, source=source, seed=seed, description=description) as log:
+    with LogWriter(path, pipeline, source=source, seed=seed, description=description, labels=labels) as log:
         for step in steps:
             t = start_ns + round(step.time_s * 1e9)
             for obj in covered:
                 log.write_state(obj, step.obs[obj], t)
             if log_command and step.command is not None:
                 log.write_command(step.command, t)
-            for edge in edges:
+            for edge in edges if step.interactions is not None else ():
                 active = bool(step.interactions.get(edge, False))
-                if labels.get(edge) != active:
+                if shown.get(edge) != active:
                     log.write_label(edge, active, t)
-                    labels[edge] = active
+                    shown[edge] = active
             n += 1
     return n

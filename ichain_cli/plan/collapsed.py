@@ -261,6 +261,7 @@ def in_region(task: Task, obs: dict[str, dict[str, Any]]) -> bool:
 class PolicyRun:
     steps: list[Step]
     metrics: dict[str, Any]
+    infos: list[dict[str, Any]] = field(default_factory=list)   # the simulator's info per step, unread
 
 
 def run_policy(env: gym.Env, p: Pipeline, task: Task, policy: np.ndarray, grids: list[Grid], solved: list[str],
@@ -274,7 +275,10 @@ def run_policy(env: gym.Env, p: Pipeline, task: Task, policy: np.ndarray, grids:
     check_observation(p, obs, "reset")
     check_info(p, info, "reset")
     centres = action_grid.centres()
+    # the collapsed MDP is over a chain: its edges are always active (nothing here reads the simulator's labels)
+    labels = {e.name: True for e in p.interactions if e.always_active}
     steps: list[Step] = []
+    infos: list[dict[str, Any]] = []
     compute: list[float] = []
     success = in_region(task, obs)
     for k in range(max_steps):
@@ -289,14 +293,16 @@ def run_policy(env: gym.Env, p: Pipeline, task: Task, policy: np.ndarray, grids:
         else:
             command, _ = controller.command(obs, target)  # type: ignore[union-attr]
         compute.append(time.perf_counter() - start)
-        steps.append(Step(float(info["time"]), obs, dict(info["interactions"]), command))
+        steps.append(Step(float(info["time"]), obs, dict(labels), command))
+        infos.append(info)
         obs, _, terminated, truncated, info = call_simulator(env.step, f"step {k + 1}", command)
         check_observation(p, obs, f"step {k + 1}")
         check_info(p, info, f"step {k + 1}")
         success = in_region(task, obs)
         if terminated or truncated:
             break
-    steps.append(Step(float(info["time"]), obs, dict(info["interactions"]), None))
+    steps.append(Step(float(info["time"]), obs, dict(labels), None))
+    infos.append(info)
     return PolicyRun(steps, {"steps": len(steps) - 1, "success": bool(success),
                              "final": {obj: dict(obs[obj]) for obj in solved},
-                             "compute_ms_per_step": 1000 * float(np.mean(compute)) if compute else 0.0})
+                             "compute_ms_per_step": 1000 * float(np.mean(compute)) if compute else 0.0}, infos)

@@ -164,8 +164,8 @@ class Leaf:
 
 @dataclass
 class Sequencer:
-    """The regression of Sect. 4.2.2 over a store's models. `active` is the interaction status the robot
-    observes (the simulator's `info["interactions"]`)."""
+    """The regression of Sect. 4.2.2 over a store's models. `active` is the interaction status as the robot
+    estimates it from what it observes (plan.status.InteractionFilter)."""
 
     p: Pipeline
     manifest: Manifest

@@ -11,14 +11,14 @@ or stayed where it was; the tank warmed, or did not). Where the two predict alik
 hand standing still) the classifiers decide alone.
 
 The estimate is the status that drove the step just observed — what a simulator's
-`info["interactions"]` reports (docs/simulators.md) — and the only one planning and execution use.
+`info["interactions"]` reports, where it reports any — and the only one planning and execution use.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -27,6 +27,36 @@ from ichain_cli.spec import Pipeline
 from ichain_cli.store.manifest import Manifest, ModelEntry
 
 Obs = dict[str, dict[str, Any]]
+LABELS = ("auto", "estimated", "simulator")
+
+
+class LabelSource(Protocol):
+    """Where a run's interaction status comes from, step by step: `reset` at the start, `update` after each step."""
+
+    def reset(self, obs: Obs, info: Any) -> dict[str, bool]: ...
+
+    def update(self, obs: Obs, info: Any) -> dict[str, bool]: ...
+
+
+class SimulatorLabels:
+    """The simulator's own ground truth (`info["interactions"]`), for comparing a run against the estimate
+    on a simulator that has it; a robot has none."""
+
+    def reset(self, obs: Obs, info: Any) -> dict[str, bool]:
+        return dict(info["interactions"])
+
+    update = reset
+
+
+def label_source(kind: str, p: Pipeline, manifest: Manifest, load: Callable[[ModelEntry], Any],
+                 support: Callable[[ModelEntry], np.ndarray | None] | None, info: Any) -> LabelSource:
+    """"estimated" (InteractionFilter), "simulator" (SimulatorLabels), or "auto": the simulator's where its
+    reset `info` reports them, else estimated."""
+    if kind not in LABELS:
+        raise ValueError(f"labels must be one of {', '.join(LABELS)}, got {kind!r}")
+    if kind == "simulator" or (kind == "auto" and "interactions" in info):
+        return SimulatorLabels()
+    return InteractionFilter(p, manifest, load, support)
 
 
 @dataclass(frozen=True)
@@ -43,6 +73,10 @@ class StatusSettings:
     # The smallest observation noise assumed for an integer variable (in its units): integers are read
     # exactly, and half a unit is the resolution at which an integer model's prediction means anything.
     int_resolution: float = 0.5
+    # ... and for a float one, this share of the most it moves in a step anywhere in the data (its
+    # learned step limits): a model fitted to exact data has no residual noise, and its small errors
+    # away from the data must not count as evidence.
+    step_share: float = 0.1
 
 
 @dataclass
@@ -55,6 +89,7 @@ class _Edge:
     passive: ModelEntry | None
     outputs: list[str]            # `obj.var[t+1]` both predictions give
     sd: np.ndarray                # their noise per output
+    constant: list[tuple[int, np.ndarray]] | None = None   # forward inputs constant per episode: values seen
 
 
 class InteractionFilter:
@@ -64,6 +99,7 @@ class InteractionFilter:
     with nothing learned about its switching keeps the status it started with."""
 
     def __init__(self, p: Pipeline, manifest: Manifest, load: Callable[[ModelEntry], Any],
+                 support: Callable[[ModelEntry], np.ndarray | None] | None = None,
                  settings: StatusSettings | None = None) -> None:
         self.p = p
         self.load = load
@@ -74,14 +110,31 @@ class InteractionFilter:
                 continue
             models = manifest.edges[e.name].models if e.name in manifest.edges else {}
             forward, passive = models.get("forward"), manifest.passive.get(e.to)
-            outputs = [o for o in forward.outputs if passive is None or o in passive.outputs] if forward else []
+            # evidence from what the edge was seen to move: on an output constant in its data (a heated tank's
+            # water) its model knows only that constant, not how the output carries on
+            moved = forward.step_limits or {} if forward else {}
+            outputs = [o for o in forward.outputs if (passive is None or o in passive.outputs)
+                       and moved.get(o.rsplit("[", 1)[0], 0.0) > 0.0] if forward else []
             self.edges.append(_Edge(e.name, e.to, models.get("activation"), models.get("deactivation"), forward,
-                                    passive, outputs, self._noise(e.to, outputs, forward, passive)))
+                                    passive, outputs, self._noise(manifest, e.to, outputs, forward, passive),
+                                    self._constant(forward, support)))
         self.belief: dict[str, float] = {}
         self._previous: Obs | None = None
 
-    def _noise(self, succ: str, outputs: list[str], *entries: ModelEntry | None) -> np.ndarray:
+    @staticmethod
+    def _constant(forward: ModelEntry | None, support: Callable[[ModelEntry], np.ndarray | None] | None
+                  ) -> list[tuple[int, np.ndarray]] | None:
+        names = forward.metrics.get("episode_constant_inputs") if forward is not None else None
+        seen = support(forward) if names and support is not None else None
+        if seen is None or not len(seen):
+            return None
+        return [(forward.inputs.index(n), np.unique(seen[:, forward.inputs.index(n)])) for n in names]
+
+    def _noise(self, manifest: Manifest, succ: str, outputs: list[str], *entries: ModelEntry | None) -> np.ndarray:
         """Per output, the larger of the two models' learned noise, at least the variable's resolution."""
+        moves = [m.step_limits for m in [*(edge.models.get("forward") for edge in manifest.edges.values()
+                                            if edge.to == succ), manifest.passive.get(succ)]
+                 if m is not None and m.step_limits]
         sd = np.zeros(len(outputs))
         for entry in entries:
             if entry is None or not entry.noise_covariance:
@@ -92,7 +145,9 @@ class InteractionFilter:
                     sd[k] = max(sd[k], float(np.sqrt(max(var[entry.outputs.index(name)], 0.0))))
         for k, name in enumerate(outputs):
             var = self.p.objects[succ].variables[name.rsplit("[", 1)[0].split(".", 1)[1]]
-            floor = self.settings.int_resolution if var.type in ("int", "bool") else 1e-6
+            step = max((limits.get(name.rsplit("[", 1)[0], 0.0) for limits in moves), default=0.0)
+            floor = self.settings.int_resolution if var.type in ("int", "bool") else \
+                max(self.settings.step_share * step, 1e-9)
             sd[k] = max(sd[k], floor)
         return sd
 
@@ -102,15 +157,16 @@ class InteractionFilter:
         out.update({name: b > 0.5 for name, b in self.belief.items()})
         return out
 
-    def reset(self, obs: Obs) -> dict[str, bool]:
-        """Start a run at `obs`: each edge on with its activation classifier's probability there."""
+    def reset(self, obs: Obs, info: Any = None) -> dict[str, bool]:
+        """Start a run at `obs`: each edge on with its activation classifier's probability there. (`info`,
+        the simulator's, is not read: the signature is LabelSource's.)"""
         self.belief = {e.name: self._clip(self._switch(e.activation, obs)) if e.activation else 0.0
                        for e in self.edges}
         self._previous = obs
         return self.status
 
-    def update(self, obs: Obs) -> dict[str, bool]:
-        """The status that drove the step from the previous observation to `obs`."""
+    def update(self, obs: Obs, info: Any = None) -> dict[str, bool]:
+        """The status that drove the step from the previous observation to `obs` (`info` is not read)."""
         if self._previous is None:
             return self.reset(obs)
         before = self._previous
@@ -133,12 +189,23 @@ class InteractionFilter:
             return 0.0
         return float(predict_proba(self.load(entry), entry, _row(entry.inputs, obs, obs))[0])
 
+    def _as_seen(self, e: _Edge, X: np.ndarray) -> np.ndarray:
+        """The forward model's inputs, those that were constant through every demonstration (a heated
+        tank that was always full) set to the nearest value it was fitted with: it learned nothing of
+        them but that value, and a polynomial evaluated elsewhere in them is a guess."""
+        if e.constant is None:
+            return X
+        X = X.copy()
+        for c, seen in e.constant:
+            X[:, c] = _snap(X[:, c], seen)
+        return X
+
     def _evidence(self, e: _Edge, before: Obs, after: Obs) -> float:
         """log p(after | edge drove the step) - log p(after | it did not), from the successor's outputs."""
         if e.forward is None or not e.outputs:
             return 0.0
         observed = _row(e.outputs, after, after)[0]
-        active = predict(self.load(e.forward), e.forward, _row(e.forward.inputs, before, after))[0]
+        active = predict(self.load(e.forward), e.forward, self._as_seen(e, _row(e.forward.inputs, before, after)))[0]
         active = np.array([active[e.forward.outputs.index(o)] for o in e.outputs], dtype=float)
         if e.passive is not None:
             still = predict(self.load(e.passive), e.passive, _row(e.passive.inputs, before, after))[0]
@@ -146,6 +213,11 @@ class InteractionFilter:
         else:
             still = _row(e.outputs, before, before)[0]
         return float(0.5 * np.sum(((observed - still) / e.sd) ** 2 - ((observed - active) / e.sd) ** 2))
+
+
+def _snap(values: np.ndarray, seen: np.ndarray) -> np.ndarray:
+    """Each value replaced by the nearest of `seen` (a column of training inputs)."""
+    return seen[np.argmin(np.abs(seen[:, None] - values[None, :]), axis=0)]
 
 
 def _row(names: list[str], before: Obs, after: Obs) -> np.ndarray:

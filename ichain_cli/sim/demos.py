@@ -18,11 +18,12 @@ Policy = Callable[[dict[str, dict[str, Any]], dict[str, Any]], "Command | None"]
 
 @dataclass(frozen=True)
 class Step:
-    """One control step of a demonstration: the state at `time_s`, its labels, and the command issued then."""
+    """One control step of a demonstration: the state at `time_s`, its labels (None: the simulator reports
+    none), and the command issued then."""
 
     time_s: float
     obs: dict[str, dict[str, Any]]
-    interactions: dict[str, bool]
+    interactions: dict[str, bool] | None
     command: Command | None
 
 
@@ -54,11 +55,16 @@ def rollout(env: gym.Env, policy: Policy, *, seed: int, steps: int,
         command = policy(obs, info)
         if command is None:
             break
-        yield Step(float(info["time"]), obs, dict(info["interactions"]), command)
+        yield Step(float(info["time"]), obs, _labels(info), command)
         obs, _, terminated, truncated, info = env.step(command)
         if terminated or truncated:
             break
-    yield Step(float(info["time"]), obs, dict(info["interactions"]), None)
+    yield Step(float(info["time"]), obs, _labels(info), None)
+
+
+def _labels(info: dict[str, Any]) -> dict[str, bool] | None:
+    """The simulator's ground-truth labels, which a recording keeps (None where it reports none)."""
+    return dict(info["interactions"]) if "interactions" in info else None
 
 
 def babbling(p: Pipeline) -> Demonstration:

@@ -86,22 +86,26 @@ def _check_value(value: Any, var: Variable, what: str, where: str) -> None:
         raise SimulatorError(f"{what} = {value!r} is not an integer", where=where)
 
 
-def check_info(p: Pipeline, info: Any, where: str) -> None:
-    """Raise SimulatorError unless `info` has `interactions` for every edge and a float `time`."""
+def check_info(p: Pipeline, info: Any, where: str, labels: bool = True) -> None:
+    """Raise SimulatorError unless `info` has a float `time` and, if it reports `interactions` (optional: a
+    real robot has no ground truth), a bool for every edge. With `labels` off the interactions are not
+    looked at (a run that estimates them itself)."""
     if not isinstance(info, dict):
         raise SimulatorError("info is not a dict", where=where)
-    inter = info.get("interactions")
+    t = info.get("time")
+    if isinstance(t, bool) or not isinstance(t, (int, float, np.floating)) or not math.isfinite(float(t)):
+        raise SimulatorError(f'info["time"] = {t!r} is not a number of seconds', where=where)
+    if not labels or "interactions" not in info:
+        return
+    inter = info["interactions"]
     if not isinstance(inter, dict):
-        raise SimulatorError('info lacks "interactions": {"<from>/<to>": bool}', where=where)
+        raise SimulatorError('info["interactions"] is not a mapping {"<from>/<to>": bool}', where=where)
     missing = set(p.edges) - set(inter)
     if missing:
         raise SimulatorError(f'info["interactions"] lacks edge(s) {sorted(missing)}', where=where)
     for name, active in inter.items():
         if not isinstance(active, (bool, np.bool_)):
             raise SimulatorError(f'info["interactions"]["{name}"] = {active!r} is not a bool', where=where)
-    t = info.get("time")
-    if isinstance(t, bool) or not isinstance(t, (int, float, np.floating)) or not math.isfinite(float(t)):
-        raise SimulatorError(f'info["time"] = {t!r} is not a number of seconds', where=where)
 
 
 def call_simulator(fn: Any, where: str, *args: Any, timeout: float | None = None, **kwargs: Any) -> Any:
@@ -151,7 +155,7 @@ def check_simulator(env: gym.Env, p: Pipeline, *, steps: int = 5, seed: int = 0)
         obs, info = call_simulator(env.reset, "reset", seed=seed)
         check_observation(p, obs, "reset")
         check_info(p, info, "reset")
-        trace = [(obs, info["interactions"], float(info["time"]))]
+        trace = [(obs, info.get("interactions"), float(info["time"]))]
         for k in range(steps):
             where = f"step {k + 1}"
             obs, reward, terminated, truncated, info = call_simulator(env.step, where, sample_command(p, rng))
@@ -159,7 +163,7 @@ def check_simulator(env: gym.Env, p: Pipeline, *, steps: int = 5, seed: int = 0)
             check_info(p, info, where)
             if float(info["time"]) <= trace[-1][2]:
                 raise SimulatorError('info["time"] does not increase', where=where)
-            trace.append((obs, info["interactions"], float(info["time"])))
+            trace.append((obs, info.get("interactions"), float(info["time"])))
             if terminated or truncated:
                 break
         rollouts.append(trace)

@@ -152,7 +152,9 @@ def test_failures_are_noticed_and_put_right(water, water_store):
                  if b.interactions["hand/cup"] and not a.interactions["hand/cup"])
     presses = sum(1 for a, b in zip(result.steps, result.steps[1:])
                   if b.interactions["dispense_button/tank"] and not a.interactions["dispense_button/tank"])
-    assert grasps >= 4 and presses >= 2  # the cup taken again after the slip; the button pressed again
+    # the cup taken again after the slip (without mishaps seed 3 takes two grasps: for the pour, where the
+    # cup let go above the tank drops under the spout, and to bring it back); the button pressed again
+    assert grasps >= 3 and presses >= 2
 
 
 def test_leaving_out_a_skill_the_task_needs_is_no_plan(water, tmp_path):

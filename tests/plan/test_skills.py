@@ -118,11 +118,21 @@ def test_incoming_effects_judge_each_edge_only_near_its_data():
     assert incoming_effects(p, manifest, load, support, far, "b", "x", +1.0) == []
 
 
+def run_skill(env, p, controller, obs, info, edge, want, target, max_steps):
+    """Drive the robot to `target` until the simulator's ground truth reports `edge` as `want` (a test may
+    judge by the truth; execution never reads it)."""
+    for _ in range(max_steps):
+        if bool(info["interactions"][edge]) == want:
+            return True, obs, info
+        command, _ = controller.command(obs, target)
+        obs, _, _, _, info = env.step(command)
+    return bool(info["interactions"][edge]) == want, obs, info
+
+
 def test_skills_learned_from_unordered_demonstrations_press_the_button_and_grasp_the_cup(tmp_path):
     """End to end: classifiers and support learned from the hold_power_button and carry_cup logs, the
     robot level's controller, the water dispenser simulator from resets the demonstrations never
     started from; the skill stops on the simulator's own report that the edge switched."""
-    from ichain_cli.execute import run_skill
     from ichain_cli.learn.fit import learn, predict
     from ichain_cli.learn.segment import segment
     from ichain_cli.logs.reader import iter_episodes
@@ -149,19 +159,18 @@ def test_skills_learned_from_unordered_demonstrations_press_the_button_and_grasp
                                  list(p.objects[src].variables.values()), True, support=st.support(act),
                                  successor=list(p.objects[dst].variables.values()))
             assert target is not None, (edge, seed)
-            done = run_skill(env, p, controller, obs, info, edge, True, target, max_steps=30)
-            assert done.switched and 0 < len(done.steps) < 30, (edge, seed)
-            assert done.info["interactions"][edge]
+            switched, done_obs, done_info = run_skill(env, p, controller, obs, info, edge, True, target, max_steps=30)
+            assert switched and not info["interactions"][edge], (edge, seed)
             if edge == "hand/cup":  # and let go: the deactivation classifier says True where it switches off
                 off = st.manifest.edges[edge].models["deactivation"]
-                s_i = np.array([float(done.obs[src][v]) for v in p.objects[src].variables])
-                s_j = np.array([float(done.obs[dst][v]) for v in p.objects[dst].variables])
+                s_i = np.array([float(done_obs[src][v]) for v in p.objects[src].variables])
+                s_j = np.array([float(done_obs[dst][v]) for v in p.objects[dst].variables])
                 release = find_switch(lambda X: predict(st.model(off), off, X), s_i, s_j,
                                       list(p.objects[src].variables.values()), True, support=st.support(off),
                                       successor=list(p.objects[dst].variables.values()))
                 assert release is not None and release[4] == 0.0  # open the hand
-                let_go = run_skill(env, p, controller, done.obs, done.info, edge, False, release, max_steps=10)
-                assert let_go.switched and not let_go.info["interactions"][edge]
+                let_go, _, end = run_skill(env, p, controller, done_obs, done_info, edge, False, release, max_steps=10)
+                assert let_go and not end["interactions"][edge]
 
 
 def test_the_typical_switch_follows_the_successor_between_demonstrations():

@@ -1,0 +1,119 @@
+"""The interaction status estimated from observations (plan/status.py), and runs that never read the simulator's labels."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from ichain_cli.execute import record_run, run_goal_task
+from ichain_cli.learn.fit import learn
+from ichain_cli.learn.segment import segment
+from ichain_cli.logs.reader import iter_episodes, read_episode
+from ichain_cli.plan.status import InteractionFilter, label_source
+from ichain_cli.sim.registry import make_simulator
+from ichain_cli.spec import load_pipeline
+from ichain_cli.store.store import Store, save_store
+
+
+@pytest.fixture(scope="module")
+def water_store(tmp_path_factory) -> Store:
+    p = load_pipeline("water_dispenser")
+    result = learn(p, segment(p, iter_episodes([p.resolve(p.sample_logs[0])], p)))
+    return save_store(tmp_path_factory.mktemp("water") / "store", result.manifest, result.blobs)
+
+
+def test_the_filter_reads_held_out_demonstrations_as_their_labels_say(water, tmp_path):
+    """Learned from one log of each kind, the filter replays the other log of each kind from its states
+    alone: its status agrees with the hand labels at >= 95 % of (step, edge), the hand's edges nearly always."""
+    logs = sorted(Path(water.resolve(water.sample_logs[0])).glob("*.mcap"))
+    result = learn(water, segment(water, iter_episodes([g for g in logs if g.stem.endswith("000")], water)))
+    st = save_store(tmp_path / "s", result.manifest, result.blobs)
+    agree: dict[str, list[bool]] = {e: [] for e in water.labelled_edges}
+    for path in (g for g in logs if g.stem.endswith("001")):
+        f = read_episode(path, water).frame
+        status = InteractionFilter(water, st.manifest, st.model, st.support)
+        for t in range(len(f)):
+            obs = {o: {v: f[f"{o}.{v}"].iloc[t] for v in water.objects[o].variables} for o in water.objects}
+            got = status.reset(obs) if t == 0 else status.update(obs)
+            for e in agree:
+                agree[e].append(got[e] == bool(f[e].iloc[t]))
+    overall = np.mean([a for rows in agree.values() for a in rows])
+    assert overall >= 0.95, {e: np.mean(a) for e, a in agree.items()}
+    for edge in ("hand/cup", "hand/power_button", "hand/dispense_button", "power_button/tank", "dispense_button/tank"):
+        assert np.mean(agree[edge]) >= 0.9, (edge, np.mean(agree[edge]))
+
+
+class Unlabelled(gym.Wrapper):
+    """The dispenser as a robot sees it: its info has no ground-truth "interactions"."""
+
+    def reset(self, **kwargs):
+        obs, info = self.env.reset(**kwargs)
+        return obs, {k: v for k, v in info.items() if k != "interactions"}
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        return obs, reward, terminated, truncated, {k: v for k, v in info.items() if k != "interactions"}
+
+
+class Untouchable(dict):
+    """A simulator's info whose "interactions" raise when read: looked up, tested for, or iterated over."""
+
+    def __getitem__(self, key: str) -> Any:
+        if key == "interactions":
+            raise AssertionError("execution read the simulator's ground-truth labels")
+        return super().__getitem__(key)
+
+    def get(self, key: str, default: Any = None) -> Any:
+        return self[key] if super().__contains__(key) else default
+
+    def __contains__(self, key: object) -> bool:
+        if key == "interactions":
+            raise AssertionError("execution looked for the simulator's ground-truth labels")
+        return super().__contains__(key)
+
+    def __iter__(self):
+        raise AssertionError("execution iterated over the simulator's info")
+
+    def keys(self):
+        raise AssertionError("execution listed the simulator's info")
+
+    items = values = keys
+
+
+class Guarded(gym.Wrapper):
+    def reset(self, **kwargs):
+        obs, info = self.env.reset(**kwargs)
+        return obs, Untouchable(info)
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        return obs, reward, terminated, truncated, Untouchable(info)
+
+
+def test_hot_water_on_a_simulator_without_labels(water, water_store, tmp_path):
+    """The labels come from the filter: the run reaches the goal (seed 0, as measured), and its recording
+    carries the estimated labels and says so."""
+    env = Unlabelled(make_simulator("water_dispenser"))
+    result = run_goal_task(env, water, "hot_water", water_store.manifest, water_store.model, water_store.support,
+                           seed=0)
+    assert result.failure is None and result.metrics["success"], result.metrics["goals"]
+    assert any(s.interactions["hand/cup"] for s in result.steps) and any(s.interactions["tank/cup"] for s in result.steps)
+    record_run(tmp_path / "run.mcap", water, result, 0, "estimated labels")
+    episode = read_episode(tmp_path / "run.mcap", water)
+    assert episode.metadata["labels"] == "estimated"
+    held = episode.frame["hand/cup"].to_numpy(bool)
+    assert np.array_equal(held, [s.interactions["hand/cup"] for s in result.steps])
+
+
+def test_execution_with_estimated_labels_never_reads_the_simulators(water, water_store):
+    """Every info the simulator returns raises if its "interactions" are read; 60 steps of hot_water run."""
+    env = Guarded(make_simulator("water_dispenser"))
+    result = run_goal_task(env, water, "hot_water", water_store.manifest, water_store.model, water_store.support,
+                           seed=1, max_steps=60, labels="estimated")
+    assert result.failure is None and result.metrics["steps"] == 60
+    with pytest.raises(AssertionError, match="ground-truth"):   # the guard does guard
+        label_source("auto", water, water_store.manifest, water_store.model, water_store.support, result.infos[0])
