@@ -67,6 +67,10 @@ class StatusSettings:
     # few demonstrations and are wrong somewhere; a single surprising step (a noise spike, a model
     # guessing outside its data) must not outweigh everything else, while two or three agreeing steps do.
     evidence_cap: float = 6.0
+    # A classifier's switching probability is taken as at most this: fitted on a dozen switches, it is
+    # wrong near its border — where a planner's switching target lies — far more often than its
+    # cross-validated accuracy over all states says, and one step's clear evidence must outweigh it.
+    switch_max: float = 0.9
     # No probability is held closer to 0 or 1 than this, so a bit believed for a long time can still
     # be overturned by a few steps of evidence.
     floor: float = 1e-4
@@ -77,6 +81,13 @@ class StatusSettings:
     # learned step limits): a model fitted to exact data has no residual noise, and its small errors
     # away from the data must not count as evidence.
     step_share: float = 0.1
+    # Log-odds against an edge per step at which its forward model's inputs lie farther from every
+    # transition it was seen active in than `unseen_reach` times the spacing of those transitions among
+    # themselves (their 95th-percentile nearest-neighbour distance): a classifier's border drawn from a
+    # dozen switches lets a cup "pour" before it is over the tank; what the edge was never seen doing
+    # there it is taken not to be doing, until an effect shows otherwise.
+    unseen: float = 2.0
+    unseen_reach: float = 2.0
 
 
 @dataclass
@@ -90,6 +101,7 @@ class _Edge:
     outputs: list[str]            # `obj.var[t+1]` both predictions give
     sd: np.ndarray                # their noise per output
     constant: list[tuple[int, np.ndarray]] | None = None   # forward inputs constant per episode: values seen
+    seen: tuple[np.ndarray, np.ndarray, float] | None = None   # forward support (scaled), its scale, spacing
 
 
 class InteractionFilter:
@@ -117,7 +129,7 @@ class InteractionFilter:
                        and moved.get(o.rsplit("[", 1)[0], 0.0) > 0.0] if forward else []
             self.edges.append(_Edge(e.name, e.to, models.get("activation"), models.get("deactivation"), forward,
                                     passive, outputs, self._noise(manifest, e.to, outputs, forward, passive),
-                                    self._constant(forward, support)))
+                                    self._constant(forward, support), _spacing(forward, support)))
         self.belief: dict[str, float] = {}
         self._previous: Obs | None = None
 
@@ -187,7 +199,8 @@ class InteractionFilter:
     def _switch(self, entry: ModelEntry | None, obs: Obs) -> float:
         if entry is None:
             return 0.0
-        return float(predict_proba(self.load(entry), entry, _row(entry.inputs, obs, obs))[0])
+        p = float(predict_proba(self.load(entry), entry, _row(entry.inputs, obs, obs))[0])
+        return min(p, self.settings.switch_max)
 
     def _as_seen(self, e: _Edge, X: np.ndarray) -> np.ndarray:
         """The forward model's inputs, those that were constant through every demonstration (a heated
@@ -212,7 +225,29 @@ class InteractionFilter:
             still = np.array([still[e.passive.outputs.index(o)] for o in e.outputs], dtype=float)
         else:
             still = _row(e.outputs, before, before)[0]
-        return float(0.5 * np.sum(((observed - still) / e.sd) ** 2 - ((observed - active) / e.sd) ** 2))
+        shown = float(0.5 * np.sum(((observed - still) / e.sd) ** 2 - ((observed - active) / e.sd) ** 2))
+        x = self._as_seen(e, _row(e.forward.inputs, before, after))[0]
+        return shown - (self.settings.unseen if self._unseen(e, x) else 0.0)
+
+    def _unseen(self, e: _Edge, x: np.ndarray) -> bool:
+        if e.seen is None:
+            return False
+        rows, scale, spacing = e.seen
+        return float(np.min(np.linalg.norm((rows - x) / scale, axis=1))) > self.settings.unseen_reach * spacing
+
+
+def _spacing(forward: ModelEntry | None, support: Callable[[ModelEntry], np.ndarray | None] | None
+             ) -> tuple[np.ndarray, np.ndarray, float] | None:
+    """The forward model's training inputs, scaled by their spread, and how far apart they lie (the 95th
+    percentile of each one's distance to its nearest other)."""
+    rows = support(forward) if forward is not None and support is not None else None
+    if rows is None or len(rows) < 3:
+        return None
+    spread = rows.std(axis=0)
+    scale = np.where(spread > 1e-9, spread, np.inf)   # what never varied there says nothing of distance
+    d = np.linalg.norm((rows[:, None, :] - rows[None, :, :]) / scale, axis=2)
+    np.fill_diagonal(d, np.inf)
+    return rows, scale, float(np.quantile(d.min(axis=1), 0.95))
 
 
 def _snap(values: np.ndarray, seen: np.ndarray) -> np.ndarray:
