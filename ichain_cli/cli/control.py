@@ -30,6 +30,7 @@ from ichain_cli.execute import (
     record_run,
     run_goal_task,
 )
+from ichain_cli.plan.collapsed import TensorCache
 from ichain_cli.plan.follow import Level, build_levels, chain_to, chain_top
 from ichain_cli.plan.planfile import (
     CollapsedPlan,
@@ -41,7 +42,6 @@ from ichain_cli.plan.planfile import (
     plan_levels,
     save_plan,
 )
-from ichain_cli.plan.collapsed import TensorCache
 from ichain_cli.plan.status import LABELS
 from ichain_cli.plan.track_control import (
     CONTROLLERS,

@@ -12,14 +12,25 @@ import numpy as np
 from sklearn.compose import ColumnTransformer
 from sklearn.pipeline import Pipeline as SkPipeline
 
+from ichain_cli.errors import SpecError, StoreError
 from ichain_cli.learn.estimators import (
-    MIN_SAMPLES, balanced_accuracy, choose_regressor, fit_classifier, postprocess, regression_metrics,
+    MIN_SAMPLES,
+    balanced_accuracy,
+    choose_regressor,
+    fit_classifier,
+    postprocess,
+    regression_metrics,
 )
 from ichain_cli.learn.segment import COMMAND, Segments, TrainingSet, robot_edge
 from ichain_cli.logs.schemas import command_schema, schema_fingerprint, state_schema
-from ichain_cli.errors import SpecError, StoreError
 from ichain_cli.spec import EstimatorChoice, Pipeline, Variable
-from ichain_cli.store.manifest import ArrayFile, EdgeEntry, Manifest, ModelEntry, OutputType
+from ichain_cli.store.manifest import (
+    ArrayFile,
+    EdgeEntry,
+    Manifest,
+    ModelEntry,
+    OutputType,
+)
 from ichain_cli.store.store import blob_path, dump_array, dump_model, library_versions
 
 REGRESSION_ROLES = ("forward", "inverse")

@@ -164,8 +164,8 @@ class Leaf:
 
 @dataclass
 class Sequencer:
-    """The regression of Sect. 4.2.2 over a store's models. `active` is the interaction status as the robot
-    estimates it from what it observes (plan.status.InteractionFilter)."""
+    """The regression of Sect. 4.2.2 over a store's models. `active` is the interaction status the run gives
+    it each step (plan.status: estimated from observations, or a simulator's own labels)."""
 
     p: Pipeline
     manifest: Manifest

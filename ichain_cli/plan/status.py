@@ -11,7 +11,8 @@ or stayed where it was; the tank warmed, or did not). Where the two predict alik
 hand standing still) the classifiers decide alone.
 
 The estimate is the status that drove the step just observed — what a simulator's
-`info["interactions"]` reports, where it reports any — and the only one planning and execution use.
+`info["interactions"]` reports, where it reports any. `label_source` picks, per run, the estimate or
+(on a simulator that has them, for comparison) the simulator's labels.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from ichain_cli.errors import SimulatorError
 from ichain_cli.learn.fit import predict, predict_proba
 from ichain_cli.spec import Pipeline
 from ichain_cli.store.manifest import Manifest, ModelEntry
@@ -43,6 +45,9 @@ class SimulatorLabels:
     on a simulator that has it; a robot has none."""
 
     def reset(self, obs: Obs, info: Any) -> dict[str, bool]:
+        if "interactions" not in info:
+            raise SimulatorError('info has no "interactions": the simulator reports no labels',
+                                 hint="use --labels estimated (or auto)")
         return dict(info["interactions"])
 
     update = reset

@@ -39,8 +39,8 @@ def test_the_filter_reads_held_out_demonstrations_as_their_labels_say(water, tmp
         for t in range(len(f)):
             obs = {o: {v: f[f"{o}.{v}"].iloc[t] for v in water.objects[o].variables} for o in water.objects}
             got = status.reset(obs) if t == 0 else status.update(obs)
-            for e in agree:
-                agree[e].append(got[e] == bool(f[e].iloc[t]))
+            for e, rows in agree.items():
+                rows.append(got[e] == bool(f[e].iloc[t]))
     overall = np.mean([a for rows in agree.values() for a in rows])
     assert overall >= 0.95, {e: np.mean(a) for e, a in agree.items()}
     for edge in ("hand/cup", "hand/power_button", "hand/dispense_button", "power_button/tank", "dispense_button/tank"):
