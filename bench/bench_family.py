@@ -107,24 +107,33 @@ def _json_default(value: Any) -> Any:
 def prepare_game(job: GameJob, p: Pipeline, log: Callable[[str], None]) -> tuple[Store, bool, float]:
     """(the game's store, whether it came from the cache, seconds spent): record and learn unless game.json
     matches. Recording runs on the drawn game itself (its own demonstrators, as `ichain record` does)."""
-    folder = job.work / f"game-{job.index:02d}"
-    key_file, logs, store = folder / "game.json", folder / "logs", folder / "store"
+    return cached_store(job.work / f"game-{job.index:02d}", "game.json", game_key(job), p, job.refresh,
+                        lambda logs: record_demonstrations(CarGame(**job.params), p, logs, episodes=EPISODES,
+                                                           seed=record_seed(job.seed, job.index), steps=STEPS),
+                        lambda text: log(f"game {job.index:02d}: {text}"))
+
+
+def cached_store(folder: Path, key_name: str, key: dict[str, Any], p: Pipeline, refresh: bool,
+                 record: Callable[[Path], Any], log: Callable[[str], None]) -> tuple[Store, bool, float]:
+    """(the folder's store, whether it came from the cache, seconds spent): `record` logs into folder/logs and
+    learn them into folder/store, unless folder/`key_name` holds `key` (written last: a folder whose key file
+    is there is complete)."""
+    key_file, logs, store = folder / key_name, folder / "logs", folder / "store"
     start = time.perf_counter()
-    if not job.refresh and key_file.exists():
+    if not refresh and key_file.exists():
         try:
-            if json.loads(key_file.read_text(encoding="utf-8")) == json.loads(json.dumps(game_key(job))):
+            if json.loads(key_file.read_text(encoding="utf-8")) == json.loads(json.dumps(key)):
                 return open_store(store), True, time.perf_counter() - start
         except Exception as err:  # a damaged cache is redone, not trusted
-            log(f"game {job.index:02d}: cache unusable ({type(err).__name__}: {err}); relearning")
+            log(f"cache unusable ({type(err).__name__}: {err}); relearning")
     key_file.unlink(missing_ok=True)            # until the store is saved, the folder is not a cache
     for old in (logs, store):
         shutil.rmtree(old, ignore_errors=True)
     folder.mkdir(parents=True, exist_ok=True)
-    record_demonstrations(CarGame(**job.params), p, logs, episodes=EPISODES, seed=record_seed(job.seed, job.index),
-                          steps=STEPS)
+    record(logs)
     result = learn(p, segment(p, iter_episodes([logs], p)))
     st = save_store(store, result.manifest, result.blobs)
-    write_json(key_file, game_key(job))
+    write_json(key_file, key)
     return st, False, time.perf_counter() - start
 
 

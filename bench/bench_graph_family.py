@@ -19,10 +19,8 @@ from __future__ import annotations
 
 import argparse
 import hashlib
-import json
 import multiprocessing
 import os
-import shutil
 import sys
 import time
 import traceback
@@ -35,17 +33,14 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))   # graph_family, beside this file, in every process
 
-from bench_family import THREAD_VARS, _fmt, _limit_threads, log_stderr, write_json  # noqa: E402
+from bench_family import THREAD_VARS, _fmt, _limit_threads, cached_store, log_stderr, record_seed, write_json  # noqa: E402
 from graph_family import FAMILIES, describe, draw  # noqa: E402
 
 from ichain_cli.execute import run_goal_task  # noqa: E402
-from ichain_cli.learn.fit import learn  # noqa: E402
-from ichain_cli.learn.segment import segment  # noqa: E402
-from ichain_cli.logs.reader import iter_episodes  # noqa: E402
 from ichain_cli.record import record_demonstrations  # noqa: E402
 from ichain_cli.sim.water_dispenser import WaterDispenser  # noqa: E402
 from ichain_cli.spec import Pipeline, load_pipeline  # noqa: E402
-from ichain_cli.store.store import Store, open_store, save_store  # noqa: E402
+from ichain_cli.store.store import Store  # noqa: E402
 
 EPISODES = 2            # logs of each demonstration kind per member, as the sample logs
 CACHE_FORMAT = 1        # bump when what a member folder holds changes
@@ -73,32 +68,13 @@ def member_key(job: MemberJob) -> dict[str, Any]:
             "pipeline": hashlib.sha256(spec.encode()).hexdigest()}
 
 
-def record_seed(seed: int, index: int) -> int:
-    return int(np.random.SeedSequence([seed, index, 2]).generate_state(1)[0])
-
-
 def prepare_member(job: MemberJob, p: Pipeline) -> tuple[Store, bool, float]:
     """(the member's store, whether it came from the cache, seconds spent): record and learn unless
     member.json matches."""
-    folder = job.work / f"{job.sim}-{job.index:02d}"
-    key_file, logs, store = folder / "member.json", folder / "logs", folder / "store"
-    start = time.perf_counter()
-    if not job.refresh and key_file.exists():
-        try:
-            if json.loads(key_file.read_text(encoding="utf-8")) == json.loads(json.dumps(member_key(job))):
-                return open_store(store), True, time.perf_counter() - start
-        except Exception as err:  # a damaged cache is redone, not trusted
-            log_stderr(f"{job.sim} {job.index:02d}: cache unusable ({type(err).__name__}: {err}); relearning")
-    key_file.unlink(missing_ok=True)
-    for old in (logs, store):
-        shutil.rmtree(old, ignore_errors=True)
-    folder.mkdir(parents=True, exist_ok=True)
-    record_demonstrations(SIMULATORS[job.sim](**job.params), p, logs, episodes=EPISODES,
-                          seed=record_seed(job.seed, job.index))
-    result = learn(p, segment(p, iter_episodes([logs], p)))
-    st = save_store(store, result.manifest, result.blobs)
-    write_json(key_file, member_key(job))
-    return st, False, time.perf_counter() - start
+    return cached_store(job.work / f"{job.sim}-{job.index:02d}", "member.json", member_key(job), p, job.refresh,
+                        lambda logs: record_demonstrations(SIMULATORS[job.sim](**job.params), p, logs,
+                                                           episodes=EPISODES, seed=record_seed(job.seed, job.index)),
+                        lambda text: log_stderr(f"{job.sim} {job.index:02d}: {text}"))
 
 
 def judge_hot_water(start: Any, end: Any) -> dict[str, Any]:

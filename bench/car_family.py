@@ -87,11 +87,13 @@ def game_class(params: dict[str, Any], name: str = "FamilyCarGame") -> type[CarG
                                    "__doc__": f"CarGame with {describe(frozen)}."})
 
 
-def params_from_env() -> dict[str, Any]:
-    """The game CAR_FAMILY_GAME names: inline JSON, or a JSON file (a bench game.json holds it under "params")."""
-    text = os.environ.get(ENV_VAR)
+def params_from_env(var: str = ENV_VAR) -> dict[str, Any]:
+    """The parameters environment variable `var` names (CAR_FAMILY_GAME: a game): inline JSON, or a JSON file
+    (a bench game.json or member.json holds them under "params")."""
+    text = os.environ.get(var)
     if not text:
-        raise ValueError(f"{ENV_VAR} is not set: give a JSON object of CarGame parameters or the path of a game.json")
+        raise ValueError(f"{var} is not set: give a JSON object of simulator parameters or the path of a bench "
+                         "game.json / member.json")
     if not text.lstrip().startswith("{"):
         text = Path(text).read_text(encoding="utf-8")
     data = json.loads(text)

@@ -12,13 +12,12 @@ environment variable GRAPH_FAMILY_MEMBER, a JSON object of parameters or the pat
 
 from __future__ import annotations
 
-import json
 import math
-import os
-from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from car_family import params_from_env  # noqa: E402  (beside this file, on the bench's path)
 
 from ichain_cli.sim import water_dispenser as wd
 
@@ -82,19 +81,8 @@ def describe(sim: str, params: dict[str, Any]) -> str:
     return FAMILIES[sim][1](params)
 
 
-def params_from_env() -> dict[str, Any]:
-    """The member GRAPH_FAMILY_MEMBER names: inline JSON, or a JSON file (a bench member.json holds it under "params")."""
-    text = os.environ.get(ENV_VAR)
-    if not text:
-        raise ValueError(f"{ENV_VAR} is not set: give a JSON object of simulator parameters or the path of a member.json")
-    if not text.lstrip().startswith("{"):
-        text = Path(text).read_text(encoding="utf-8")
-    data = json.loads(text)
-    return dict(data.get("params", data))
-
-
 class FamilyDispenser(wd.WaterDispenser):
     """The family dispenser named by GRAPH_FAMILY_MEMBER (for `--sim graph_family:FamilyDispenser`)."""
 
     def __init__(self, **overrides: Any) -> None:
-        super().__init__(**{**params_from_env(), **overrides})
+        super().__init__(**{**params_from_env(ENV_VAR), **overrides})
