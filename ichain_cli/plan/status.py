@@ -18,7 +18,7 @@ The estimate is the status that drove the step just observed — what a simulato
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, Protocol
 
 import numpy as np
@@ -93,6 +93,12 @@ class StatusSettings:
     # there it is taken not to be doing, until an effect shows otherwise.
     unseen: float = 2.0
     unseen_reach: float = 2.0
+    # Predictions of the edge and of the passive dynamics closer than this (in noise units, over the outputs)
+    # say nothing about which drove the step. A model fitted on a few demonstrations extrapolates along
+    # relations its data always kept (every demonstration's cup started full, so the tank's water was
+    # one minus the cup's): off them, the two predictions part by a model error that is the same every
+    # step, and counted step after step as if it were fresh noise it would outweigh any classifier.
+    alike: float = 2.0
 
 
 @dataclass
@@ -107,6 +113,7 @@ class _Edge:
     sd: np.ndarray                # their noise per output
     constant: list[tuple[int, np.ndarray]] | None = None   # forward inputs constant per episode: values seen
     seen: tuple[np.ndarray, np.ndarray, float] | None = None   # forward support (scaled), its scale, spacing
+    switched: tuple[np.ndarray, np.ndarray, float] | None = None   # likewise, the states it switched on from
 
 
 class InteractionFilter:
@@ -132,9 +139,11 @@ class InteractionFilter:
             moved = forward.step_limits or {} if forward else {}
             outputs = [o for o in forward.outputs if (passive is None or o in passive.outputs)
                        and moved.get(o.rsplit("[", 1)[0], 0.0) > 0.0] if forward else []
-            self.edges.append(_Edge(e.name, e.to, models.get("activation"), models.get("deactivation"), forward,
-                                    passive, outputs, self._noise(manifest, e.to, outputs, forward, passive),
-                                    self._constant(forward, support), _spacing(forward, support)))
+            edge = _Edge(e.name, e.to, models.get("activation"), models.get("deactivation"), forward, passive,
+                         outputs, self._noise(manifest, e.to, outputs, forward, passive),
+                         self._constant(forward, support), _spacing(forward, support),
+                         _spacing(models.get("activation"), support))
+            self.edges.append(self._separated(edge, support))
         self.belief: dict[str, float] = {}
         self._previous: Obs | None = None
 
@@ -146,6 +155,34 @@ class InteractionFilter:
         if seen is None or not len(seen):
             return None
         return [(forward.inputs.index(n), np.unique(seen[:, forward.inputs.index(n)])) for n in names]
+
+    def _separated(self, e: _Edge, support: Callable[[ModelEntry], np.ndarray | None] | None) -> _Edge:
+        """The edge with only the outputs its forward model tells apart from the passive dynamics somewhere
+        on its own data (by `alike` noise units): a cup's pose under the spout jitters with the camera
+        whether or not water runs, and a model fitted to that jitter predicts it no better than the cup
+        standing still — evidence from it would be noise."""
+        S = support(e.forward) if e.forward is not None and support is not None and e.outputs else None
+        if S is None or not len(S):
+            return e
+        active = predict(self.load(e.forward), e.forward, S)
+        active = np.column_stack([active[:, e.forward.outputs.index(o)] for o in e.outputs])
+        still = self._still(e, S)
+        if still is None:
+            return e
+        keep = np.max(np.abs(active - still) / e.sd, axis=0) >= self.settings.alike
+        return replace(e, outputs=[o for o, k in zip(e.outputs, keep) if k], sd=e.sd[keep])
+
+    def _still(self, e: _Edge, S: np.ndarray) -> np.ndarray | None:
+        """What the passive dynamics (or, without a model of them, standing still) make of each output from
+        rows of the forward model's inputs; None where those rows lack what that needs."""
+        names = e.forward.inputs
+        if e.passive is not None:
+            if any(n not in names for n in e.passive.inputs):
+                return None
+            still = predict(self.load(e.passive), e.passive, S[:, [names.index(n) for n in e.passive.inputs]])
+            return np.column_stack([still[:, e.passive.outputs.index(o)] for o in e.outputs])
+        now = [o.replace("[t+1]", "[t]") for o in e.outputs]
+        return S[:, [names.index(n) for n in now]] if all(n in names for n in now) else None
 
     def _noise(self, manifest: Manifest, succ: str, outputs: list[str], *entries: ModelEntry | None) -> np.ndarray:
         """Per output, the larger of the two models' learned noise, at least the variable's resolution."""
@@ -190,7 +227,11 @@ class InteractionFilter:
         cap = self.settings.evidence_cap
         for e in self.edges:
             b = self.belief[e.name]
-            on = self._switch(e.activation, before) if e.activation else 0.0
+            # the activation classifier is believed where the demonstrations switched the edge on, not
+            # where it extrapolates (a cup let go 4 cm from any place it was seen under the spout)
+            on = self._switch(e.activation, before) \
+                if e.activation and _near(e.switched, _row(e.activation.inputs, before, before)[0], self.settings) \
+                else 0.0
             off = self._switch(e.deactivation, before) if e.deactivation else 0.0
             prior = self._clip(b * (1.0 - off) + (1.0 - b) * on)
             logit = float(np.log(prior / (1.0 - prior))) + float(np.clip(self._evidence(e, before, obs), -cap, cap))
@@ -230,22 +271,26 @@ class InteractionFilter:
             still = np.array([still[e.passive.outputs.index(o)] for o in e.outputs], dtype=float)
         else:
             still = _row(e.outputs, before, before)[0]
-        shown = float(0.5 * np.sum(((observed - still) / e.sd) ** 2 - ((observed - active) / e.sd) ** 2))
+        apart = float(np.sqrt(np.sum(((active - still) / e.sd) ** 2)))
+        shown = 0.0 if apart < self.settings.alike else \
+            float(0.5 * np.sum(((observed - still) / e.sd) ** 2 - ((observed - active) / e.sd) ** 2))
         x = self._as_seen(e, _row(e.forward.inputs, before, after))[0]
-        return shown - (self.settings.unseen if self._unseen(e, x) else 0.0)
-
-    def _unseen(self, e: _Edge, x: np.ndarray) -> bool:
-        if e.seen is None:
-            return False
-        rows, scale, spacing = e.seen
-        return float(np.min(np.linalg.norm((rows - x) / scale, axis=1))) > self.settings.unseen_reach * spacing
+        return shown - (0.0 if _near(e.seen, x, self.settings) else self.settings.unseen)
 
 
-def _spacing(forward: ModelEntry | None, support: Callable[[ModelEntry], np.ndarray | None] | None
+def _near(seen: tuple[np.ndarray, np.ndarray, float] | None, x: np.ndarray, settings: StatusSettings) -> bool:
+    """Whether `x` lies within `unseen_reach` spacings of a row of `seen` (`_spacing`); True without rows."""
+    if seen is None:
+        return True
+    rows, scale, spacing = seen
+    return float(np.min(np.linalg.norm((rows - x) / scale, axis=1))) <= settings.unseen_reach * spacing
+
+
+def _spacing(entry: ModelEntry | None, support: Callable[[ModelEntry], np.ndarray | None] | None
              ) -> tuple[np.ndarray, np.ndarray, float] | None:
-    """The forward model's training inputs, scaled by their spread, and how far apart they lie (the 95th
-    percentile of each one's distance to its nearest other)."""
-    rows = support(forward) if forward is not None and support is not None else None
+    """A model's support (a forward model's training inputs; a classifier's states that switched), their
+    spread, and how far apart they lie (the 95th percentile of each one's distance to its nearest other)."""
+    rows = support(entry) if entry is not None and support is not None else None
     if rows is None or len(rows) < 3:
         return None
     spread = rows.std(axis=0)
