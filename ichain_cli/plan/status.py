@@ -99,6 +99,15 @@ class StatusSettings:
     # one minus the cup's): off them, the two predictions part by a model error that is the same every
     # step, and counted step after step as if it were fresh noise it would outweigh any classifier.
     alike: float = 2.0
+    # Beyond that band, a model's inputs can leave a relation every one of its training rows kept exactly
+    # (a direction of no variance: the demonstrations' water, tank and cup together, always one full
+    # cup). How the model carries on off it is a guess between equally good fits, so there a predicted
+    # effect that does not show is no evidence against the edge, while an effect that shows still counts.
+    # A relation is kept "exactly" where its singular value is below `exact` of the largest (of the rows
+    # scaled by their spread), and left where an input is farther from it than `exact_offset` spreads:
+    # both are numerical tolerances, not fitted to anything — noisy data keeps no relation this exactly.
+    exact: float = 1e-6
+    exact_offset: float = 1e-3
 
 
 @dataclass
@@ -114,6 +123,7 @@ class _Edge:
     constant: list[tuple[int, np.ndarray]] | None = None   # forward inputs constant per episode: values seen
     seen: tuple[np.ndarray, np.ndarray, float] | None = None   # forward support (scaled), its scale, spacing
     switched: tuple[np.ndarray, np.ndarray, float] | None = None   # likewise, the states it switched on from
+    relations: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None   # exact relations of the forward support
 
 
 class InteractionFilter:
@@ -142,7 +152,8 @@ class InteractionFilter:
             edge = _Edge(e.name, e.to, models.get("activation"), models.get("deactivation"), forward, passive,
                          outputs, self._noise(manifest, e.to, outputs, forward, passive),
                          self._constant(forward, support), _spacing(forward, support),
-                         _spacing(models.get("activation"), support))
+                         _spacing(models.get("activation"), support),
+                         _relations(forward, support, self.settings.exact))
             self.edges.append(self._separated(edge, support))
         self.belief: dict[str, float] = {}
         self._previous: Obs | None = None
@@ -275,6 +286,10 @@ class InteractionFilter:
         shown = 0.0 if apart < self.settings.alike else \
             float(0.5 * np.sum(((observed - still) / e.sd) ** 2 - ((observed - active) / e.sd) ** 2))
         x = self._as_seen(e, _row(e.forward.inputs, before, after))[0]
+        if e.relations is not None:
+            mean, scale, null = e.relations
+            if float(np.max(np.abs(null @ ((x - mean) / scale)))) > self.settings.exact_offset:
+                shown = max(shown, 0.0)
         return shown - (0.0 if _near(e.seen, x, self.settings) else self.settings.unseen)
 
 
@@ -298,6 +313,27 @@ def _spacing(entry: ModelEntry | None, support: Callable[[ModelEntry], np.ndarra
     d = np.linalg.norm((rows[:, None, :] - rows[None, :, :]) / scale, axis=2)
     np.fill_diagonal(d, np.inf)
     return rows, scale, float(np.quantile(d.min(axis=1), 0.95))
+
+
+def _relations(forward: ModelEntry | None, support: Callable[[ModelEntry], np.ndarray | None] | None,
+               exact: float) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """The linear relations the forward model's training inputs all keep exactly: (their mean, spread, and
+    the directions of no variance, in spreads, one per row); None where there are none. Inputs that never
+    varied are left out (given 0 weight): the episode-constant ones are snapped to what was seen anyway."""
+    rows = support(forward) if forward is not None and support is not None else None
+    if rows is None or len(rows) < 2:
+        return None
+    mean, spread = rows.mean(axis=0), rows.std(axis=0)
+    varied = spread > 1e-9
+    Z = (rows[:, varied] - mean[varied]) / spread[varied]
+    _, sigma, vt = np.linalg.svd(Z, full_matrices=True)
+    sigma = np.concatenate([sigma, np.zeros(len(vt) - len(sigma))])   # fewer rows than inputs: the rest is null
+    null_dirs = vt[sigma < exact * sigma.max()]
+    if not len(null_dirs):
+        return None
+    null = np.zeros((len(null_dirs), len(mean)))
+    null[:, varied] = null_dirs
+    return mean, np.where(varied, spread, 1.0), null
 
 
 def _snap(values: np.ndarray, seen: np.ndarray) -> np.ndarray:

@@ -47,6 +47,52 @@ def test_the_filter_reads_held_out_demonstrations_as_their_labels_say(water, tmp
         assert np.mean(agree[edge]) >= 0.9, (edge, np.mean(agree[edge]))
 
 
+def _state(water, path: Path, t: int) -> dict[str, dict[str, float]]:
+    f = read_episode(path, water).frame
+    return {o: {v: float(f[f"{o}.{v}"].iloc[t]) for v in water.objects[o].variables} for o in water.objects}
+
+
+def _held(water, store: Store, obs: dict[str, dict[str, float]], steps: int = 6) -> InteractionFilter:
+    """A filter that has seen `obs`, unchanged, for `steps` steps."""
+    status = InteractionFilter(water, store.manifest, store.model, store.support)
+    status.reset(obs)
+    for _ in range(steps):
+        status.update(obs)
+    return status
+
+
+def test_evidence_comes_only_from_what_an_edge_moves(water, water_store):
+    """Under the spout the cup's pose jitters with the camera whether water runs or not: dispensing is
+    read off the cup's water alone; pouring off the tank's."""
+    status = InteractionFilter(water, water_store.manifest, water_store.model, water_store.support)
+    outputs = {e.name: e.outputs for e in status.edges}
+    assert outputs["tank/cup"] == ["cup.water[t+1]", "cup.dwater[t+1]"]
+    assert outputs["cup/tank"] == ["tank.water[t+1]", "tank.dwater[t+1]"]
+    assert {"cup.x[t+1]", "cup.theta[t+1]"} <= set(outputs["hand/cup"])
+
+
+def test_a_cup_less_full_than_any_demonstrated_is_over_the_tank_where_they_were(water, water_store):
+    """Every demonstration carried a full cup to the empty tank, so the pouring model may read the tank's
+    water off the cup's; with 0.9 of a cup held still over the tank, nothing pours, and that the model
+    guessed otherwise is no evidence that the cup is elsewhere."""
+    path = Path(water.resolve(water.sample_logs[0])) / "pour_into_tank-000.mcap"
+    frame = read_episode(path, water).frame
+    obs = _state(water, path, int(frame["cup/tank"].to_numpy(bool).argmax()))
+    for water_in_cup in (1.0, 0.95, 0.9):
+        obs["cup"]["water"] = water_in_cup
+        assert _held(water, water_store, obs).status["cup/tank"], water_in_cup
+
+
+def test_a_cup_let_go_off_every_demonstrated_place_is_not_under_the_spout(water, water_store):
+    """Where the demonstrations left the cup under the spout it is believed there; 6 cm off, where the
+    classifier's border (drawn from a few switches) may still say so, nothing was ever seen dispensed."""
+    path = Path(water.resolve(water.sample_logs[0])) / "press_dispense-000.mcap"
+    obs = _state(water, path, 1)
+    assert _held(water, water_store, obs).status["tank/cup"]
+    obs["cup"]["y"] += 0.06
+    assert not _held(water, water_store, obs).status["tank/cup"]
+
+
 class Unlabelled(gym.Wrapper):
     """The dispenser as a robot sees it: its info has no ground-truth "interactions"."""
 
