@@ -119,7 +119,9 @@ def follow_track(env: gym.Env, p: Pipeline, controller: TrackController, *, seed
     steps: list[Step] = []
     infos: list[dict[str, Any]] = []
     chain = {e.name: True for e in p.interactions if e.always_active}
+    begin = time.perf_counter()
     labels = status.reset(obs, info) if status is not None else chain
+    estimating = time.perf_counter() - begin   # the status is part of the next step's compute
 
     def where(o: dict[str, dict[str, Any]]) -> np.ndarray:
         return np.array([float(o[top.obj]["x"]), float(o[top.obj]["y"])])
@@ -130,7 +132,7 @@ def follow_track(env: gym.Env, p: Pipeline, controller: TrackController, *, seed
     failure: str | None = None
     failure_code = 1
     for k in range(max_steps):
-        start = time.perf_counter()
+        start = time.perf_counter() - estimating
         command, planned = controller.command(obs)
         if command is None:
             done = True
@@ -144,7 +146,9 @@ def follow_track(env: gym.Env, p: Pipeline, controller: TrackController, *, seed
             steps.pop()  # its command never took effect: the run ends in the state it was issued from
             infos.pop()
             break
+        begin = time.perf_counter()
         labels = status.update(obs, info) if status is not None else chain
+        estimating = time.perf_counter() - begin
         executed.append(where(obs))
         if ended:
             break
@@ -189,7 +193,9 @@ def run_task(env: gym.Env, p: Pipeline, sequencer: Sequencer, controller: Callab
     so far kept, with the failure)."""
     steps: list[Step] = []
     infos: list[dict[str, Any]] = []
+    begin = time.perf_counter()
     labels = status.reset(obs, info)
+    estimating = time.perf_counter() - begin   # the status is part of the next step's compute
     compute: list[float] = []
     phases: list[dict[str, Any]] = []
     phase: str | None = None
@@ -198,7 +204,7 @@ def run_task(env: gym.Env, p: Pipeline, sequencer: Sequencer, controller: Callab
     failure: str | None = None
     failure_code = 1
     for k in range(max_steps):
-        start = time.perf_counter()
+        start = time.perf_counter() - estimating
         try:
             leaf = sequencer.decide(obs, labels)
         except NoPlanError as err:  # stop here, keeping the run so far (recorded and traced like any other)
@@ -235,7 +241,9 @@ def run_task(env: gym.Env, p: Pipeline, sequencer: Sequencer, controller: Callab
             steps.pop()  # its command never took effect: the run ends in the state it was issued from
             infos.pop()
             break
+        begin = time.perf_counter()
         labels = status.update(obs, info)
+        estimating = time.perf_counter() - begin
         if ended:
             break
     last_step(len(steps), obs, info, labels, steps, infos, observer)
@@ -286,6 +294,8 @@ def run_goal_task(env: gym.Env, p: Pipeline, task: str, manifest: Manifest, load
     task with the store's models (Sect. 4.2.2) and run it, with the interaction status from `labels`
     (plan.status.label_source: "estimated", "simulator", or "auto")."""
     spec = p.tasks[task]
+    for entry in manifest.entries():   # loaded before the clock starts: loading is not a control step's work
+        load(entry)
     obs, info = call_simulator(env.reset, "reset", seed=seed, options={"state": spec.reset_state(seed)})
     check_observation(p, obs, "reset")
     check_info(p, info, "reset", labels=False)

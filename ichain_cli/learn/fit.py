@@ -13,6 +13,7 @@ from sklearn.compose import ColumnTransformer
 from sklearn.pipeline import Pipeline as SkPipeline
 
 from ichain_cli.errors import SpecError, StoreError
+from ichain_cli.learn.fast import compile_model
 from ichain_cli.learn.estimators import (
     MIN_SAMPLES,
     balanced_accuracy,
@@ -66,14 +67,15 @@ def predict(model: Any, entry: ModelEntry, X: np.ndarray, *, action_noise: np.nd
     the expected error under that noise (`robust_numeric_inverse`). Other models ignore it.
     """
     X = np.asarray(X, dtype=np.float64)
+    fast = compile_model(model)
     if entry.role in CLASSIFIER_ROLES:
-        return np.asarray(model.predict(X), dtype=bool)
+        return np.asarray(fast.predict(X) if fast is not None else model.predict(X), dtype=bool)
     types = [Variable(type=t.type, range=t.range) for t in entry.output_types]
     if entry.method == "numeric":
         if action_noise is not None:
             return robust_numeric_inverse(model, X, types, action_noise)
         return numeric_inverse(model, X, types)
-    return postprocess(model.predict(X), types)
+    return postprocess(fast.predict(X) if fast is not None else model.predict(X), types)
 
 
 def predict_proba(model: Any, entry: ModelEntry, X: np.ndarray) -> np.ndarray:
@@ -82,10 +84,13 @@ def predict_proba(model: Any, entry: ModelEntry, X: np.ndarray) -> np.ndarray:
     of a switch by negatives/positives, so the odds are scaled back by positives/negatives."""
     X = np.asarray(X, dtype=np.float64)
     classes = [bool(c) for c in getattr(model, "classes_", [])]
-    proba = np.asarray(model.predict_proba(X), dtype=float)
     if True not in classes:
         return np.zeros(len(X))
-    p = proba[:, classes.index(True)]
+    fast = compile_model(model)
+    if fast is not None and fast.proba is not None and len(classes) == 2:
+        p = fast.proba(X) if classes.index(True) == 1 else 1.0 - fast.proba(X)
+    else:
+        p = np.asarray(model.predict_proba(X), dtype=float)[:, classes.index(True)]
     final = model
     while hasattr(final, "steps"):
         final = final.steps[-1][1]

@@ -678,12 +678,12 @@ class Sequencer:
         ranks = [rank for _, rank in firsts] + [1.0] * len(rows)
         cost = [float(np.sqrt((((c - s_i) / scale) ** 2).sum())) + rank for c, rank in zip(candidates, ranks)]
         back_in = self._model_classifier(edge, "activation") if toward is not None else None
-        if back_in is not None:
-            way = np.linspace(0.0, 1.0, 12)[1:, None]
-            for k, c in enumerate(candidates):
-                path = c + way * (toward - c)
-                joint = np.hstack([path, np.repeat(s_j[None, :], len(path), 0)])
-                cost[k] += 10.0 if back_in(joint).any() else 0.0
+        if back_in is not None and candidates:
+            way = np.linspace(0.0, 1.0, 12)[1:, None, None]
+            starts = np.asarray(candidates, dtype=float)[None, :, :]
+            paths = (starts + way * (toward - starts)).reshape(-1, len(s_i))   # all the ways, one classifier call
+            inside = back_in(np.hstack([paths, np.repeat(s_j[None, :], len(paths), 0)])).reshape(len(way), -1)
+            cost = [c + (10.0 if hit else 0.0) for c, hit in zip(cost, inside.any(axis=0))]
         for k in np.argsort(cost, kind="stable"):
             if untried(candidates[k]):
                 return np.array(candidates[k], dtype=float)

@@ -154,7 +154,10 @@ def neighbourhood(support: np.ndarray, n_i: int, successor_scale: np.ndarray, re
     fits predict each row's predecessor state from the others best (in the predecessor's spread). Kept per
     support, as the support of a run does not change."""
     S = np.asarray(support, dtype=float)
-    key = (S.tobytes(), bytes([n_i]), np.asarray(successor_scale, dtype=float).tobytes(),
+    # a column the same in every row (the other object as it is now, repeated) changes no fit: keyed without
+    # its value, so a support that only carries the current state along is found again step after step
+    varying = np.ptp(S, axis=0) > 0 if len(S) else np.zeros(S.shape[1], dtype=bool)
+    key = (S[:, varying].tobytes(), varying.tobytes(), bytes([n_i]), np.asarray(successor_scale, dtype=float).tobytes(),
            b"" if relevant is None else np.asarray(relevant, dtype=bool).tobytes())
     if key in _NEIGHBOURHOOD_CACHE:
         return _NEIGHBOURHOOD_CACHE[key]
