@@ -12,6 +12,8 @@ seeds: the cache key; logs and store are reused while it matches, `--refresh` re
 
 hot_water is judged as issue #16 states it, from the true state at the end: cup temp >= 0.9, at least
 90 % of the water the cup started with, the cup within 2 cm of its start (robot frame), hand open.
+heat_food likewise: food temp >= 0.8, the door shut, the oven off, the food within the task's 3 cm
+of its start in each coordinate, hand open.
 Members run in parallel processes (`--jobs`), each with BLAS/OpenMP held to one thread.
 """
 
@@ -38,14 +40,15 @@ from graph_family import FAMILIES, describe, draw  # noqa: E402
 
 from ichain_cli.execute import run_goal_task  # noqa: E402
 from ichain_cli.record import record_demonstrations  # noqa: E402
+from ichain_cli.sim.microwave import DOOR_SHUT_RAD, Microwave  # noqa: E402
 from ichain_cli.sim.water_dispenser import WaterDispenser  # noqa: E402
 from ichain_cli.spec import Pipeline, load_pipeline  # noqa: E402
 from ichain_cli.store.store import Store  # noqa: E402
 
 EPISODES = 2            # logs of each demonstration kind per member, as the sample logs
 CACHE_FORMAT = 1        # bump when what a member folder holds changes
-TASKS = {"water_dispenser": "hot_water"}
-SIMULATORS = {"water_dispenser": WaterDispenser}
+TASKS = {"water_dispenser": "hot_water", "microwave": "heat_food"}
+SIMULATORS = {"water_dispenser": WaterDispenser, "microwave": Microwave}
 
 
 @dataclass(frozen=True)
@@ -57,7 +60,7 @@ class MemberJob:
     work: Path
     seeds: tuple[int, ...]
     refresh: bool
-    labels: str = "auto"
+    labels: str = "estimated"
 
 
 def member_key(job: MemberJob) -> dict[str, Any]:
@@ -86,7 +89,15 @@ def judge_hot_water(start: Any, end: Any) -> dict[str, Any]:
             "cup_water_start": start.cup_water, "cup_moved_m": moved}
 
 
-JUDGES = {"hot_water": judge_hot_water}
+def judge_heat_food(start: Any, end: Any) -> dict[str, Any]:
+    """heat_food judged from the oven's true states at the start and the end."""
+    moved = float(np.max(np.abs(end.food - start.food)))   # the task's tolerance is per coordinate
+    checks = {"hot": end.temp >= 0.8, "shut": end.door <= DOOR_SHUT_RAD, "off": not end.running,
+              "back": moved <= 0.03, "open": not end.hand_closed}
+    return {"judged": all(checks.values()), "checks": checks, "food_temp": end.temp, "food_moved_m": moved}
+
+
+JUDGES = {"hot_water": judge_hot_water, "heat_food": judge_heat_food}
 
 
 def run_member(job: MemberJob) -> dict[str, Any]:
@@ -149,8 +160,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--work", type=Path, required=True, help="folder for each member's logs and store")
     parser.add_argument("--jobs", type=int, default=2, help="members run in parallel processes (default 2)")
     parser.add_argument("--refresh", action="store_true", help="record and learn again even where member.json matches")
-    parser.add_argument("--labels", default="auto", choices=["auto", "estimated", "simulator"],
-                        help="where the runs' interaction status comes from (ichain execute --labels; default auto)")
+    parser.add_argument("--labels", default="estimated", choices=["estimated", "simulator"],
+                        help="where the runs' interaction status comes from (ichain execute --labels; default "
+                             "estimated)")
     parser.add_argument("--json", type=Path, dest="json_out", help="write every run's row to this JSON file")
     args = parser.parse_args(argv)
     if args.members < 1 or args.seeds < 1 or args.jobs < 1 or args.seed < 0:
@@ -191,9 +203,10 @@ def main(argv: list[str] | None = None) -> int:
         print("\nfailed runs:")
     for r in failed:
         what = r.get("error") or r.get("failure") or ", ".join(k for k, v in r.get("checks", {}).items() if not v)
-        print(f"- {r['sim']} {r['member']:02d} seed {r['seed']}: {what} ({r.get('steps', '-')} steps; "
-              f"cup temp {_fmt(r.get('cup_temp'), 2)}, water {_fmt(r.get('cup_water'), 2)})\n"
-              f"    {describe(r['sim'], results[r['member']]['member']['params'])}")
+        end = "; ".join(f"{k.replace('_', ' ')} {_fmt(r[k], 2)}" for k in ("cup_temp", "cup_water", "food_temp",
+                                                                             "food_moved_m") if k in r)
+        print(f"- {r['sim']} {r['member']:02d} seed {r['seed']}: {what} ({r.get('steps', '-')} steps"
+              f"{'; ' + end if end else ''})\n    {describe(r['sim'], results[r['member']]['member']['params'])}")
     broken = [r["member"] for r in results if "error" in r["member"]]
     for m in broken:
         print(f"\n{m['sim']} {m['member']:02d} failed: {m['error']}")

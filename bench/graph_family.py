@@ -1,4 +1,4 @@
-"""Families of graph simulators nobody tuned for: WaterDispenser (and Microwave) constants drawn at random (issue #16).
+"""Families of graph simulators nobody tuned for: WaterDispenser and Microwave constants drawn at random (issue #16).
 
 `draw(sim, rng)` gives a simulator's keyword arguments; `FamilyDispenser` / `FamilyMicrowave` serve a
 drawn member to the command line, which constructs simulators with no arguments: they read it from the
@@ -19,6 +19,7 @@ import numpy as np
 
 from car_family import params_from_env  # noqa: E402  (beside this file, on the bench's path)
 
+from ichain_cli.sim import microwave as mw
 from ichain_cli.sim import water_dispenser as wd
 
 ENV_VAR = "GRAPH_FAMILY_MEMBER"
@@ -70,7 +71,43 @@ def describe_dispenser(params: dict[str, Any]) -> str:
             f"origin {moved('camera_origin'):.1f} cm off")
 
 
-FAMILIES = {"water_dispenser": (draw_dispenser, describe_dispenser)}
+# The microwave family's ranges (the issue leaves them to us: the same spirit, each drawn uniformly).
+HEAT_PER_LEVEL = (1 / 600, 1 / 150)   # per second per power level (the sample logs' oven: 1/300)
+HINGE_MOVE_M = 0.02                   # the door's hinge: moved up to this far (in the xy plane)
+PANEL_MOVE_M = 0.03                   # the button and the knob: moved up to this far on the panel (y, z)
+TRIGGER = (2, 4)                      # px the button toggles past
+DETENT_RAD = (0.25, 0.3)              # the knob's wrist roll per level
+FOOD_CAMERA_MOVE_M = 0.03             # the food camera's offset: up to this far (a ball)
+
+
+def draw_microwave(rng: np.random.Generator) -> dict[str, Any]:
+    """Microwave keyword arguments of one oven of the family."""
+    q = mw.DEFAULT
+    knob = np.add(q.knob_xyz, [0.0, *_disc(rng, PANEL_MOVE_M)])
+    return {
+        "heat_per_level": float(rng.uniform(*HEAT_PER_LEVEL)),
+        "hinge_xy": [float(v) for v in np.add(q.hinge_xy, _disc(rng, HINGE_MOVE_M))],
+        "button_yz": [float(v) for v in np.add(q.button_yz, _disc(rng, PANEL_MOVE_M))],
+        "knob_xyz": [float(v) for v in knob],
+        "trigger_depression": int(rng.integers(TRIGGER[0], TRIGGER[1] + 1)),
+        "knob_rad_per_level": float(rng.uniform(*DETENT_RAD)),
+        "camera_offset": [float(v) for v in _ball(rng, FOOD_CAMERA_MOVE_M)],
+    }
+
+
+def describe_microwave(params: dict[str, Any]) -> str:
+    """One line naming an oven: its heating, how far things moved, its button and knob, its camera."""
+    q = mw.DEFAULT
+
+    def moved(name: str) -> float:
+        return 100 * float(np.linalg.norm(np.subtract(params[name], getattr(q, name))))
+
+    return (f"heat 1/{1 / params['heat_per_level']:.0f} per level; hinge {moved('hinge_xy'):.1f} cm, button "
+            f"{moved('button_yz'):.1f} cm, knob {moved('knob_xyz'):.1f} cm off; trigger {params['trigger_depression']}, "
+            f"detent {params['knob_rad_per_level']:.2f} rad; food camera {moved('camera_offset'):.1f} cm off")
+
+
+FAMILIES = {"water_dispenser": (draw_dispenser, describe_dispenser), "microwave": (draw_microwave, describe_microwave)}
 
 
 def draw(sim: str, rng: np.random.Generator) -> dict[str, Any]:
@@ -83,6 +120,13 @@ def describe(sim: str, params: dict[str, Any]) -> str:
 
 class FamilyDispenser(wd.WaterDispenser):
     """The family dispenser named by GRAPH_FAMILY_MEMBER (for `--sim graph_family:FamilyDispenser`)."""
+
+    def __init__(self, **overrides: Any) -> None:
+        super().__init__(**{**params_from_env(ENV_VAR), **overrides})
+
+
+class FamilyMicrowave(mw.Microwave):
+    """The family oven named by GRAPH_FAMILY_MEMBER (for `--sim graph_family:FamilyMicrowave`)."""
 
     def __init__(self, **overrides: Any) -> None:
         super().__init__(**{**params_from_env(ENV_VAR), **overrides})

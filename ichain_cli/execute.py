@@ -271,7 +271,7 @@ def task_outcome(goals: list[Goal], end: dict[str, dict[str, Any]]) -> dict[str,
 
 
 def outline_goal_task(env: gym.Env, p: Pipeline, task: str, manifest: Manifest, load: Callable[[ModelEntry], Any],
-                      support: Callable[[ModelEntry], np.ndarray | None], *, seed: int = 0, labels: str = "auto"
+                      support: Callable[[ModelEntry], np.ndarray | None], *, seed: int = 0, labels: str = "estimated"
                       ) -> tuple[list[Goal], list[dict[str, Any]]]:
     """The task's goals and its interaction sequence as regressed from the start state of `seed` (observed
     from a reset; nothing is stepped): one entry per step, each need expanded once. NoPlanError when
@@ -281,7 +281,7 @@ def outline_goal_task(env: gym.Env, p: Pipeline, task: str, manifest: Manifest, 
     check_info(p, info, "reset", labels=False)
     goals = task_goals(p, p.tasks[task], obs)
     leaves = Sequencer(p, manifest, load, support, goals).outline(
-        obs, label_source(labels, p, manifest, load, support, info).reset(obs, info))
+        obs, label_source(labels, p, manifest, load, support).reset(obs, info))
     return goals, [{"do": leaf.why[-1], "for": leaf.why[0].removeprefix("goal "), "why": leaf.why[::-1]}
                    for leaf in leaves]
 
@@ -289,10 +289,10 @@ def outline_goal_task(env: gym.Env, p: Pipeline, task: str, manifest: Manifest, 
 def run_goal_task(env: gym.Env, p: Pipeline, task: str, manifest: Manifest, load: Callable[[ModelEntry], Any],
                   support: Callable[[ModelEntry], np.ndarray | None], *, seed: int = 0, max_steps: int | None = None,
                   observer: TaskObserver | None = None, step_timeout: float | None = None,
-                  labels: str = "auto") -> RunResult:
+                  labels: str = "estimated") -> RunResult:
     """Reset to the task's start for `seed` (its `initial` state with the `randomise` draws), sequence the
     task with the store's models (Sect. 4.2.2) and run it, with the interaction status from `labels`
-    (plan.status.label_source: "estimated", "simulator", or "auto")."""
+    (plan.status.label_source: "estimated", the default, or "simulator")."""
     spec = p.tasks[task]
     for entry in manifest.entries():   # loaded before the clock starts: loading is not a control step's work
         load(entry)
@@ -307,5 +307,5 @@ def run_goal_task(env: gym.Env, p: Pipeline, task: str, manifest: Manifest, load
             controllers[chain] = ChainController(p, build_levels(p, manifest, list(chain)), load)
         return controllers[chain]
 
-    return run_task(env, p, sequencer, controller, label_source(labels, p, manifest, load, support, info), obs, info,
+    return run_task(env, p, sequencer, controller, label_source(labels, p, manifest, load, support), obs, info,
                     max_steps=max_steps or spec.max_steps or 1000, observer=observer, step_timeout=step_timeout)

@@ -239,11 +239,11 @@ def execute(
     step_timeout: float = typer.Option(None, "--step-timeout", min=0.001, help="Give up on a simulator step that "
                                        "has not returned after this many seconds (the run so far is kept)."),
     controller_kind: str = ControllerOption,
-    labels: str = typer.Option("auto", "--labels", metavar="auto|estimated|simulator",
-                               help="Goal tasks: where the interaction status comes from each step. estimated: "
-                                    "from what is observed, by the learned classifiers and effects (a robot's "
-                                    "only way); simulator: the simulator's ground truth; auto: the simulator's "
-                                    "where it reports them, else estimated."),
+    labels: str = typer.Option("estimated", "--labels", metavar="estimated|simulator",
+                               help="Goal tasks: where the interaction status comes from each step. estimated "
+                                    "(default): from what is observed, by the learned classifiers and effects "
+                                    "(a robot's only way); simulator: the simulator's ground-truth labels, to "
+                                    "compare against (a simulator that reports none is refused)."),
     json_out: bool = JsonOption,
 ) -> None:
     """Follow a track, or reach a task's goal, against a simulator with the learned models; record the run.
@@ -386,7 +386,7 @@ def plan_sequence(spec: Pipeline, task: str | None, st: Store, seed: int, out: P
 
 def execute_goal_task(spec: Pipeline, task: str, st: Store, sim: str | None, seed: int, steps: int | None,
                       record: Path | None, target: RerunTarget, json_out: bool, step_timeout: float | None = None,
-                      labels: str = "auto") -> None:
+                      labels: str = "estimated") -> None:
     """`ichain execute --task` for a goal task: sequence it with the store's models against the simulator."""
     env, _ = resolve_simulator(sim or spec.simulator or spec.name, str(spec.source) if spec.source else None)
     name = f"execute {task} seed {seed}"

@@ -32,6 +32,7 @@ import numpy as np
 from ichain_cli.errors import PlanError
 from ichain_cli.learn.fit import predict
 from ichain_cli.plan.skills import _scale, find_switch, typical_switch
+from ichain_cli.plan.status import StatusSettings, largest_step
 from ichain_cli.spec import Condition, Pipeline, Task, Variable, parse_condition
 from ichain_cli.store.manifest import Manifest, ModelEntry
 
@@ -269,7 +270,12 @@ class Sequencer:
         k, out = self.names(succ).index(var), entry.outputs.index(column)
         gains = direction * (predict(self.load(entry), entry, S)[:, out] - self.passive_next(succ, S[:, :n])[:, k])
         noise = float(np.sqrt(entry.noise_covariance[out][out])) if entry.noise_covariance else 0.0
-        floor = max(2.0 * noise, 1e-3 * _width(self.p.objects[succ].variables[var]))
+        # and what the status filter would tell apart from the passive dynamics (`alike` of its noise floor,
+        # a share of the most anything moves the variable in a step): a passive model fitted where the food
+        # rests misjudges it in the hand by as much, and a held dish would seem to be heated by the hand
+        settings = StatusSettings()
+        floor = max(2.0 * noise, 1e-3 * _width(self.p.objects[succ].variables[var]),
+                    settings.alike * settings.step_share * largest_step(self.manifest, succ, var))
         if gains.max() <= floor:
             return None
         rows = gains > max(floor, EFFECT_SHARE * gains.max())
@@ -351,7 +357,7 @@ class Sequencer:
                         goal = Goal(src, (v,), "<=", (target + tol,), aim=target)
                 else:
                     # the predecessor's state at t+1 has already made its own step (a tank a sixteenth emptier)
-                    margin = max(MARGIN * _width(var), self._one_step(src, v))
+                    margin = max(MARGIN * _width(var), largest_step(self.manifest, src, v))
                     if v not in boxed or not (hi - lo < 0.25 * eff.spread[c - n]
                                               and (now[k] < lo - margin or now[k] > hi + margin)):
                         continue
@@ -359,13 +365,6 @@ class Sequencer:
                         else Goal(src, (v,), "<=", (hi + margin,))
                 out.append((goal, src != self.p.robot and self._lasts(src, best[start:start + len(now)], k, tol)))
         return out
-
-    def _one_step(self, obj: str, var: str) -> float:
-        """The most any edge into `obj` moves `var` in one step (the learned step limits)."""
-        steps = [entry.models["forward"].step_limits.get(f"{obj}.{var}", 0.0)
-                 for entry in self.manifest.edges.values()
-                 if entry.to == obj and "forward" in entry.models and entry.models["forward"].step_limits]
-        return max(steps, default=0.0)
 
     def _lasts(self, obj: str, s: np.ndarray, k: int, tol: float) -> bool:
         """Whether the passive dynamics keep variable k of `obj` where it is in state `s` (a tank's heat)."""
@@ -524,7 +523,8 @@ class Sequencer:
         robot = self.p.robot
         why = why + [f"{'raise' if eff.direction > 0 else 'lower'} {goal.obj}.{eff.var} by {eff.name}"]
         needs = self.predecessor_goals(eff, obs)
-        if not self._under_way(eff, goal, obs):  # an effect at work goes on where it is: only its drive matters
+        working = self._under_way(eff, goal, obs)
+        if not working:  # an effect at work goes on where it is: only its drive matters
             for need, lasts in needs:
                 if lasts and not self.holds(need, obs):
                     yield from self._need(eff, need, obs, depth, why)
@@ -532,7 +532,10 @@ class Sequencer:
                 if not self.holds(need, obs):
                     yield from self._need(eff, need, obs, depth, why)
         for edge in eff.edges:
-            if not self.active.get(edge, False):
+            # and its edges are on, whatever the status says: switching one "on" again may switch it off
+            # (the oven's button toggles), and the status of an edge that acts only with others is the
+            # hardest to read off what is observed
+            if not working and not self.active.get(edge, False):
                 yield from self.activate(edge, obs, depth + 1, why)
         drive = [need for need, lasts in needs if not lasts and need.obj != robot]
         for need in drive:
@@ -565,11 +568,11 @@ class Sequencer:
                                "trying without it")
 
     def _under_way(self, eff: Effect, goal: Goal, obs: Obs) -> bool:
-        """Whether the effect is producing the goal right now: its edges on, and over the last step the goal
-        variable moved the wanted way. Then the two objects' states need not be ones it was seen in: hot
-        water running into a cup that still held a little cold water heats it, from a tank less full than
-        any the demonstrations began with."""
-        if self._previous is None or not all(self.active.get(e, False) for e in eff.edges):
+        """Whether the effect is producing the goal right now: over the last step the goal variable moved the
+        wanted way. Then the two objects' states need not be ones it was seen in: hot water running into a
+        cup that still held a little cold water heats it, from a tank less full than any the
+        demonstrations began with."""
+        if self._previous is None:
             return False
         var = goal.vars[0]
         moved = (float(obs[goal.obj][var]) - float(self._previous[goal.obj][var])) * eff.direction

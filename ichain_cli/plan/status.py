@@ -29,7 +29,7 @@ from ichain_cli.spec import Pipeline
 from ichain_cli.store.manifest import Manifest, ModelEntry
 
 Obs = dict[str, dict[str, Any]]
-LABELS = ("auto", "estimated", "simulator")
+LABELS = ("estimated", "simulator")
 
 
 class LabelSource(Protocol):
@@ -47,19 +47,18 @@ class SimulatorLabels:
     def reset(self, obs: Obs, info: Any) -> dict[str, bool]:
         if "interactions" not in info:
             raise SimulatorError('info has no "interactions": the simulator reports no labels',
-                                 hint="use --labels estimated (or auto)")
+                                 hint="use --labels estimated")
         return dict(info["interactions"])
 
     update = reset
 
 
 def label_source(kind: str, p: Pipeline, manifest: Manifest, load: Callable[[ModelEntry], Any],
-                 support: Callable[[ModelEntry], np.ndarray | None] | None, info: Any) -> LabelSource:
-    """"estimated" (InteractionFilter), "simulator" (SimulatorLabels), or "auto": the simulator's where its
-    reset `info` reports them, else estimated."""
+                 support: Callable[[ModelEntry], np.ndarray | None] | None) -> LabelSource:
+    """"estimated" (InteractionFilter: what a robot has) or "simulator" (SimulatorLabels: for comparison)."""
     if kind not in LABELS:
         raise ValueError(f"labels must be one of {', '.join(LABELS)}, got {kind!r}")
-    if kind == "simulator" or (kind == "auto" and "interactions" in info):
+    if kind == "simulator":
         return SimulatorLabels()
     return InteractionFilter(p, manifest, load, support)
 
@@ -197,9 +196,6 @@ class InteractionFilter:
 
     def _noise(self, manifest: Manifest, succ: str, outputs: list[str], *entries: ModelEntry | None) -> np.ndarray:
         """Per output, the larger of the two models' learned noise, at least the variable's resolution."""
-        moves = [m.step_limits for m in [*(edge.models.get("forward") for edge in manifest.edges.values()
-                                            if edge.to == succ), manifest.passive.get(succ)]
-                 if m is not None and m.step_limits]
         sd = np.zeros(len(outputs))
         for entry in entries:
             if entry is None or not entry.noise_covariance:
@@ -210,7 +206,7 @@ class InteractionFilter:
                     sd[k] = max(sd[k], float(np.sqrt(max(var[entry.outputs.index(name)], 0.0))))
         for k, name in enumerate(outputs):
             var = self.p.objects[succ].variables[name.rsplit("[", 1)[0].split(".", 1)[1]]
-            step = max((limits.get(name.rsplit("[", 1)[0], 0.0) for limits in moves), default=0.0)
+            step = largest_step(manifest, succ, name.rsplit("[", 1)[0].split(".", 1)[1])
             floor = self.settings.int_resolution if var.type in ("int", "bool") else \
                 max(self.settings.step_share * step, 1e-9)
             sd[k] = max(sd[k], floor)
@@ -225,7 +221,7 @@ class InteractionFilter:
     def reset(self, obs: Obs, info: Any = None) -> dict[str, bool]:
         """Start a run at `obs`: each edge on with its activation classifier's probability there. (`info`,
         the simulator's, is not read: the signature is LabelSource's.)"""
-        self.belief = {e.name: self._clip(self._switch(e.activation, obs)) if e.activation else 0.0
+        self.belief = {e.name: self._clip(self._switch(e.activation, obs, e.switched)) if e.activation else 0.0
                        for e in self.edges}
         self._previous = obs
         return self.status
@@ -240,9 +236,7 @@ class InteractionFilter:
             b = self.belief[e.name]
             # the activation classifier is believed where the demonstrations switched the edge on, not
             # where it extrapolates (a cup let go 4 cm from any place it was seen under the spout)
-            on = self._switch(e.activation, before) \
-                if e.activation and _near(e.switched, _row(e.activation.inputs, before, before)[0], self.settings) \
-                else 0.0
+            on = self._switch(e.activation, before, e.switched)
             off = self._switch(e.deactivation, before) if e.deactivation else 0.0
             prior = self._clip(b * (1.0 - off) + (1.0 - b) * on)
             logit = float(np.log(prior / (1.0 - prior))) + float(np.clip(self._evidence(e, before, obs), -cap, cap))
@@ -253,11 +247,16 @@ class InteractionFilter:
     def _clip(self, b: float) -> float:
         return float(np.clip(b, self.settings.floor, 1.0 - self.settings.floor))
 
-    def _switch(self, entry: ModelEntry | None, obs: Obs) -> float:
+    def _switch(self, entry: ModelEntry | None, obs: Obs, seen: tuple[np.ndarray, np.ndarray, float] | None = None
+                ) -> float:
+        """The classifier's switching probability at `obs` (at most switch_max); 0 without one, or away from
+        every state the demonstrations switched in (`seen`, where given)."""
         if entry is None:
             return 0.0
-        p = float(predict_proba(self.load(entry), entry, _row(entry.inputs, obs, obs))[0])
-        return min(p, self.settings.switch_max)
+        x = _row(entry.inputs, obs, obs)
+        if not _near(seen, x[0], self.settings):
+            return 0.0
+        return min(float(predict_proba(self.load(entry), entry, x)[0]), self.settings.switch_max)
 
     def _as_seen(self, e: _Edge, X: np.ndarray) -> np.ndarray:
         """The forward model's inputs, those that were constant through every demonstration (a heated
@@ -291,6 +290,16 @@ class InteractionFilter:
             if float(np.max(np.abs(null @ ((x - mean) / scale)))) > self.settings.exact_offset:
                 shown = max(shown, 0.0)
         return shown - (0.0 if _near(e.seen, x, self.settings) else self.settings.unseen)
+
+
+def largest_step(manifest: Manifest, obj: str, var: str) -> float:
+    """The most any learned model of `obj`'s next state (an edge's, several edges' at once, the passive
+    dynamics) moves `obj.var` in one step: its step limits."""
+    models = [*(edge.models.get("forward") for edge in manifest.edges.values() if edge.to == obj),
+              *(entry for key, entry in manifest.joint.items() if key.rpartition("/")[2] == obj),
+              manifest.passive.get(obj)]
+    return max((m.step_limits.get(f"{obj}.{var}", 0.0) for m in models if m is not None and m.step_limits),
+               default=0.0)
 
 
 def _near(seen: tuple[np.ndarray, np.ndarray, float] | None, x: np.ndarray, settings: StatusSettings) -> bool:

@@ -2,14 +2,31 @@
 
 from __future__ import annotations
 
+import difflib
 from abc import ABC, abstractmethod
-from typing import Any, ClassVar
+from dataclasses import fields
+from typing import Any, ClassVar, TypeVar
 
 import gymnasium as gym
 
 from ichain_cli.errors import SimulatorError, did_you_mean
 from ichain_cli.sim.protocol import action_space, coerce, observation_space
 from ichain_cli.spec import Pipeline, load_pipeline
+
+
+P = TypeVar("P")
+
+
+def make_params(cls: type[P], params: dict[str, Any], what: str) -> P:
+    """The dataclass `cls` of a simulator's constants from keyword arguments; an unknown name is a
+    ValueError naming the closest one (`what`: "dispenser", "microwave")."""
+    names = [f.name for f in fields(cls)]
+    for name in params:
+        if name not in names:
+            close = difflib.get_close_matches(name, names, n=1)
+            raise ValueError(f"unknown {what} parameter {name!r}"
+                             + (f" (did you mean {close[0]!r}?)" if close else f"; known: {', '.join(names)}"))
+    return cls(**params)
 
 
 class InteractionEnv(gym.Env, ABC):

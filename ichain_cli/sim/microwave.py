@@ -10,7 +10,7 @@ from typing import Any, ClassVar
 import gymnasium as gym
 import numpy as np
 
-from ichain_cli.sim.base import InteractionEnv
+from ichain_cli.sim.base import InteractionEnv, make_params
 from ichain_cli.sim.demos import Demonstration, Step, rollout
 from ichain_cli.sim.water_dispenser import TELEOP_FINE_AIM_M, Leg, Teleop
 
@@ -67,14 +67,60 @@ HEAT_PER_LEVEL = 1.0 / 300.0                      # temperature per second per p
 FOOD_OBS_NOISE_M = 0.002
 
 
-def handle_xyz(angle: float) -> np.ndarray:
+@dataclass(frozen=True)
+class MicrowaveParams:
+    """The physical constants of one oven; the defaults are the oven of the sample logs.
+
+    - `heat_per_level` (1/300): food temperature gained per second per power level while it heats.
+    - `hinge_xy` ((0.52, 0.25)): the door's hinge, robot frame, m (the handle bar swings round it).
+    - `button_yz` ((-0.04, 0.20)), `knob_xyz` ((0.52, -0.04, 0.10)): where the button (on the panel's
+      face) and the knob are, robot frame, m.
+    - `trigger_depression` (3): pushed past this (from it or less) the button toggles the oven (px,
+      below MAX_DEPRESSION).
+    - `knob_rad_per_level` (0.3): the wrist roll of one detent (at most 2 * KNOB_ALIGN_RAD, so a
+      turn keeps the grip).
+    - `camera_offset` ((0, 0, 0) m): where the camera that tracks the food puts it, less where it is
+      (the food is observed at its position plus this, with noise).
+
+    Invalid values raise ValueError naming the parameter.
+    """
+
+    heat_per_level: float = HEAT_PER_LEVEL
+    hinge_xy: tuple[float, float] = HINGE_XY
+    button_yz: tuple[float, float] = BUTTON_YZ
+    knob_xyz: tuple[float, float, float] = KNOB_XYZ
+    trigger_depression: int = TRIGGER_DEPRESSION
+    knob_rad_per_level: float = KNOB_RAD_PER_LEVEL
+    camera_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.heat_per_level <= 0.2:
+            raise ValueError(f"heat_per_level must be in (0, 0.2], got {self.heat_per_level!r}")
+        if not (isinstance(self.trigger_depression, int) and 0 <= self.trigger_depression < MAX_DEPRESSION):
+            raise ValueError(f"trigger_depression must be an integer in 0..{MAX_DEPRESSION - 1}, "
+                             f"got {self.trigger_depression!r}")
+        if not 0.0 < self.knob_rad_per_level <= min(2 * KNOB_ALIGN_RAD, 2.0 / MAX_LEVEL):
+            raise ValueError(f"knob_rad_per_level must be in (0, {min(2 * KNOB_ALIGN_RAD, 2.0 / MAX_LEVEL):g}], "
+                             f"got {self.knob_rad_per_level!r}")
+        for name, n in (("hinge_xy", 2), ("button_yz", 2), ("knob_xyz", 3), ("camera_offset", 3)):
+            value = tuple(float(v) for v in getattr(self, name))
+            if len(value) != n or not all(math.isfinite(v) for v in value):
+                raise ValueError(f"{name} must be {n} finite numbers, got {getattr(self, name)!r}")
+            object.__setattr__(self, name, value)
+
+
+DEFAULT = MicrowaveParams()
+
+
+def handle_xyz(angle: float, q: MicrowaveParams = DEFAULT) -> np.ndarray:
     """Where the door's handle bar (its middle) is with the door open by `angle`."""
-    return np.array([HINGE_XY[0] - DOOR_RADIUS * math.sin(angle), HINGE_XY[1] - DOOR_RADIUS * math.cos(angle), HANDLE_Z])
+    return np.array([q.hinge_xy[0] - DOOR_RADIUS * math.sin(angle), q.hinge_xy[1] - DOOR_RADIUS * math.cos(angle),
+                     HANDLE_Z])
 
 
-def door_angle_at(hand: np.ndarray) -> float:
+def door_angle_at(hand: np.ndarray, q: MicrowaveParams = DEFAULT) -> float:
     """The door angle that puts its handle bar in line with a hand at `hand` (seen from the hinge)."""
-    return float(np.clip(math.atan2(HINGE_XY[0] - float(hand[0]), HINGE_XY[1] - float(hand[1])), 0.0, DOOR_MAX_RAD))
+    return float(np.clip(math.atan2(q.hinge_xy[0] - float(hand[0]), q.hinge_xy[1] - float(hand[1])), 0.0, DOOR_MAX_RAD))
 
 
 def depression_at(hand_x: float) -> int:
@@ -82,9 +128,9 @@ def depression_at(hand_x: float) -> int:
     return int(np.clip(np.rint((hand_x - BUTTON_FACE_X) / METRES_PER_PX), 0, MAX_DEPRESSION))
 
 
-def knob_level_at(theta: float) -> int:
+def knob_level_at(theta: float, q: MicrowaveParams = DEFAULT) -> int:
     """The power level a gripped knob clicks to when the wrist is rolled to `theta`."""
-    return int(np.clip(np.rint(theta / KNOB_RAD_PER_LEVEL), 0, MAX_LEVEL))
+    return int(np.clip(np.rint(theta / q.knob_rad_per_level), 0, MAX_LEVEL))
 
 
 def food_inside(food: np.ndarray) -> bool:
@@ -96,20 +142,20 @@ def door_shut(angle: float) -> bool:
     return angle <= DOOR_SHUT_RAD
 
 
-def hand_at_handle(hand: np.ndarray, angle: float) -> bool:
-    h = handle_xyz(angle)
+def hand_at_handle(hand: np.ndarray, angle: float, q: MicrowaveParams = DEFAULT) -> bool:
+    h = handle_xyz(angle, q)
     return (math.hypot(float(hand[0] - h[0]), float(hand[1] - h[1])) <= HANDLE_RADIUS
             and abs(float(hand[2]) - HANDLE_Z) <= HANDLE_HALF_LENGTH)
 
 
-def hand_on_button(hand: np.ndarray) -> bool:
-    return (math.hypot(float(hand[1]) - BUTTON_YZ[0], float(hand[2]) - BUTTON_YZ[1]) <= BUTTON_RADIUS
+def hand_on_button(hand: np.ndarray, q: MicrowaveParams = DEFAULT) -> bool:
+    return (math.hypot(float(hand[1]) - q.button_yz[0], float(hand[2]) - q.button_yz[1]) <= BUTTON_RADIUS
             and BUTTON_HAND_X[0] <= float(hand[0]) <= BUTTON_HAND_X[1])
 
 
-def hand_grips_knob(hand: np.ndarray, theta: float, closed: bool, level: int) -> bool:
-    return (closed and float(np.linalg.norm(hand - np.array(KNOB_XYZ))) <= KNOB_RADIUS
-            and abs(theta - KNOB_RAD_PER_LEVEL * level) <= KNOB_ALIGN_RAD)
+def hand_grips_knob(hand: np.ndarray, theta: float, closed: bool, level: int, q: MicrowaveParams = DEFAULT) -> bool:
+    return (closed and float(np.linalg.norm(hand - np.array(q.knob_xyz))) <= KNOB_RADIUS
+            and abs(theta - q.knob_rad_per_level * level) <= KNOB_ALIGN_RAD)
 
 
 def rest_z(food: np.ndarray) -> float:
@@ -140,7 +186,7 @@ class WorldState:
         return replace(self, hand=self.hand.copy(), food=self.food.copy())
 
 
-def interaction_rules(s: WorldState) -> dict[str, bool]:
+def interaction_rules(s: WorldState, q: MicrowaveParams = DEFAULT) -> dict[str, bool]:
     """Which edges drive the step t -> t+1, from the configuration at t alone.
 
     Each is a function of its two objects' true states at t, so activation and deactivation
@@ -148,9 +194,9 @@ def interaction_rules(s: WorldState) -> dict[str, bool]:
     """
     inside = food_inside(s.food)
     return {
-        "hand/door": bool(s.hand_closed and hand_at_handle(s.hand, s.door)),
-        "hand/button": hand_on_button(s.hand),
-        "hand/knob": hand_grips_knob(s.hand, s.hand_theta, s.hand_closed, s.level),
+        "hand/door": bool(s.hand_closed and hand_at_handle(s.hand, s.door, q)),
+        "hand/button": hand_on_button(s.hand, q),
+        "hand/knob": hand_grips_knob(s.hand, s.hand_theta, s.hand_closed, s.level, q),
         "hand/food": bool(s.hand_closed and float(np.linalg.norm(s.hand - s.food)) <= GRASP_RADIUS),
         "door/food": bool(inside and door_shut(s.door)),
         "button/food": bool(inside and s.running),
@@ -188,20 +234,25 @@ class Microwave(InteractionEnv):
     t+1 (the food follows the hand's new position, the heat the oven's new settings).
     `info["interactions"]` after a step is the status that drove that step.
 
-    Every pose is in the robot frame. The food's position is observed with Gaussian noise,
-    everything else exactly; `noise_scale` multiplies every noise level (0: a noise-free world).
+    Every pose is in the robot frame. The food's position is observed with Gaussian noise (and the
+    camera's offset), everything else exactly; `noise_scale` multiplies every noise level (0: a
+    noise-free world). The oven's constants are keyword arguments (`MicrowaveParams`: heating rate,
+    where the door's hinge, the button and the knob are, the button's trigger, the knob's detent, the
+    food camera's offset); the scripted demonstrators follow the instance's values. Reset overrides
+    of the food's position are where it is observed (camera offset included), as the task's are.
     """
 
     pipeline: ClassVar[str] = "microwave"
     demonstrations: ClassVar[tuple[Demonstration, ...]] = ()  # set below, after the demonstrators
 
-    def __init__(self, *, noise_scale: float = 1.0) -> None:
+    def __init__(self, *, noise_scale: float = 1.0, **params: Any) -> None:
         super().__init__()
         self.noise_scale = noise_scale
+        self.params = make_params(MicrowaveParams, params, "microwave")
         self._hand_ranges = {v: self.pipeline_spec.objects["hand"].variables[v].range for v in ("x", "y", "z", "theta")}
         self._food_ranges = {v: self.pipeline_spec.objects["food"].variables[v].range for v in ("x", "y", "z")}
         self._state = self._default_state()
-        self._active = interaction_rules(self._state)
+        self._active = interaction_rules(self._state, self.params)
         self._obs: Obs = {}
 
     @property
@@ -227,16 +278,17 @@ class Microwave(InteractionEnv):
         food = overrides.get("food", {})
         for i, name in enumerate("xyz"):
             if name in food:
-                s.food[i] = food[name]
+                s.food[i] = food[name] - self.params.camera_offset[i]
         s.temp = float(np.clip(food.get("temp", s.temp), 0.0, 1.0))
         self._state = s
         # No step has been taken yet; we report the status that will drive the first step.
-        self._active = interaction_rules(s)
+        self._active = interaction_rules(s, self.params)
         self._obs = self._make_observation()
 
     def _step(self, command: dict[str, Any]) -> None:
+        q = self.params
         old = self._state
-        active = interaction_rules(old)  # decided by the configuration at t, before anything moves
+        active = interaction_rules(old, q)  # decided by the configuration at t, before anything moves
         s = old.copy()
 
         # Robot hand: toward the commanded target at a bounded speed, with noise.
@@ -252,19 +304,19 @@ class Microwave(InteractionEnv):
 
         # hand -> door: the gripped handle follows the hand round the hinge; a door let go stays put.
         if active["hand/door"]:
-            s.door = door_angle_at(s.hand)
+            s.door = door_angle_at(s.hand, q)
 
         # hand -> button: the hand's new depth sets the depression; pushing it past 3 toggles the oven.
-        if active["hand/button"] and hand_on_button(s.hand):
+        if active["hand/button"] and hand_on_button(s.hand, q):
             s.depression = depression_at(float(s.hand[0]))
         else:
             s.depression = 0
-        if old.depression <= TRIGGER_DEPRESSION < s.depression:
+        if old.depression <= q.trigger_depression < s.depression:
             s.running = not old.running
 
         # hand -> knob: the gripped knob clicks to the detent nearest the wrist's new roll.
         if active["hand/knob"]:
-            s.level = knob_level_at(s.hand_theta)
+            s.level = knob_level_at(s.hand_theta, q)
 
         # hand -> food: held food takes the hand's new position; free food rests or falls.
         if active["hand/food"]:
@@ -276,7 +328,7 @@ class Microwave(InteractionEnv):
 
         # door, button, knob -> food: heating needs all three, with their settings at t+1.
         if active["door/food"] and active["button/food"] and active["knob/food"] and door_shut(s.door) and s.running:
-            s.temp = min(1.0, old.temp + HEAT_PER_LEVEL * s.level)
+            s.temp = min(1.0, old.temp + q.heat_per_level * s.level)
 
         self._state = s
         self._active = active
@@ -303,7 +355,7 @@ class Microwave(InteractionEnv):
     def _make_observation(self) -> Obs:
         s = self._state
         r = self._food_ranges
-        food = s.food + self.np_random.normal(0.0, FOOD_OBS_NOISE_M * self.noise_scale, 3)
+        food = s.food + np.array(self.params.camera_offset) + self.np_random.normal(0.0, FOOD_OBS_NOISE_M * self.noise_scale, 3)
         return {
             "hand": {"x": float(s.hand[0]), "y": float(s.hand[1]), "z": float(s.hand[2]),
                      "theta": float(s.hand_theta), "closed": bool(s.hand_closed)},
@@ -340,9 +392,18 @@ LEVEL = 3                      # the knob's level while another skill is shown
 HEAT_LEVEL = 4                 # ... and while the button is worked
 
 
-def _food_xyz(obs: Obs) -> Vec3:
-    f = obs["food"]
-    return (f["x"], f["y"], f["z"])
+def _params(env: gym.Env) -> MicrowaveParams:
+    """The constants of the oven a demonstration is recorded on (its own rates and places)."""
+    params = getattr(env.unwrapped, "params", DEFAULT)
+    return params if isinstance(params, MicrowaveParams) else DEFAULT
+
+
+def _food(q: MicrowaveParams) -> Callable[[Obs], Vec3]:
+    """Where the food is, from its observation (the operator knows the camera's offset)."""
+    def where(obs: Obs) -> Vec3:
+        f = obs["food"]
+        return (f["x"] - q.camera_offset[0], f["y"] - q.camera_offset[1], f["z"] - q.camera_offset[2])
+    return where
 
 
 def _here(z: float | None = None, dx: float = 0.0, dy: float = 0.0) -> Callable[[Obs], Vec3]:
@@ -369,12 +430,15 @@ def _cavity_spot(rng: np.random.Generator) -> tuple[float, float]:
     return (_uniform(rng, (CAVITY_SPOT[0][0], CAVITY_SPOT[1][0])), _uniform(rng, (CAVITY_SPOT[0][1], CAVITY_SPOT[1][1])))
 
 
-def _start(rng: np.random.Generator, food: Vec3, temp: float, door: float, running: bool, level: int) -> dict:
-    """Reset options: a randomised hand start, the food at `food` and the oven as given."""
+def _start(rng: np.random.Generator, food: Vec3, temp: float, door: float, running: bool, level: int,
+           q: MicrowaveParams) -> dict:
+    """Reset options: a randomised hand start, the food at `food` (where it is: the options say where it is
+    observed) and the oven as given."""
     hand = {"x": HAND_START[0] + _uniform(rng, (-0.05, 0.05)), "y": HAND_START[1] + _uniform(rng, (-0.05, 0.05)),
             "z": HAND_START[2] + _uniform(rng, (-0.05, 0.05))}
     return {"state": {"hand": hand, "door": {"angle": door}, "button": {"running": running}, "knob": {"level": level},
-                      "food": {"x": food[0], "y": food[1], "z": food[2], "temp": temp}}}
+                      "food": {"x": food[0] + q.camera_offset[0], "y": food[1] + q.camera_offset[1],
+                               "z": food[2] + q.camera_offset[2], "temp": temp}}}
 
 
 def _run(legs: list[Leg], options: dict, env: gym.Env, rng: np.random.Generator, steps: int) -> Iterator[Step]:
@@ -401,15 +465,17 @@ def _miss(rng: np.random.Generator, direction: Vec3) -> Vec3 | None:
     return (r * direction[0], r * direction[1], r * direction[2])
 
 
-def _grasp_on_table(rng: np.random.Generator) -> list[Leg]:
+def _grasp_on_table(rng: np.random.Generator, q: MicrowaveParams) -> list[Leg]:
     """Reach the food on the table from above and grasp it (sometimes closing short, above it, first)."""
-    return [Leg(lambda o: (*_food_xyz(o)[:2], CLEAR_Z))] + _close_on(_food_xyz, rng, _miss(rng, (0.0, 0.0, 1.0)))
+    food = _food(q)
+    return [Leg(lambda o: (*food(o)[:2], CLEAR_Z))] + _close_on(food, rng, _miss(rng, (0.0, 0.0, 1.0)))
 
 
-def _grasp_in_cavity(rng: np.random.Generator) -> list[Leg]:
+def _grasp_in_cavity(rng: np.random.Generator, q: MicrowaveParams) -> list[Leg]:
     """Reach into the open oven from the front at the food's height and grasp it (sometimes closing short)."""
-    front = Leg(lambda o: (FRONT_X_WAIT, _food_xyz(o)[1], _food_xyz(o)[2] + _uniform(rng, (0.0, 0.02))))
-    return [front] + _close_on(_food_xyz, rng, _miss(rng, (-1.0, 0.0, 0.0)))
+    food = _food(q)
+    front = Leg(lambda o: (FRONT_X_WAIT, food(o)[1], food(o)[2] + _uniform(rng, (0.0, 0.02))))
+    return [front] + _close_on(food, rng, _miss(rng, (-1.0, 0.0, 0.0)))
 
 
 def _release_on_table(rng: np.random.Generator) -> list[Leg]:
@@ -426,14 +492,14 @@ def _release_in_cavity() -> list[Leg]:
             Leg(_here(RETREAT_Z))]
 
 
-def _regrip(rng: np.random.Generator, back: Vec3) -> list[Leg]:
+def _regrip(rng: np.random.Generator, back: Vec3, q: MicrowaveParams) -> list[Leg]:
     """Let go of the standing food, back off 4..6 cm along `back`, and grip it again."""
     r = _uniform(rng, (0.04, 0.06))
 
     def off(o: Obs) -> Vec3:
         h = o["hand"]
         return (h["x"] + r * back[0], h["y"] + r * back[1], h["z"] + r * back[2])
-    return [Leg(_here(), closed=False, aim_m=0.0), Leg(off), Leg(_food_xyz, aim_m=TELEOP_FINE_AIM_M),
+    return [Leg(_here(), closed=False, aim_m=0.0), Leg(off), Leg(_food(q), aim_m=TELEOP_FINE_AIM_M),
             Leg(_here(), closed=True, hold=1, aim_m=0.0)]
 
 
@@ -451,28 +517,30 @@ def _nudge_in_cavity(rng: np.random.Generator, spot: tuple[float, float]) -> lis
 def carry_food(env: gym.Env, rng: np.random.Generator, steps: int) -> Iterator[Step]:
     """Pick the food up from a table spot, carry it to another, put it down, let go; the grip is
     retaken two or three times on the way (set down and gripped again, or let go where it stands)."""
+    q = _params(env)
     start = _table_spot(rng)
     goal = _table_spot(rng, away_from=start)
-    legs = _grasp_on_table(rng)
+    legs = _grasp_on_table(rng, q)
     for _ in range(int(rng.integers(2, 4))):
         if rng.random() < 0.5:
             mid = _table_spot(rng, away_from=goal)
             legs += [Leg(_here(CLEAR_Z), closed=True), Leg((*mid, CLEAR_Z), closed=True), Leg((*mid, FOOD_REST_Z), closed=True),
-                     Leg(_here(), closed=False, aim_m=0.0), Leg(_here(CLEAR_Z))] + _grasp_on_table(rng)
+                     Leg(_here(), closed=False, aim_m=0.0), Leg(_here(CLEAR_Z))] + _grasp_on_table(rng, q)
         else:
-            legs += _regrip(rng, (0.0, 0.0, 1.0))
+            legs += _regrip(rng, (0.0, 0.0, 1.0), q)
     legs += [Leg(_here(CLEAR_Z), closed=True), Leg((*goal, CLEAR_Z), closed=True), Leg((*goal, FOOD_REST_Z), closed=True)]
     legs += _release_on_table(rng)
-    yield from _run(legs, _start(rng, (*start, FOOD_REST_Z), COLD, 0.0, False, LEVEL), env, rng, steps)
+    yield from _run(legs, _start(rng, (*start, FOOD_REST_Z), COLD, 0.0, False, LEVEL, q), env, rng, steps)
 
 
 def put_food_in(env: gym.Env, rng: np.random.Generator, steps: int) -> Iterator[Step]:
     """With the door open, carry the food from the table into the oven and set it on the cavity floor,
     nudge it into place two to four times (slid out past the cavity's front and back, or lifted a
     little), sometimes retake the grip, let go and back out."""
+    q = _params(env)
     start = _table_spot(rng)
     spot = _cavity_spot(rng)
-    legs = _grasp_on_table(rng) + [Leg(_here(CLEAR_Z), closed=True),
+    legs = _grasp_on_table(rng, q) + [Leg(_here(CLEAR_Z), closed=True),
                                    Leg((FRONT_X_WAIT, spot[1], CARRY_IN_Z), closed=True, hold=int(rng.integers(0, 3)))]
     if rng.random() < 0.5:   # up to the cavity's mouth and back first, not quite in
         legs += [Leg((_uniform(rng, (0.52, 0.55)), spot[1], CARRY_IN_Z), closed=True, hold=int(rng.integers(0, 2)),
@@ -480,25 +548,26 @@ def put_food_in(env: gym.Env, rng: np.random.Generator, steps: int) -> Iterator[
     legs += [Leg((spot[0], spot[1], CARRY_IN_Z), closed=True), Leg((spot[0], spot[1], CAVITY_REST_Z), closed=True)]
     regrip = int(rng.integers(1, 4)) if rng.random() < 0.5 else -1
     for k in range(int(rng.integers(2, 5))):
-        legs += _nudge_in_cavity(rng, spot) + (_regrip(rng, (-1.0, 0.0, 0.0)) if k + 1 == regrip else [])
+        legs += _nudge_in_cavity(rng, spot) + (_regrip(rng, (-1.0, 0.0, 0.0), q) if k + 1 == regrip else [])
     legs += _release_in_cavity()
-    options = _start(rng, (*start, FOOD_REST_Z), COLD, _uniform(rng, (1.35, 1.6)), False, LEVEL)
+    options = _start(rng, (*start, FOOD_REST_Z), COLD, _uniform(rng, (1.35, 1.6)), False, LEVEL, q)
     yield from _run(legs, options, env, rng, steps)
 
 
 def take_food_out(env: gym.Env, rng: np.random.Generator, steps: int) -> Iterator[Step]:
     """With the door open (the oven paused, still on), take the hot food out: grip it from the front,
     adjust it two or three times (slid out and back, or lifted), bring it out and set it on the table."""
+    q = _params(env)
     spot = _cavity_spot(rng)
     end = _table_spot(rng)
-    legs = _grasp_in_cavity(rng)
+    legs = _grasp_in_cavity(rng, q)
     for _ in range(int(rng.integers(2, 4))):
         legs += _nudge_in_cavity(rng, spot)
     if rng.random() < 0.5:
-        legs += _regrip(rng, (-1.0, 0.0, 0.0))
+        legs += _regrip(rng, (-1.0, 0.0, 0.0), q)
     legs += [Leg(_here(CARRY_IN_Z), closed=True), Leg((FRONT_X_WAIT, spot[1], CARRY_IN_Z), closed=True),
              Leg((*end, CLEAR_Z), closed=True), Leg((*end, FOOD_REST_Z), closed=True)] + _release_on_table(rng)
-    options = _start(rng, (*spot, CAVITY_REST_Z), HOT, _uniform(rng, (1.35, 1.6)), True, LEVEL)
+    options = _start(rng, (*spot, CAVITY_REST_Z), HOT, _uniform(rng, (1.35, 1.6)), True, LEVEL, q)
     yield from _run(legs, options, env, rng, steps)
 
 
@@ -508,10 +577,10 @@ def _door_normal(angle: float) -> tuple[float, float]:
     return (-math.cos(angle), math.sin(angle))
 
 
-def _grip_handle(rng: np.random.Generator, angle: float, z: float) -> list[Leg]:
+def _grip_handle(rng: np.random.Generator, angle: float, z: float, q: MicrowaveParams) -> list[Leg]:
     """Come at the handle from its outward side and grip it (sometimes closing 3.5..5 cm short first)."""
     n = _door_normal(angle)
-    h = handle_xyz(angle)
+    h = handle_xyz(angle, q)
     side = _uniform(rng, (-0.6, 0.6))   # the approach comes in at an angle to the normal
     d = (n[0] * math.cos(side) - n[1] * math.sin(side), n[0] * math.sin(side) + n[1] * math.cos(side))
     r = _uniform(rng, (0.07, 0.1))
@@ -519,10 +588,10 @@ def _grip_handle(rng: np.random.Generator, angle: float, z: float) -> list[Leg]:
     return legs + _close_on(lambda o: (float(h[0]), float(h[1]), z), rng, _miss(rng, (d[0], d[1], 0.0)))
 
 
-def _swing(start: float, end: float, z: float) -> list[Leg]:
+def _swing(start: float, end: float, z: float, q: MicrowaveParams) -> list[Leg]:
     """Turn the gripped door from `start` to `end`, the hand following the handle's arc."""
     n = max(1, math.ceil(abs(end - start) / ARC_STEP_RAD))
-    return [Leg((*handle_xyz(float(a))[:2], z), closed=True, aim_m=TELEOP_FINE_AIM_M)
+    return [Leg((*handle_xyz(float(a), q)[:2], z), closed=True, aim_m=TELEOP_FINE_AIM_M)
             for a in np.linspace(start, end, n + 1)[1:]]
 
 
@@ -536,33 +605,35 @@ def _let_go_of_handle(rng: np.random.Generator, angle: float) -> list[Leg]:
     return legs + [Leg(_here(dx=r * n[0], dy=r * n[1]))]
 
 
-def _work_door(rng: np.random.Generator, angles: list[float], regrips: set[int]) -> list[Leg]:
+def _work_door(rng: np.random.Generator, angles: list[float], regrips: set[int], q: MicrowaveParams) -> list[Leg]:
     """Grip the handle at angles[0] and swing the door through `angles`, letting go and gripping
     again before the goes in `regrips`; then let go."""
     z = HANDLE_Z + _uniform(rng, (-0.015, 0.015))
-    legs = _grip_handle(rng, angles[0], z)
+    legs = _grip_handle(rng, angles[0], z, q)
     for k in range(1, len(angles)):
         if k in regrips:
-            legs += _let_go_of_handle(rng, angles[k - 1]) + _grip_handle(rng, angles[k - 1], z)
-        legs += _swing(angles[k - 1], angles[k], z)
+            legs += _let_go_of_handle(rng, angles[k - 1]) + _grip_handle(rng, angles[k - 1], z, q)
+        legs += _swing(angles[k - 1], angles[k], z, q)
     return legs + _let_go_of_handle(rng, angles[-1]) + [Leg((FRONT_X_WAIT - 0.08, _uniform(rng, (-0.1, 0.05)), RETREAT_Z))]
 
 
 def open_door(env: gym.Env, rng: np.random.Generator, steps: int) -> Iterator[Step]:
     """Open the shut door (the food inside) in goes: part way and shut again two or three times, then wide;
     the grip is sometimes let go and retaken between goes."""
+    q = _params(env)
     angles = [0.0]
     for _ in range(int(rng.integers(2, 4))):
         angles += [_uniform(rng, (0.3, 0.9)), 0.0]
     angles.append(_uniform(rng, (1.35, 1.55)))
     regrips = {k for k in range(1, len(angles)) if rng.random() < 0.3}
-    options = _start(rng, (*_cavity_spot(rng), CAVITY_REST_Z), COLD, 0.0, False, LEVEL)
-    yield from _run(_work_door(rng, angles, regrips), options, env, rng, steps)
+    options = _start(rng, (*_cavity_spot(rng), CAVITY_REST_Z), COLD, 0.0, False, LEVEL, q)
+    yield from _run(_work_door(rng, angles, regrips, q), options, env, rng, steps)
 
 
 def close_door(env: gym.Env, rng: np.random.Generator, steps: int) -> Iterator[Step]:
     """Shut the open door (the food inside) in goes: part way, sometimes back open a little, then shut;
     then opened a crack and shut again one to three times; the grip is sometimes retaken between goes."""
+    q = _params(env)
     angles = [_uniform(rng, (1.3, 1.6)), _uniform(rng, (0.5, 0.9))]
     if rng.random() < 0.5:
         angles.append(_uniform(rng, (1.0, 1.3)))
@@ -570,8 +641,8 @@ def close_door(env: gym.Env, rng: np.random.Generator, steps: int) -> Iterator[S
     for _ in range(int(rng.integers(1, 4))):
         angles += [_uniform(rng, (0.15, 0.4)), 0.0]
     regrips = {k for k in range(1, len(angles)) if rng.random() < 0.3}
-    options = _start(rng, (*_cavity_spot(rng), CAVITY_REST_Z), COLD, angles[0], False, LEVEL)
-    yield from _run(_work_door(rng, angles, regrips), options, env, rng, steps)
+    options = _start(rng, (*_cavity_spot(rng), CAVITY_REST_Z), COLD, angles[0], False, LEVEL, q)
+    yield from _run(_work_door(rng, angles, regrips, q), options, env, rng, steps)
 
 
 # -- button ---------------------------------------------------------------------------------------
@@ -599,48 +670,48 @@ def _spread(rng: np.random.Generator, n: int) -> Iterator[float]:
         yield _uniform(rng, (0.0, 2 * math.pi))
 
 
-def _off_button(rng: np.random.Generator, x: float, ways: Iterator[float]) -> list[Leg]:
+def _off_button(rng: np.random.Generator, x: float, ways: Iterator[float], q: MicrowaveParams) -> list[Leg]:
     """Come off the button from depth `x`: straight back, or sliding off sideways 3..4 cm (toward the
     next of `ways`) and then back."""
     if rng.random() < 0.4:
-        return [Leg((_uniform(rng, FRONT_OF_BUTTON_X), *BUTTON_YZ), aim_m=BUTTON_AIM_M)]
-    y, z = _beside(BUTTON_YZ, next(ways), _uniform(rng, (0.03, 0.04)))
+        return [Leg((_uniform(rng, FRONT_OF_BUTTON_X), *q.button_yz), aim_m=BUTTON_AIM_M)]
+    y, z = _beside(q.button_yz, next(ways), _uniform(rng, (0.03, 0.04)))
     return [Leg((x, y, z), aim_m=BUTTON_AIM_M), Leg((_uniform(rng, FRONT_OF_BUTTON_X), y, z), aim_m=BUTTON_AIM_M)]
 
 
-def _press(rng: np.random.Generator, hold: int, ways: Iterator[float]) -> list[Leg]:
+def _press(rng: np.random.Generator, hold: int, ways: Iterator[float], q: MicrowaveParams) -> list[Leg]:
     """One press: come onto the button (straight in, or sliding on at depth from beside it), push it
     past 3, hold (at least a step: the depth the hand reaches while on the button is what counts),
     sometimes ease off to a light touch a moment, and come off (straight back, or sliding off sideways)."""
     x = _uniform(rng, PRESS_X)
     legs: list[Leg] = []
     if rng.random() < 0.5:
-        legs.append(Leg((_uniform(rng, FRONT_OF_BUTTON_X), *BUTTON_YZ), aim_m=BUTTON_AIM_M))
+        legs.append(Leg((_uniform(rng, FRONT_OF_BUTTON_X), *q.button_yz), aim_m=BUTTON_AIM_M))
     else:
-        y, z = _beside(BUTTON_YZ, next(ways), _uniform(rng, (0.03, 0.04)))
+        y, z = _beside(q.button_yz, next(ways), _uniform(rng, (0.03, 0.04)))
         legs += [Leg((_uniform(rng, FRONT_OF_BUTTON_X), y, z), aim_m=BUTTON_AIM_M), Leg((x, y, z), aim_m=BUTTON_AIM_M)]
-    legs.append(Leg((x, *BUTTON_YZ), hold=hold, aim_m=BUTTON_AIM_M))
+    legs.append(Leg((x, *q.button_yz), hold=hold, aim_m=BUTTON_AIM_M))
     if rng.random() < 0.5:
         x = _uniform(rng, SHALLOW_X)
-        legs.append(Leg((x, *BUTTON_YZ), hold=int(rng.integers(0, 3)), aim_m=BUTTON_AIM_M))
-    return legs + _off_button(rng, x, ways)
+        legs.append(Leg((x, *q.button_yz), hold=int(rng.integers(0, 3)), aim_m=BUTTON_AIM_M))
+    return legs + _off_button(rng, x, ways, q)
 
 
-def _hover_button(rng: np.random.Generator, ways: Iterator[float]) -> list[Leg]:
+def _hover_button(rng: np.random.Generator, ways: Iterator[float], q: MicrowaveParams) -> list[Leg]:
     """Rest on the button too lightly to click it, coming off and back on once or twice; or come up
     beside it at pressing depth: near misses."""
     if rng.random() < 0.3:
-        y, z = _beside(BUTTON_YZ, next(ways), _uniform(rng, (0.028, 0.04)))
+        y, z = _beside(q.button_yz, next(ways), _uniform(rng, (0.028, 0.04)))
         x = _uniform(rng, PRESS_X)
         return [Leg((_uniform(rng, FRONT_OF_BUTTON_X), y, z), aim_m=BUTTON_AIM_M),
                 Leg((x, y, z), hold=int(rng.integers(1, 4)), aim_m=BUTTON_AIM_M),
                 Leg((_uniform(rng, FRONT_OF_BUTTON_X), y, z), aim_m=BUTTON_AIM_M)]
-    legs = [Leg((_uniform(rng, FRONT_OF_BUTTON_X), *BUTTON_YZ), aim_m=BUTTON_AIM_M)]
+    legs = [Leg((_uniform(rng, FRONT_OF_BUTTON_X), *q.button_yz), aim_m=BUTTON_AIM_M)]
     for k in range(int(rng.integers(2, 4))):
-        y, z = _beside(BUTTON_YZ, _uniform(rng, (0.0, 2 * math.pi)), _uniform(rng, (0.0, 0.008)))
+        y, z = _beside(q.button_yz, _uniform(rng, (0.0, 2 * math.pi)), _uniform(rng, (0.0, 0.008)))
         x = _uniform(rng, SHALLOW_X)
         legs.append(Leg((x, y, z), hold=int(rng.integers(1, 5)), aim_m=BUTTON_AIM_M))
-        legs += _off_button(rng, x, ways)
+        legs += _off_button(rng, x, ways, q)
     return legs
 
 
@@ -652,47 +723,49 @@ def _wait(rng: np.random.Generator, steps: tuple[int, int]) -> Leg:
 def press_start(env: gym.Env, rng: np.random.Generator, steps: int) -> Iterator[Step]:
     """With the food in the shut oven, start and stop it with the button three times (six presses), letting it
     heat 3..9 s between them; touch the button lightly or come up beside it twice without a click."""
+    q = _params(env)
     ways = _spread(rng, 12)
-    presses = [_press(rng, int(rng.integers(1, 4)), ways) for _ in range(6)]
+    presses = [_press(rng, int(rng.integers(1, 4)), ways, q) for _ in range(6)]
     parts: list[list[Leg]] = []
     for k, press in enumerate(presses):
         parts.append(press + [_wait(rng, (3, 10) if k % 2 == 0 else (1, 4))])
     for _ in range(2):
-        parts.insert(int(rng.integers(0, len(parts) + 1)), _hover_button(rng, ways))
+        parts.insert(int(rng.integers(0, len(parts) + 1)), _hover_button(rng, ways, q))
     legs = [leg for part in parts for leg in part]
-    options = _start(rng, (*_cavity_spot(rng), CAVITY_REST_Z), COLD, 0.0, False, HEAT_LEVEL)
+    options = _start(rng, (*_cavity_spot(rng), CAVITY_REST_Z), COLD, 0.0, False, HEAT_LEVEL, q)
     yield from _run(legs, options, env, rng, steps)
 
 
 # -- knob -----------------------------------------------------------------------------------------
-def _turn_knob(rng: np.random.Generator, level: int, target: int) -> list[Leg]:
+def _turn_knob(rng: np.random.Generator, level: int, target: int, q: MicrowaveParams) -> list[Leg]:
     """Come at the knob from the front with the wrist aligned to its bar (sometimes first closing on it
     misaligned, or short of it: near misses), grip it, turn it to `target`, let go and back off."""
-    aligned = KNOB_RAD_PER_LEVEL * level
-    front = (KNOB_XYZ[0] - _uniform(rng, (0.06, 0.09)), KNOB_XYZ[1] + _uniform(rng, (-0.02, 0.02)),
-             KNOB_XYZ[2] + _uniform(rng, (-0.02, 0.02)))
+    aligned = q.knob_rad_per_level * level
+    front = (q.knob_xyz[0] - _uniform(rng, (0.06, 0.09)), q.knob_xyz[1] + _uniform(rng, (-0.02, 0.02)),
+             q.knob_xyz[2] + _uniform(rng, (-0.02, 0.02)))
     legs = [Leg(front, theta=aligned)]
     r = rng.random()
     if r < 0.3:   # misaligned: the fingers close beside the bar
         wrong = float(np.clip(aligned + rng.choice([-1, 1]) * _uniform(rng, (0.3, 0.5)), 0.0, 2.0))
         if abs(wrong - aligned) < 0.3:
             wrong = aligned + _uniform(rng, (0.3, 0.5))
-        legs += [Leg(KNOB_XYZ, theta=wrong, aim_m=TELEOP_FINE_AIM_M), Leg(_here(), theta=wrong, closed=True, hold=1, aim_m=0.0),
+        legs += [Leg(q.knob_xyz, theta=wrong, aim_m=TELEOP_FINE_AIM_M), Leg(_here(), theta=wrong, closed=True, hold=1, aim_m=0.0),
                  Leg(_here(), theta=wrong, aim_m=0.0)]
     elif r < 0.55:   # short of the knob
-        legs += [Leg((KNOB_XYZ[0] - _uniform(rng, (0.035, 0.05)), KNOB_XYZ[1], KNOB_XYZ[2]), theta=aligned,
+        legs += [Leg((q.knob_xyz[0] - _uniform(rng, (0.035, 0.05)), q.knob_xyz[1], q.knob_xyz[2]), theta=aligned,
                      aim_m=TELEOP_FINE_AIM_M),
                  Leg(_here(), theta=aligned, closed=True, hold=1, aim_m=0.0), Leg(_here(), theta=aligned, aim_m=0.0)]
-    legs += [Leg(KNOB_XYZ, theta=aligned, aim_m=TELEOP_FINE_AIM_M), Leg(_here(), theta=aligned, closed=True, hold=1, aim_m=0.0),
-             Leg(KNOB_XYZ, theta=KNOB_RAD_PER_LEVEL * target, closed=True, hold=int(rng.integers(0, 2)), aim_m=0.0),
-             Leg(_here(), theta=KNOB_RAD_PER_LEVEL * target, aim_m=0.0),
-             Leg(front, theta=KNOB_RAD_PER_LEVEL * target)]
+    legs += [Leg(q.knob_xyz, theta=aligned, aim_m=TELEOP_FINE_AIM_M), Leg(_here(), theta=aligned, closed=True, hold=1, aim_m=0.0),
+             Leg(q.knob_xyz, theta=q.knob_rad_per_level * target, closed=True, hold=int(rng.integers(0, 2)), aim_m=0.0),
+             Leg(_here(), theta=q.knob_rad_per_level * target, aim_m=0.0),
+             Leg(front, theta=q.knob_rad_per_level * target)]
     return legs
 
 
 def turn_knob(env: gym.Env, rng: np.random.Generator, steps: int) -> Iterator[Step]:
     """With the food heating in the shut, running oven, set the power in 4..5 turns, through 0 and up
     again at least once, waiting a few seconds between turns."""
+    q = _params(env)
     start = int(rng.integers(1, MAX_LEVEL + 1))
     n = int(rng.integers(4, 6))
     targets = [int(t) for t in rng.integers(1, MAX_LEVEL + 1, n)]
@@ -703,9 +776,9 @@ def turn_knob(env: gym.Env, rng: np.random.Generator, steps: int) -> Iterator[St
     for target in targets:
         if target == level:
             target = (target + 1) % (MAX_LEVEL + 1)
-        legs += _turn_knob(rng, level, target) + [_wait(rng, (1, 5))]
+        legs += _turn_knob(rng, level, target, q) + [_wait(rng, (1, 5))]
         level = target
-    options = _start(rng, (*_cavity_spot(rng), CAVITY_REST_Z), COLD, 0.0, True, start)
+    options = _start(rng, (*_cavity_spot(rng), CAVITY_REST_Z), COLD, 0.0, True, start, q)
     yield from _run(legs, options, env, rng, steps)
 
 

@@ -2,16 +2,15 @@
 
 from __future__ import annotations
 
-import difflib
 import math
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, replace
 from typing import Any, ClassVar
 
 import gymnasium as gym
 import numpy as np
 
-from ichain_cli.sim.base import InteractionEnv
+from ichain_cli.sim.base import InteractionEnv, make_params
 from ichain_cli.sim.demos import Demonstration, Step, rollout
 
 Vec3 = tuple[float, float, float]
@@ -112,17 +111,6 @@ class DispenserParams:
 
 
 DEFAULT = DispenserParams()
-
-
-def make_params(params: dict[str, Any]) -> DispenserParams:
-    """DispenserParams from keyword arguments; an unknown name is a ValueError with the closest match."""
-    names = [f.name for f in fields(DispenserParams)]
-    for name in params:
-        if name not in names:
-            close = difflib.get_close_matches(name, names, n=1)
-            raise ValueError(f"unknown dispenser parameter {name!r}"
-                             + (f" (did you mean {close[0]!r}?)" if close else f"; known: {', '.join(names)}"))
-    return DispenserParams(**params)
 
 
 def to_camera(p_robot: Any, q: DispenserParams = DEFAULT) -> np.ndarray:
@@ -232,7 +220,7 @@ class WaterDispenser(InteractionEnv):
     demonstrations: ClassVar[tuple[Demonstration, ...]] = ()  # set below, after the demonstrators
 
     def __init__(self, *, noise_scale: float = 1.0, **params: Any) -> None:
-        self.params = make_params(params)
+        self.params = make_params(DispenserParams, params, "dispenser")
         super().__init__()
         self.noise_scale = noise_scale
         self._hand_ranges = {v: self.pipeline_spec.objects["hand"].variables[v].range for v in ("x", "y", "z", "theta")}

@@ -162,4 +162,5 @@ def test_execution_with_estimated_labels_never_reads_the_simulators(water, water
                            seed=1, max_steps=60, labels="estimated")
     assert result.failure is None and result.metrics["steps"] == 60
     with pytest.raises(AssertionError, match="ground-truth"):   # the guard does guard
-        label_source("auto", water, water_store.manifest, water_store.model, water_store.support, result.infos[0])
+        label_source("simulator", water, water_store.manifest, water_store.model, water_store.support).reset(
+            {}, result.infos[0])
