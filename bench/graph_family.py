@@ -58,12 +58,15 @@ def draw_dispenser(rng: np.random.Generator) -> dict[str, Any]:
     }
 
 
+def _moved_cm(params: dict[str, Any], default: Any, name: str) -> float:
+    """How far a drawn place is from the default's, cm."""
+    return 100 * float(np.linalg.norm(np.subtract(params[name], getattr(default, name))))
+
+
 def describe_dispenser(params: dict[str, Any]) -> str:
     """One line naming a dispenser: its rates, how far things moved, its camera."""
-    q = wd.DEFAULT
-
     def moved(name: str) -> float:
-        return 100 * float(np.linalg.norm(np.subtract(params[name], getattr(q, name))))
+        return _moved_cm(params, wd.DEFAULT, name)
 
     return (f"heat 1/{1 / params['heat_rate']:.0f} dispense 1/{1 / params['dispense_rate']:.1f} "
             f"pour {params['pour_rate']:.2f}; tank {moved('tank_xy'):.1f} cm, power {moved('power_xy'):.1f} cm, "
@@ -97,10 +100,8 @@ def draw_microwave(rng: np.random.Generator) -> dict[str, Any]:
 
 def describe_microwave(params: dict[str, Any]) -> str:
     """One line naming an oven: its heating, how far things moved, its button and knob, its camera."""
-    q = mw.DEFAULT
-
     def moved(name: str) -> float:
-        return 100 * float(np.linalg.norm(np.subtract(params[name], getattr(q, name))))
+        return _moved_cm(params, mw.DEFAULT, name)
 
     return (f"heat 1/{1 / params['heat_per_level']:.0f} per level; hinge {moved('hinge_xy'):.1f} cm, button "
             f"{moved('button_yz'):.1f} cm, knob {moved('knob_xyz'):.1f} cm off; trigger {params['trigger_depression']}, "

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import difflib
+import math
 from abc import ABC, abstractmethod
 from dataclasses import fields
 from typing import Any, ClassVar, TypeVar
@@ -27,6 +28,16 @@ def make_params(cls: type[P], params: dict[str, Any], what: str) -> P:
             raise ValueError(f"unknown {what} parameter {name!r}"
                              + (f" (did you mean {close[0]!r}?)" if close else f"; known: {', '.join(names)}"))
     return cls(**params)
+
+
+def check_points(params: Any, names: list[tuple[str, int]]) -> None:
+    """Each named field of a frozen params dataclass as a tuple of that many finite floats (in place), or
+    a ValueError naming it."""
+    for name, n in names:
+        value = tuple(float(v) for v in getattr(params, name))
+        if len(value) != n or not all(math.isfinite(v) for v in value):
+            raise ValueError(f"{name} must be {n} finite numbers, got {getattr(params, name)!r}")
+        object.__setattr__(params, name, value)
 
 
 class InteractionEnv(gym.Env, ABC):

@@ -10,7 +10,7 @@ from typing import Any, ClassVar
 import gymnasium as gym
 import numpy as np
 
-from ichain_cli.sim.base import InteractionEnv, make_params
+from ichain_cli.sim.base import InteractionEnv, check_points, make_params
 from ichain_cli.sim.demos import Demonstration, Step, rollout
 from ichain_cli.sim.water_dispenser import TELEOP_FINE_AIM_M, Leg, Teleop
 
@@ -102,11 +102,7 @@ class MicrowaveParams:
         if not 0.0 < self.knob_rad_per_level <= min(2 * KNOB_ALIGN_RAD, 2.0 / MAX_LEVEL):
             raise ValueError(f"knob_rad_per_level must be in (0, {min(2 * KNOB_ALIGN_RAD, 2.0 / MAX_LEVEL):g}], "
                              f"got {self.knob_rad_per_level!r}")
-        for name, n in (("hinge_xy", 2), ("button_yz", 2), ("knob_xyz", 3), ("camera_offset", 3)):
-            value = tuple(float(v) for v in getattr(self, name))
-            if len(value) != n or not all(math.isfinite(v) for v in value):
-                raise ValueError(f"{name} must be {n} finite numbers, got {getattr(self, name)!r}")
-            object.__setattr__(self, name, value)
+        check_points(self, [("hinge_xy", 2), ("button_yz", 2), ("knob_xyz", 3), ("camera_offset", 3)])
 
 
 DEFAULT = MicrowaveParams()

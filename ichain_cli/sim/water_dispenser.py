@@ -10,7 +10,7 @@ from typing import Any, ClassVar
 import gymnasium as gym
 import numpy as np
 
-from ichain_cli.sim.base import InteractionEnv, make_params
+from ichain_cli.sim.base import InteractionEnv, check_points, make_params
 from ichain_cli.sim.demos import Demonstration, Step, rollout
 
 Vec3 = tuple[float, float, float]
@@ -98,11 +98,7 @@ class DispenserParams:
         if not (isinstance(self.trigger_depression, int) and 0 <= self.trigger_depression < MAX_DEPRESSION):
             raise ValueError(f"trigger_depression must be an integer in 0..{MAX_DEPRESSION - 1}, "
                              f"got {self.trigger_depression!r}")
-        for name, n in (("tank_xy", 2), ("power_xy", 2), ("dispense_xy", 2), ("camera_origin", 3)):
-            value = tuple(float(v) for v in getattr(self, name))
-            if len(value) != n or not all(math.isfinite(v) for v in value):
-                raise ValueError(f"{name} must be {n} finite numbers, got {getattr(self, name)!r}")
-            object.__setattr__(self, name, value)
+        check_points(self, [("tank_xy", 2), ("power_xy", 2), ("dispense_xy", 2), ("camera_origin", 3)])
 
     @property
     def rotation(self) -> np.ndarray:
