@@ -644,6 +644,12 @@ def close_door(env: gym.Env, rng: np.random.Generator, steps: int) -> Iterator[S
 # -- button ---------------------------------------------------------------------------------------
 BUTTON_AIM_M = TELEOP_FINE_AIM_M / 2
 PRESS_X = (BUTTON_FACE_X + 0.018, BUTTON_FACE_X + 0.022)   # pressing depth: depression 4..6 with room for shake
+
+
+def _press_x(q: MicrowaveParams) -> tuple[float, float]:
+    """PRESS_X for the oven's own trigger: as far past it as the sample logs' operator pressed past 3."""
+    deeper = (q.trigger_depression - TRIGGER_DEPRESSION) * METRES_PER_PX
+    return (PRESS_X[0] + deeper, PRESS_X[1] + deeper)
 SHALLOW_X = (BUTTON_FACE_X - 0.01, BUTTON_FACE_X + 0.006)  # on the button, not pushed past 1
 # In front of the button, clear of its band; one step (5 cm) from pressing depth, so leaving straight
 # back the first state off the button is a centimetre or more clear of it.
@@ -679,7 +685,7 @@ def _press(rng: np.random.Generator, hold: int, ways: Iterator[float], q: Microw
     """One press: come onto the button (straight in, or sliding on at depth from beside it), push it
     past 3, hold (at least a step: the depth the hand reaches while on the button is what counts),
     sometimes ease off to a light touch a moment, and come off (straight back, or sliding off sideways)."""
-    x = _uniform(rng, PRESS_X)
+    x = _uniform(rng, _press_x(q))
     legs: list[Leg] = []
     if rng.random() < 0.5:
         legs.append(Leg((_uniform(rng, FRONT_OF_BUTTON_X), *q.button_yz), aim_m=BUTTON_AIM_M))
@@ -698,7 +704,7 @@ def _hover_button(rng: np.random.Generator, ways: Iterator[float], q: MicrowaveP
     beside it at pressing depth: near misses."""
     if rng.random() < 0.3:
         y, z = _beside(q.button_yz, next(ways), _uniform(rng, (0.028, 0.04)))
-        x = _uniform(rng, PRESS_X)
+        x = _uniform(rng, _press_x(q))
         return [Leg((_uniform(rng, FRONT_OF_BUTTON_X), y, z), aim_m=BUTTON_AIM_M),
                 Leg((x, y, z), hold=int(rng.integers(1, 4)), aim_m=BUTTON_AIM_M),
                 Leg((_uniform(rng, FRONT_OF_BUTTON_X), y, z), aim_m=BUTTON_AIM_M)]
