@@ -274,7 +274,8 @@ class InteractionFilter:
         if e.forward is None or not e.outputs:
             return 0.0
         observed = _row(e.outputs, after, after)[0]
-        active = predict(self.load(e.forward), e.forward, self._as_seen(e, _row(e.forward.inputs, before, after)))[0]
+        x = self._as_seen(e, _row(e.forward.inputs, before, after))[0]
+        active = predict(self.load(e.forward), e.forward, x[None, :])[0]
         active = np.array([active[e.forward.outputs.index(o)] for o in e.outputs], dtype=float)
         if e.passive is not None:
             still = predict(self.load(e.passive), e.passive, _row(e.passive.inputs, before, after))[0]
@@ -284,7 +285,6 @@ class InteractionFilter:
         apart = float(np.sqrt(np.sum(((active - still) / e.sd) ** 2)))
         shown = 0.0 if apart < self.settings.alike else \
             float(0.5 * np.sum(((observed - still) / e.sd) ** 2 - ((observed - active) / e.sd) ** 2))
-        x = self._as_seen(e, _row(e.forward.inputs, before, after))[0]
         if e.relations is not None:
             mean, scale, null = e.relations
             if float(np.max(np.abs(null @ ((x - mean) / scale)))) > self.settings.exact_offset:
