@@ -32,7 +32,7 @@ import numpy as np
 from ichain_cli.errors import PlanError
 from ichain_cli.learn.fit import predict
 from ichain_cli.plan.skills import _scale, find_switch, typical_switch
-from ichain_cli.plan.status import StatusSettings, largest_step
+from ichain_cli.plan.status import StatusSettings, exact_relations, largest_step
 from ichain_cli.spec import Condition, Pipeline, Task, Variable, parse_condition
 from ichain_cli.store.manifest import Manifest, ModelEntry
 
@@ -346,8 +346,7 @@ class Sequencer:
                 target, idle = best[c], now[k] if src == self.p.robot else eff.reference[c - n]
                 lo, hi = float(eff.rows[:, c].min()), float(eff.rows[:, c].max())
                 tol = max(0.25 * (hi - lo), 0.02 * _width(var), 0.5 if var.type in ("bool", "int") else 0.0)
-                X = best.copy()
-                X[c] = idle
+                X = self._kept(eff, best, c, idle)
                 if abs(idle - target) > 1e-9 and float(self.gain(eff, X[None, :])[0]) < SENSITIVE * full:
                     if var.type == "bool":
                         goal = Goal(src, (v,), "near", (target,), (0.5,), aim=target)
@@ -365,6 +364,27 @@ class Sequencer:
                         else Goal(src, (v,), "<=", (hi + margin,))
                 out.append((goal, src != self.p.robot and self._lasts(src, best[start:start + len(now)], k, tol)))
         return out
+
+    def _kept(self, eff: Effect, best: np.ndarray, c: int, value: float) -> np.ndarray:
+        """The effect row `best` with column c set to `value`, and the successor's own state moved (least
+        far) to keep every linear relation the model's data kept exactly: the demonstrations' water always
+        added up to one full cup, so a model may read the tank's next level off the cup's water as well as
+        off what poured; asked what an emptier cup does, it is answered with the tank holding the rest, as
+        in every row it was fitted on, not with water from nowhere."""
+        X = best.copy()
+        X[c] = value
+        if eff.entry.file not in self._relations:
+            self._relations[eff.entry.file] = exact_relations(eff.entry, self.support)
+        found = self._relations[eff.entry.file]
+        if found is None:
+            return X
+        mean, scale, null = found
+        n = len(self.names(self.p.edges[eff.edges[0]].to))
+        off = null @ ((X - mean) / scale) - null @ ((best - mean) / scale)
+        own = null[:, :n] / scale[:n]
+        if np.max(np.abs(off)) > 1e-12 and np.any(own):
+            X[:n] -= np.linalg.pinv(own) @ off
+        return X
 
     def _lasts(self, obj: str, s: np.ndarray, k: int, tol: float) -> bool:
         """Whether the passive dynamics keep variable k of `obj` where it is in state `s` (a tank's heat)."""
@@ -828,6 +848,7 @@ class Sequencer:
         self._tried: dict[tuple[str, bool], list[np.ndarray]] = {}
         self._waived: set[tuple[str, str]] = set()   # (effect, need key): a seen-with need it goes without
         self._movable: dict[str, list[str]] = {}
+        self._relations: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray] | None] = {}
         self._at_target = 0
         self._previous: Obs | None = None   # the observation of the step before, in execution
         self.active: dict[str, bool] = {}

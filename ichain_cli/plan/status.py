@@ -152,7 +152,7 @@ class InteractionFilter:
                          outputs, self._noise(manifest, e.to, outputs, forward, passive),
                          self._constant(forward, support), _spacing(forward, support),
                          _spacing(models.get("activation"), support),
-                         _relations(forward, support, self.settings.exact))
+                         exact_relations(forward, support, self.settings.exact))
             self.edges.append(self._separated(edge, support))
         self.belief: dict[str, float] = {}
         self._previous: Obs | None = None
@@ -324,8 +324,8 @@ def _spacing(entry: ModelEntry | None, support: Callable[[ModelEntry], np.ndarra
     return rows, scale, float(np.quantile(d.min(axis=1), 0.95))
 
 
-def _relations(forward: ModelEntry | None, support: Callable[[ModelEntry], np.ndarray | None] | None,
-               exact: float) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+def exact_relations(forward: ModelEntry | None, support: Callable[[ModelEntry], np.ndarray | None] | None,
+                    exact: float = StatusSettings.exact) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
     """The linear relations the forward model's training inputs all keep exactly: (their mean, spread, and
     the directions of no variance, in spreads, one per row); None where there are none. Inputs that never
     varied are left out (given 0 weight): the episode-constant ones are snapped to what was seen anyway."""

@@ -13,7 +13,9 @@ from ichain_cli.learn.fit import learn
 from ichain_cli.learn.segment import segment
 from ichain_cli.logs.reader import expand_log_paths, iter_episodes
 from ichain_cli.plan.sequence import Goal, NoPlanError, Sequencer, goal_from_condition, task_goals
+from ichain_cli.record import record_demonstrations
 from ichain_cli.sim.registry import make_simulator
+from ichain_cli.sim.water_dispenser import WaterDispenser
 from ichain_cli.spec import load_pipeline, parse_condition
 from ichain_cli.store.store import Store, save_store
 
@@ -258,3 +260,23 @@ def test_the_planner_names_no_domain():
         words = {n.value for n in ast.walk(tree) if isinstance(n, ast.Constant) and isinstance(n.value, str)
                  and id(n) not in docstrings} | {n.id for n in ast.walk(tree) if isinstance(n, ast.Name)}
         assert not {w for w in words for o in names if o in w.split("/") or o == w}, source
+
+
+def test_a_need_read_along_a_relation_the_data_always_kept_is_not_asked(water, tmp_path):
+    """A dispenser of the family (bench/graph_family.py, seed 1, member 12) whose demonstrations all carried
+    a full cup to an empty tank: its pouring model may read the tank's next level off the cup's water
+    (one minus it) as well as off what poured. The pour needs the cup tilted (dwater), not emptier first
+    — asked for an emptier cup, the planner poured the water out on its way to the tank."""
+    params = {"heat_rate": 0.0195, "dispense_rate": 0.0824, "pour_rate": 0.159, "tank_xy": (0.5586, 0.1878),
+              "power_xy": (0.6415, 0.0574), "dispense_xy": (0.6033, 0.2884), "camera_yaw": 0.212,
+              "camera_origin": (0.4789, 0.0399, -0.0837)}
+    record_demonstrations(WaterDispenser(**params), water, tmp_path / "logs", episodes=2, seed=3607448012)
+    result = learn(water, segment(water, iter_episodes([tmp_path / "logs"], water)))
+    st = save_store(tmp_path / "store", result.manifest, result.blobs)
+    seq = Sequencer(water, st.manifest, st.model, st.support, [])
+    pour = seq.effect("cup/tank", ("cup/tank",), ("cup",), seq.model("cup/tank", "forward"), "water", 1.0)
+    assert pour is not None
+    env = WaterDispenser(**params)
+    obs, _ = env.reset(seed=0, options={"state": water.tasks["hot_water"].reset_state(0)})
+    needs = [g for g, _ in seq.predecessor_goals(pour, obs)]
+    assert [g.vars for g in needs] == [("dwater",)] and needs[0].op == "<=", [g.text() for g in needs]
