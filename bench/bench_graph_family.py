@@ -39,6 +39,7 @@ from bench_family import THREAD_VARS, _fmt, _limit_threads, cached_store, log_st
 from graph_family import FAMILIES, describe, draw  # noqa: E402
 
 from ichain_cli.execute import run_goal_task  # noqa: E402
+from ichain_cli.plan.status import LABELS  # noqa: E402
 from ichain_cli.record import record_demonstrations  # noqa: E402
 from ichain_cli.sim.microwave import DOOR_SHUT_RAD, Microwave  # noqa: E402
 from ichain_cli.sim.water_dispenser import WaterDispenser  # noqa: E402
@@ -160,7 +161,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--work", type=Path, required=True, help="folder for each member's logs and store")
     parser.add_argument("--jobs", type=int, default=2, help="members run in parallel processes (default 2)")
     parser.add_argument("--refresh", action="store_true", help="record and learn again even where member.json matches")
-    parser.add_argument("--labels", default="estimated", choices=["estimated", "simulator"],
+    parser.add_argument("--labels", default="estimated", choices=LABELS,
                         help="where the runs' interaction status comes from (ichain execute --labels; default "
                              "estimated)")
     parser.add_argument("--json", type=Path, dest="json_out", help="write every run's row to this JSON file")
