@@ -71,18 +71,10 @@ def _compile(model: Any) -> Compiled | None:
 
         return Compiled(predict)
     if isinstance(model, Pipeline):
-        steps = [_transform(step) for _, step in model.steps[:-1]]
-        if any(t is None for t in steps):
-            return None
+        before = _chain([_transform(step) for _, step in model.steps[:-1]])
         final = _compile(model.steps[-1][1])
-        if final is None:
+        if before is None or final is None:
             return None
-
-        def before(X: np.ndarray) -> np.ndarray:
-            for t in steps:
-                X = t(X)
-            return X
-
         return Compiled(lambda X: final.predict(before(X)),
                         (lambda X: final.proba(before(X))) if final.proba is not None else None)
     if isinstance(model, Ridge):
@@ -170,17 +162,21 @@ def _transform(step: Any) -> Transform | None:
         columns = np.asarray(parts[0][2], dtype=int)
         return lambda X: X[:, columns]
     if isinstance(step, Pipeline):
-        inner = [_transform(s) for _, s in step.steps]
-        if any(t is None for t in inner):
-            return None
-
-        def chained(X: np.ndarray) -> np.ndarray:
-            for t in inner:
-                X = t(X)
-            return X
-
-        return chained
+        return _chain([_transform(s) for _, s in step.steps])
     return None
+
+
+def _chain(transforms: list[Transform | None]) -> Transform | None:
+    """The transforms applied in turn; None if any is None (a step this module does not read)."""
+    if any(t is None for t in transforms):
+        return None
+
+    def chained(X: np.ndarray) -> np.ndarray:
+        for t in transforms:
+            X = t(X)
+        return X
+
+    return chained
 
 
 def _identity(how: Any) -> bool:

@@ -274,14 +274,14 @@ class InteractionFilter:
         if e.forward is None or not e.outputs:
             return 0.0
         observed = _row(e.outputs, after, after)[0]
-        x = self._as_seen(e, _row(e.forward.inputs, before, after))[0]
+        raw = _row(e.forward.inputs, before, after)
+        x = self._as_seen(e, raw)[0]
         active = predict(self.load(e.forward), e.forward, x[None, :])[0]
         active = np.array([active[e.forward.outputs.index(o)] for o in e.outputs], dtype=float)
-        if e.passive is not None:
-            still = predict(self.load(e.passive), e.passive, _row(e.passive.inputs, before, after))[0]
-            still = np.array([still[e.passive.outputs.index(o)] for o in e.outputs], dtype=float)
-        else:
-            still = _row(e.outputs, before, before)[0]
+        still_rows = self._still(e, raw)
+        if still_rows is None:   # a forward model without its successor's own state among its inputs
+            return 0.0
+        still = still_rows[0]
         apart = float(np.sqrt(np.sum(((active - still) / e.sd) ** 2)))
         shown = 0.0 if apart < self.settings.alike else \
             float(0.5 * np.sum(((observed - still) / e.sd) ** 2 - ((observed - active) / e.sd) ** 2))
