@@ -24,7 +24,7 @@ empty, the tank drained) counts as reached as far as it can be.
 from __future__ import annotations
 
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Literal
 
 import numpy as np
@@ -32,7 +32,7 @@ import numpy as np
 from ichain_cli.errors import PlanError
 from ichain_cli.learn.fit import predict
 from ichain_cli.plan.skills import _scale, find_switch, typical_switch
-from ichain_cli.plan.status import StatusSettings, exact_relations, largest_step
+from ichain_cli.plan.status import StatusSettings, exact_relations, largest_step, spacing, within_reach
 from ichain_cli.spec import Condition, Pipeline, Task, Variable, parse_condition
 from ichain_cli.store.manifest import Manifest, ModelEntry
 
@@ -44,6 +44,8 @@ MARGIN = 0.05         # a state this far (share of the range) outside where an e
 SWITCH_TOL = 0.005      # the robot within this share of each variable's range of a switching target is there
 SWITCH_STEPS = 3        # ... and standing there this many steps without the switch, the target is wrong
 STALL_STEPS = 6        # driving a goal this many steps without progress: it is as reached as it gets
+ARRIVED = 0.02         # a robot this near (share of each range) its switching state sets its discrete settings
+SEEN_WITH = 0.03       # the other object within this share of its ranges of a demonstrated switch is as it was
 
 
 class NoPlanError(PlanError):
@@ -231,10 +233,15 @@ class Sequencer:
             o = entry.outputs.index(column)
             noise = float(np.sqrt(entry.noise_covariance[o][o])) if entry.noise_covariance else 0.0
             change = pred[:, o] - S[:, k]
-            eps = max(2.0 * noise, 0.01 * _width(var))
+            # a discrete value the model changes by half a unit is set, not drifting: one toggle each way
+            # is enough (a dozen presses of an oven's button, ten of them switching it on); a continuous
+            # one must be moved both ways more often than a few fitting errors would
+            discrete = var.type in ("bool", "int")
+            eps = 0.5 if discrete else max(2.0 * noise, 0.01 * _width(var))
+            least = 1 if discrete else 3
             up, down = int((change > eps).sum()), int((change < -eps).sum())
             lasting = float(np.mean(np.abs(stays[:, k] - S[:, k]) <= eps)) > 0.5
-            if (up >= 3 and down >= 3) or (up + down >= 3 and not lasting):
+            if (up >= least and down >= least) or (up + down >= 3 and not lasting):
                 out.append(v)
         return out
 
@@ -274,8 +281,11 @@ class Sequencer:
         # a share of the most anything moves the variable in a step): a passive model fitted where the food
         # rests misjudges it in the hand by as much, and a held dish would seem to be heated by the hand
         settings = StatusSettings()
-        floor = max(2.0 * noise, 1e-3 * _width(self.p.objects[succ].variables[var]),
-                    settings.alike * settings.step_share * largest_step(self.manifest, succ, var))
+        kind = self.p.objects[succ].variables[var]
+        # a discrete value's "noise" is how often its model missed a toggle out of sample: a predicted change
+        # of more than half a unit is a change, whatever that rate
+        spread = min(2.0 * noise, 0.5) if kind.type in ("bool", "int") else 2.0 * noise
+        floor = max(spread, 1e-3 * _width(kind), settings.alike * settings.step_share * largest_step(self.manifest, succ, var))
         if gains.max() <= floor:
             return None
         rows = gains > max(floor, EFFECT_SHARE * gains.max())
@@ -345,6 +355,10 @@ class Sequencer:
                 # where the edge idles
                 target, idle = best[c], now[k] if src == self.p.robot else eff.reference[c - n]
                 lo, hi = float(eff.rows[:, c].min()), float(eff.rows[:, c].max())
+                if src != self.p.robot and var.type == "int":
+                    # a setting is judged at the far end of those the effect was seen at (the knob's lowest
+                    # level), not at the median of rows it did little in (food already hot, at any level)
+                    idle = lo if target - lo >= hi - target else hi
                 tol = max(0.25 * (hi - lo), 0.02 * _width(var), 0.5 if var.type in ("bool", "int") else 0.0)
                 X = self._kept(eff, best, c, idle)
                 if abs(idle - target) > 1e-9 and float(self.gain(eff, X[None, :])[0]) < SENSITIVE * full:
@@ -413,7 +427,19 @@ class Sequencer:
 
     # -- the regression -----------------------------------------------------------------------------
     def holds(self, goal: Goal, obs: Obs) -> bool:
-        return goal.holds(obs) or goal.key in self.relaxed
+        """Whether `goal` holds for the regression: reached, or as reached as it gets. Where an object must
+        end is reached only once it is within half the task's tolerance, and holds then until it leaves the
+        tolerance: the step that first brings it inside may end anywhere in it, and an observation a few
+        millimetres off must not leave the true place outside."""
+        if goal.key in self.relaxed:
+            return True
+        if not goal.returns:
+            return goal.holds(obs)
+        if not goal.holds(obs):
+            self._settled.discard(goal.key)
+        elif replace(goal, tol=tuple(t / 2 for t in goal.tol)).holds(obs):
+            self._settled.add(goal.key)
+        return goal.key in self._settled
 
     def decide(self, obs: Obs, active: dict[str, bool]) -> Leaf | None:
         """What the robot does this step toward the task; None when every goal holds."""
@@ -431,10 +457,28 @@ class Sequencer:
             leaf = next(steps)
         finally:
             steps.close()  # the rest of the regression is for later steps
+        if self._hold is not None and self._hold[0] != " <- ".join(leaf.why):
+            self._hold = None
         self._track(obs)
         self._watch_switch(leaf, obs)
         self._previous = obs
-        return leaf
+        return self._arriving(leaf, obs)
+
+    def _arriving(self, leaf: Leaf, obs: Obs) -> Leaf:
+        """An activation's robot keeps its discrete settings (the gripper) as they are until its continuous
+        state is there: a hand closed on the way to the food passes the door's handle as if gripping it,
+        and the status estimate cannot tell it did not. (Letting go is done at once, where it is.)"""
+        if leaf.edge is None or not leaf.want or leaf.chain != (self.p.robot,):
+            return leaf
+        kinds = self.types(self.p.robot)
+        smooth = np.array([v.type == "float" for v in kinds])
+        now = self.state(obs, self.p.robot)
+        if not smooth.any() or smooth.all():
+            return leaf
+        off = np.abs(now - leaf.target) / _scale(kinds)
+        if float(off[smooth].max()) <= ARRIVED:
+            return leaf
+        return replace(leaf, target=np.where(smooth, leaf.target, now))
 
     def outline(self, obs: Obs, active: dict[str, bool]) -> list[Leaf]:
         """The whole regression from this state, for every unmet goal in order, each need expanded once:
@@ -522,7 +566,7 @@ class Sequencer:
             after = self.passive_next(goal.obj, self.state(obs, goal.obj)[None, :])[0]
             if Goal(goal.obj, goal.vars, goal.op, goal.values, goal.tol).holds(
                     {goal.obj: dict(zip(self.names(goal.obj), after))}):
-                yield Leaf((robot,), self.state(obs, robot), why + [f"wait: {goal.obj} gets there by itself"])
+                yield self._wait(obs, why + [f"wait: {goal.obj} gets there by itself"])
                 return
         var, direction = goal.vars[0], 1.0 if goal.op == ">=" else -1.0
         options = self.effects(goal.obj, var, direction)
@@ -567,9 +611,38 @@ class Sequencer:
             yield Leaf((robot,), self.best_row(eff, obs)[start:start + len(self.names(robot))].copy(), why)
             return
         if not drive:  # the edges do it by themselves once on: wait, holding the robot still
-            yield Leaf((robot,), self.state(obs, robot), why + ["wait"])
+            for edge in self._let_go(eff):
+                yield from self.deactivate(edge, obs, depth + 1, why + ["let go: it works without"])
+            yield self._wait(obs, why + ["wait"])
             return
         yield from self.achieve(drive[0], obs, depth + 1, why, force=True)
+
+    def _let_go(self, eff: Effect) -> list[str]:
+        """The robot's active edges to the effect's parents that the effect was seen working without: in
+        most of its rows the parent is in a state its passive model keeps, with nothing acting on it (an
+        oven switched on, its button out). The robot lets go of those while it waits, as the
+        demonstrations did; held on, its own shake may work them again (a toggle pressed twice). A button
+        that heats only while held down was seen working only pushed in, where it does not stay: kept."""
+        out = []
+        for e in self.p.interactions:
+            if e.from_ != self.p.robot or e.to not in eff.parents or not self.active.get(e.name, False) \
+                    or e.to not in self.manifest.passive:
+                continue
+            start, n = dict(self.blocks(eff))[e.to], len(self.names(e.to))
+            seen = eff.rows[:, start:start + n]
+            off = np.abs(self.passive_next(e.to, seen) - seen) / _scale(self.types(e.to))
+            if float(np.mean(off.max(axis=1) <= SEEN_WITH)) > 0.5:
+                out.append(e.name)
+        return out
+
+    def _wait(self, obs: Obs, why: list[str]) -> Leaf:
+        """Hold the robot where it was when this wait began: held at wherever it is each step, its own
+        noise walks it off what it holds (a button pushed to the edge of its travel, let go and pushed
+        again, toggles the oven off)."""
+        key = " <- ".join(why)
+        if self._hold is None or self._hold[0] != key:
+            self._hold = (key, self.state(obs, self.p.robot))
+        return Leaf((self.p.robot,), self._hold[1].copy(), why)
 
     def _need(self, eff: Effect, need: Goal, obs: Obs, depth: int, why: list[str]) -> Iterator[Leaf]:
         """Achieve a state the effect needs. A need read off where the effect was seen (`aim` None: heating
@@ -783,7 +856,8 @@ class Sequencer:
                 trial = found.copy()
                 trial[k] = x
                 if switches(trial):  # and a unit past it: a border drawn from few switches is not exact
-                    low, high = self.p.objects[obj].variables[v].range or (-np.inf, np.inf)
+                    kind = self.p.objects[obj].variables[v]
+                    low, high = (0.0, 1.0) if kind.type == "bool" else kind.range or (-np.inf, np.inf)
                     value = float(np.clip(x + step, low, high))
                     break
             goals.append(Goal(obj, (v,), ">=", (value - 0.5,)) if step > 0 else Goal(obj, (v,), "<=", (value + 0.5,)))
@@ -817,6 +891,17 @@ class Sequencer:
         n_obj = len(s_obj)
         tries = [s_now]
         other_movable = self.movable(other)
+        if not assume and support is not None and len(support) and other_movable:
+            # what the robot places of the other object counts too: a tree's box reaches past every
+            # demonstration, and a door shut on food held short of the cavity heats nothing
+            # (within the reach the status filter believes a switch in)
+            part = support[:, n_src:] if obj == src else support[:, :n_src]
+            idx = [self.names(other).index(v) for v in other_movable]
+            seen = spacing(part[:, idx])
+            if seen is not None:
+                support = support[within_reach(seen, s_now[idx], StatusSettings().unseen_reach)]
+                if not len(support):
+                    return None
         if assume:
             if support is None or not len(support) or not other_movable:
                 return None
@@ -850,5 +935,7 @@ class Sequencer:
         self._movable: dict[str, list[str]] = {}
         self._relations: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray] | None] = {}
         self._at_target = 0
+        self._settled: set[str] = set()   # goals where an object must end, reached (see holds)
+        self._hold: tuple[str, np.ndarray] | None = None   # the wait under way and where it holds the robot
         self._previous: Obs | None = None   # the observation of the step before, in execution
         self.active: dict[str, bool] = {}

@@ -122,7 +122,9 @@ class _Edge:
     constant: list[tuple[int, np.ndarray]] | None = None   # forward inputs constant per episode: values seen
     seen: tuple[np.ndarray, np.ndarray, float] | None = None   # forward support (scaled), its scale, spacing
     switched: tuple[np.ndarray, np.ndarray, float] | None = None   # likewise, the states it switched on from
+    settings_seen: tuple[list[int], np.ndarray, np.ndarray] | None = None   # ... their discrete inputs' spans
     relations: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None   # exact relations of the forward support
+    moves: frozenset[str] = frozenset()   # the outputs its forward model was seen to move
 
 
 class InteractionFilter:
@@ -152,10 +154,25 @@ class InteractionFilter:
                          outputs, self._noise(manifest, e.to, outputs, forward, passive),
                          self._constant(forward, support), _spacing(forward, support),
                          _spacing(models.get("activation"), support),
-                         exact_relations(forward, support, self.settings.exact))
+                         self._discrete_span(models.get("activation"), support),
+                         exact_relations(forward, support, self.settings.exact), frozenset(outputs))
             self.edges.append(self._separated(edge, support))
         self.belief: dict[str, float] = {}
         self._previous: Obs | None = None
+
+    def _discrete_span(self, entry: ModelEntry | None, support: Callable[[ModelEntry], np.ndarray | None] | None
+                       ) -> tuple[list[int], np.ndarray, np.ndarray] | None:
+        """The integer and boolean inputs of a classifier and the span of each over the states it was seen
+        switching in: a knob at 0 was never seen to set food heating, however near the food's place is to
+        where it did — a tree fitted to switches that all came with the knob already turned splits on the
+        food alone, and a distance over every input lets one unit of knob pass."""
+        rows = support(entry) if entry is not None and support is not None else None
+        if rows is None or not len(rows):
+            return None
+        cols = [k for k, name in enumerate(entry.inputs)
+                if self.p.objects[name.split(".", 1)[0]].variables[name.split(".", 1)[1].rsplit("[", 1)[0]].type
+                in ("int", "bool")]
+        return (cols, rows[:, cols].min(axis=0), rows[:, cols].max(axis=0)) if cols else None
 
     @staticmethod
     def _constant(forward: ModelEntry | None, support: Callable[[ModelEntry], np.ndarray | None] | None
@@ -221,7 +238,8 @@ class InteractionFilter:
     def reset(self, obs: Obs, info: Any = None) -> dict[str, bool]:
         """Start a run at `obs`: each edge on with its activation classifier's probability there. (`info`,
         the simulator's, is not read: the signature is LabelSource's.)"""
-        self.belief = {e.name: self._clip(self._switch(e.activation, obs, e.switched)) if e.activation else 0.0
+        self.belief = {e.name: self._clip(self._switch(e.activation, obs, e.switched, e.settings_seen))
+                       if e.activation else 0.0
                        for e in self.edges}
         self._previous = obs
         return self.status
@@ -232,14 +250,19 @@ class InteractionFilter:
             return self.reset(obs)
         before = self._previous
         cap = self.settings.evidence_cap
+        on_now = [e for e in self.edges if self.belief[e.name] > 0.5]
         for e in self.edges:
             b = self.belief[e.name]
+            # what another edge believed on moves says nothing of this one: food carried into the cavity
+            # moves as the knob's model, fitted on steps the hand was putting it there, has it move
+            taken = frozenset().union(*(o.moves for o in on_now if o is not e and o.succ == e.succ))
             # the activation classifier is believed where the demonstrations switched the edge on, not
             # where it extrapolates (a cup let go 4 cm from any place it was seen under the spout)
-            on = self._switch(e.activation, before, e.switched)
+            on = self._switch(e.activation, before, e.switched, e.settings_seen)
             off = self._switch(e.deactivation, before) if e.deactivation else 0.0
             prior = self._clip(b * (1.0 - off) + (1.0 - b) * on)
-            logit = float(np.log(prior / (1.0 - prior))) + float(np.clip(self._evidence(e, before, obs), -cap, cap))
+            shown = self._evidence(e, before, obs, taken)
+            logit = float(np.log(prior / (1.0 - prior))) + float(np.clip(shown, -cap, cap))
             self.belief[e.name] = self._clip(1.0 / (1.0 + np.exp(-logit)))
         self._previous = obs
         return self.status
@@ -247,14 +270,17 @@ class InteractionFilter:
     def _clip(self, b: float) -> float:
         return float(np.clip(b, self.settings.floor, 1.0 - self.settings.floor))
 
-    def _switch(self, entry: ModelEntry | None, obs: Obs, seen: tuple[np.ndarray, np.ndarray, float] | None = None
-                ) -> float:
+    def _switch(self, entry: ModelEntry | None, obs: Obs, seen: tuple[np.ndarray, np.ndarray, float] | None = None,
+                span: tuple[list[int], np.ndarray, np.ndarray] | None = None) -> float:
         """The classifier's switching probability at `obs` (at most switch_max); 0 without one, or away from
-        every state the demonstrations switched in (`seen`, where given)."""
+        every state the demonstrations switched in (`seen`, where given), or with a discrete input outside
+        the values they switched at (`span`)."""
         if entry is None:
             return 0.0
         x = _row(entry.inputs, obs, obs)
         if not _near(seen, x[0], self.settings):
+            return 0.0
+        if span is not None and (np.any(x[0, span[0]] < span[1]) or np.any(x[0, span[0]] > span[2])):
             return 0.0
         return min(float(predict_proba(self.load(entry), entry, x)[0]), self.settings.switch_max)
 
@@ -269,8 +295,12 @@ class InteractionFilter:
             X[:, c] = _snap(X[:, c], seen)
         return X
 
-    def _evidence(self, e: _Edge, before: Obs, after: Obs) -> float:
-        """log p(after | edge drove the step) - log p(after | it did not), from the successor's outputs."""
+    def _evidence(self, e: _Edge, before: Obs, after: Obs, taken: frozenset[str] = frozenset()) -> float:
+        """log p(after | edge drove the step) - log p(after | it did not), from the successor's outputs but
+        those in `taken`."""
+        if taken & set(e.outputs):
+            keep = [o not in taken for o in e.outputs]
+            e = replace(e, outputs=[o for o, k in zip(e.outputs, keep) if k], sd=e.sd[np.array(keep, dtype=bool)])
         if e.forward is None or not e.outputs:
             return 0.0
         observed = _row(e.outputs, after, after)[0]
@@ -282,9 +312,17 @@ class InteractionFilter:
         if still_rows is None:   # a forward model without its successor's own state among its inputs
             return 0.0
         still = still_rows[0]
-        apart = float(np.sqrt(np.sum(((active - still) / e.sd) ** 2)))
+        # an edge shows itself by what it moves: where its model has the output stay (food resting in the
+        # cavity, whatever the knob), a passive model that has it drift there is wrong, not evidence
+        now = _row([o.replace("[t+1]", "[t]") for o in e.outputs], before, before)[0]
+        moving = np.abs(active - now) / e.sd >= self.settings.alike
+        apart = float(np.sqrt(np.sum(((active - still)[moving] / e.sd[moving]) ** 2)))
+        # and without the edge the successor follows its passive dynamics, or stays where it is where the
+        # passive model, fitted on it at rest elsewhere, is wrong (a dish in the cavity it has drift away)
+        unmoved = min(float(np.sum(((observed - still)[moving] / e.sd[moving]) ** 2)),
+                      float(np.sum(((observed - now)[moving] / e.sd[moving]) ** 2)))
         shown = 0.0 if apart < self.settings.alike else \
-            float(0.5 * np.sum(((observed - still) / e.sd) ** 2 - ((observed - active) / e.sd) ** 2))
+            float(0.5 * (unmoved - np.sum(((observed - active)[moving] / e.sd[moving]) ** 2)))
         if e.relations is not None:
             mean, scale, null = e.relations
             if float(np.max(np.abs(null @ ((x - mean) / scale)))) > self.settings.exact_offset:
@@ -304,17 +342,18 @@ def largest_step(manifest: Manifest, obj: str, var: str) -> float:
 
 def _near(seen: tuple[np.ndarray, np.ndarray, float] | None, x: np.ndarray, settings: StatusSettings) -> bool:
     """Whether `x` lies within `unseen_reach` spacings of a row of `seen` (`_spacing`); True without rows."""
-    if seen is None:
-        return True
-    rows, scale, spacing = seen
-    return float(np.min(np.linalg.norm((rows - x) / scale, axis=1))) <= settings.unseen_reach * spacing
+    return seen is None or bool(within_reach(seen, x, settings.unseen_reach).any())
 
 
-def _spacing(entry: ModelEntry | None, support: Callable[[ModelEntry], np.ndarray | None] | None
-             ) -> tuple[np.ndarray, np.ndarray, float] | None:
-    """A model's support (a forward model's training inputs; a classifier's states that switched), their
-    spread, and how far apart they lie (the 95th percentile of each one's distance to its nearest other)."""
-    rows = support(entry) if entry is not None and support is not None else None
+def within_reach(seen: tuple[np.ndarray, np.ndarray, float], x: np.ndarray, reach: float) -> np.ndarray:
+    """Which rows of `seen` (`spacing`) lie within `reach` of their spacing of `x`."""
+    rows, scale, gap = seen
+    return np.linalg.norm((rows - x) / scale, axis=1) <= reach * gap
+
+
+def spacing(rows: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, float] | None:
+    """Rows, their spread, and how far apart they lie (the 95th percentile of each one's distance to its
+    nearest other, in spreads); None for fewer than three."""
     if rows is None or len(rows) < 3:
         return None
     spread = rows.std(axis=0)
@@ -322,6 +361,13 @@ def _spacing(entry: ModelEntry | None, support: Callable[[ModelEntry], np.ndarra
     d = np.linalg.norm((rows[:, None, :] - rows[None, :, :]) / scale, axis=2)
     np.fill_diagonal(d, np.inf)
     return rows, scale, float(np.quantile(d.min(axis=1), 0.95))
+
+
+def _spacing(entry: ModelEntry | None, support: Callable[[ModelEntry], np.ndarray | None] | None
+             ) -> tuple[np.ndarray, np.ndarray, float] | None:
+    """A model's support (a forward model's training inputs; a classifier's states that switched), as
+    `spacing` has it."""
+    return spacing(support(entry) if entry is not None and support is not None else None)
 
 
 def exact_relations(forward: ModelEntry | None, support: Callable[[ModelEntry], np.ndarray | None] | None,
