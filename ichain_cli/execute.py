@@ -16,7 +16,8 @@ import pandas as pd
 from ichain_cli.errors import SimulatorError, TrackError
 from ichain_cli.logs.writer import write_steps
 from ichain_cli.plan.follow import ChainController, build_levels, tracking_error
-from ichain_cli.plan.sequence import Goal, NoPlanError, Sequencer, task_goals
+from ichain_cli.plan.goals import Goal, NoPlanError, task_goals
+from ichain_cli.plan.sequence import Sequencer
 from ichain_cli.plan.status import LabelSource, label_source
 from ichain_cli.plan.track_control import TrackController
 from ichain_cli.sim.demos import Step

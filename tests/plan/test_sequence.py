@@ -12,8 +12,10 @@ from ichain_cli.execute import run_goal_task
 from ichain_cli.learn.fit import learn
 from ichain_cli.learn.segment import segment
 from ichain_cli.logs.reader import expand_log_paths, iter_episodes
-from ichain_cli.plan.sequence import Goal, NoPlanError, Sequencer, goal_from_condition, task_goals
+from ichain_cli.plan.goals import Goal, NoPlanError, goal_from_condition, task_goals
+from ichain_cli.plan.sequence import Sequencer
 from ichain_cli.record import record_demonstrations
+from ichain_cli.sim.microwave import DOOR_SHUT_RAD, Microwave
 from ichain_cli.sim.registry import make_simulator
 from ichain_cli.sim.water_dispenser import WaterDispenser
 from ichain_cli.spec import load_pipeline, parse_condition
@@ -68,13 +70,13 @@ def test_what_each_learned_effect_needs_is_read_off_the_data(water, water_store)
     seq = Sequencer(water, water_store.manifest, water_store.model, water_store.support, [])
 
     def find(edge, var, direction):
-        return next((e for e in seq.effects(edge.split("/")[1], var, direction) if e.name == edge), None)
+        return next((e for e in seq.models.effects(edge.split("/")[1], var, direction) if e.name == edge), None)
 
     def needs(edge, var, direction):
         eff = find(edge, var, direction)
         assert eff is not None, (edge, var)
-        return ({(g.obj, g.vars[0], g.op): (g.values[0], lasts) for g, lasts in seq.predecessor_goals(eff, obs)},
-                {(g.obj, g.vars[0], g.op): g.values[0] for g in seq.successor_goals(eff, obs, (var,))})
+        return ({(g.obj, g.vars[0], g.op): (g.values[0], lasts) for g, lasts in seq.models.predecessor_goals(eff, obs)},
+                {(g.obj, g.vars[0], g.op): g.values[0] for g in seq.models.successor_goals(eff, obs, (var,))})
 
     pred, succ = needs("tank/cup", "temp", +1.0)
     assert pred[("tank", "temp", ">=")][1] and pred[("tank", "temp", ">=")][0] >= 0.9   # lasting: heat stays
@@ -88,7 +90,7 @@ def test_what_each_learned_effect_needs_is_read_off_the_data(water, water_store)
     # tilted past 0.8 rad, holding it (the hand is open at the start)
     assert set(pred) == {("hand", "theta", ">="), ("hand", "closed", "near")} and pred[("hand", "theta", ">=")][0] > 0.8
     assert find("dispense_button/tank", "temp", +1.0) is None  # dispensing never heats
-    assert seq.movable("cup") == ["x", "y", "z", "theta", "dwater"]  # not water: that only pours out
+    assert seq.models.movable("cup") == ["x", "y", "z", "theta", "dwater"]  # not water: that only pours out
 
 
 def test_the_outline_assembles_the_unordered_skills(water, water_store):
@@ -145,13 +147,12 @@ class Mishaps(gym.Wrapper):
 
 
 def test_failures_are_noticed_and_put_right(water, water_store):
-    """The regression re-derived each step puts a slipped cup and a button let go early right. Run on the
-    simulator's labels: with the estimate, the button let go mid-dispensing leaves a cup part full under a
-    part empty tank, where the dispensing model's guess (the demonstrations' water always added up to one
-    full cup) outweighs the classifiers, and the run does not finish (README, issue #16)."""
+    """The regression re-derived each step puts a slipped cup and a button let go early right, on the
+    interaction status estimated from what is observed (the grasps and presses counted below are the
+    estimate's: what the robot itself saw happen)."""
     env = Mishaps(make_simulator("water_dispenser"))
     result = run_goal_task(env, water, "hot_water", water_store.manifest, water_store.model, water_store.support,
-                           seed=3, labels="simulator")
+                           seed=3, labels="estimated")
     assert env.slipped and env.released
     assert result.metrics["success"], result.metrics["goals"]
     grasps = sum(1 for a, b in zip(result.steps, result.steps[1:])
@@ -251,7 +252,7 @@ def test_the_planner_names_no_domain():
     from ichain_cli.resources import builtin_pipelines
 
     names = {o for spec in builtin_pipelines() for o in load_pipeline(spec).objects}
-    for source in ("sequence.py", "skills.py"):
+    for source in ("goals.py", "effects.py", "switching.py", "monitor.py", "sequence.py", "skills.py", "status.py"):
         path = Path(plan_pkg.__file__).parent / source
         tree = ast.parse(path.read_text())
         docstrings = {id(n.body[0].value) for n in ast.walk(tree)
@@ -274,9 +275,33 @@ def test_a_need_read_along_a_relation_the_data_always_kept_is_not_asked(water, t
     result = learn(water, segment(water, iter_episodes([tmp_path / "logs"], water)))
     st = save_store(tmp_path / "store", result.manifest, result.blobs)
     seq = Sequencer(water, st.manifest, st.model, st.support, [])
-    pour = seq.effect("cup/tank", ("cup/tank",), ("cup",), seq.model("cup/tank", "forward"), "water", 1.0)
+    pour = seq.models.effect("cup/tank", ("cup/tank",), ("cup",), seq.models.model("cup/tank", "forward"), "water", 1.0)
     assert pour is not None
     env = WaterDispenser(**params)
     obs, _ = env.reset(seed=0, options={"state": water.tasks["hot_water"].reset_state(0)})
-    needs = [g for g, _ in seq.predecessor_goals(pour, obs)]
+    needs = [g for g, _ in seq.models.predecessor_goals(pour, obs)]
     assert [g.vars for g in needs] == [("dwater",)] and needs[0].op == "<=", [g.text() for g in needs]
+
+
+def test_an_oven_nobody_tuned_for_heats_food_from_observations_alone(tmp_path):
+    """An oven of the family (bench/graph_family.py, seed 0, member 0): hinge, button and knob 1.6-2.3 cm
+    elsewhere, a trigger one pixel deeper, heating 1/534 per level, the camera 2.9 cm off; demonstrated
+    twice per kind on it, heat_food run on the interaction status estimated from what is observed, judged
+    from the oven's true state. Failed before in every seed: the door was shut on food held 10 cm short of
+    the cavity (a decision tree's box reaches past the demonstrations), and the hand, kept on the button
+    while the food heated, pushed it again and switched the oven off."""
+    params = {"heat_per_level": 0.0018715, "hinge_xy": (0.53794, 0.25187), "button_yz": (-0.020058, 0.187823),
+              "knob_xyz": (0.52, -0.05016, 0.088185), "trigger_depression": 4, "knob_rad_per_level": 0.27718,
+              "camera_offset": (-0.025556, -0.012588, 0.000835)}
+    p = load_pipeline("microwave")
+    record_demonstrations(Microwave(**params), p, tmp_path / "logs", episodes=2, seed=2926792190)
+    result = learn(p, segment(p, iter_episodes([tmp_path / "logs"], p)))
+    st = save_store(tmp_path / "store", result.manifest, result.blobs)
+    for seed in range(3):
+        env, begin = Microwave(**params), Microwave(**params)
+        run = run_goal_task(env, p, "heat_food", st.manifest, st.model, st.support, seed=seed, labels="estimated")
+        begin.reset(seed=seed, options={"state": p.tasks["heat_food"].reset_state(seed)})
+        start, end = begin.true_state, env.unwrapped.true_state
+        assert run.metrics["success"] and run.metrics["steps"] <= 1000, (seed, run.failure)
+        assert end.temp >= 0.8 and end.door <= DOOR_SHUT_RAD and not end.running and not end.hand_closed, seed
+        assert float(np.max(np.abs(end.food - start.food))) <= 0.03, seed
