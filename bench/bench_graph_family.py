@@ -39,7 +39,6 @@ from bench_family import THREAD_VARS, _fmt, _limit_threads, cached_store, log_st
 from graph_family import FAMILIES, describe, draw  # noqa: E402
 
 from ichain_cli.execute import run_goal_task  # noqa: E402
-from ichain_cli.plan.status import LABELS  # noqa: E402
 from ichain_cli.record import record_demonstrations  # noqa: E402
 from ichain_cli.sim.microwave import DOOR_SHUT_RAD, Microwave  # noqa: E402
 from ichain_cli.sim.water_dispenser import WaterDispenser  # noqa: E402
@@ -61,7 +60,6 @@ class MemberJob:
     work: Path
     seeds: tuple[int, ...]
     refresh: bool
-    labels: str = "estimated"
 
 
 def member_key(job: MemberJob) -> dict[str, Any]:
@@ -122,7 +120,7 @@ def run_member(job: MemberJob) -> dict[str, Any]:
         run_start = time.perf_counter()
         try:
             env = SIMULATORS[job.sim](**job.params)
-            result = run_goal_task(env, p, task, st.manifest, st.model, st.support, seed=seed, labels=job.labels)
+            result = run_goal_task(env, p, task, st.manifest, st.model, st.support, seed=seed)
             begin = SIMULATORS[job.sim](**job.params)   # the same reset again, for the true start state
             begin.reset(seed=seed, options={"state": p.tasks[task].reset_state(seed)})
             row.update(steps=result.metrics["steps"], success_observed=bool(result.metrics["success"]),
@@ -161,16 +159,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--work", type=Path, required=True, help="folder for each member's logs and store")
     parser.add_argument("--jobs", type=int, default=2, help="members run in parallel processes (default 2)")
     parser.add_argument("--refresh", action="store_true", help="record and learn again even where member.json matches")
-    parser.add_argument("--labels", default="estimated", choices=LABELS,
-                        help="where the runs' interaction status comes from (ichain execute --labels; default "
-                             "estimated)")
     parser.add_argument("--json", type=Path, dest="json_out", help="write every run's row to this JSON file")
     args = parser.parse_args(argv)
     if args.members < 1 or args.seeds < 1 or args.jobs < 1 or args.seed < 0:
         parser.error("--members, --seeds and --jobs must be >= 1, --seed >= 0")
     args.work.mkdir(parents=True, exist_ok=True)
     jobs = [MemberJob(args.sim, i, args.seed, draw(args.sim, np.random.default_rng([args.seed, i, 0])),
-                      args.work.resolve(), tuple(range(args.seeds)), args.refresh, args.labels)
+                      args.work.resolve(), tuple(range(args.seeds)), args.refresh)
             for i in range(args.members)]
     for var in THREAD_VARS:
         os.environ[var] = "1"
@@ -192,7 +187,7 @@ def main(argv: list[str] | None = None) -> int:
     results.sort(key=lambda r: r["member"]["member"])
     rows = [row for r in results for row in r["rows"]]
     s = summarise(rows)
-    print(f"{args.sim} family: {args.members} members x {args.seeds} seeds, seed {args.seed}, labels {args.labels}, "
+    print(f"{args.sim} family: {args.members} members x {args.seeds} seeds, seed {args.seed}, "
           f"{wall:.1f} s wall ({args.jobs} jobs)\n")
     print("| runs | success | rate | errors | steps median (successes) | steps max | ms/step p50 | p99 | mean |")
     print("|---|---|---|---|---|---|---|---|---|")

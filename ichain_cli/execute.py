@@ -18,7 +18,7 @@ from ichain_cli.logs.writer import write_steps
 from ichain_cli.plan.follow import ChainController, build_levels, tracking_error
 from ichain_cli.plan.goals import Goal, NoPlanError, task_goals
 from ichain_cli.plan.sequence import Sequencer
-from ichain_cli.plan.status import LabelSource, label_source
+from ichain_cli.plan.status import InteractionFilter, LabelSource
 from ichain_cli.plan.track_control import TrackController
 from ichain_cli.sim.demos import Step
 from ichain_cli.sim.protocol import call_simulator, check_info, check_observation
@@ -272,7 +272,7 @@ def task_outcome(goals: list[Goal], end: dict[str, dict[str, Any]]) -> dict[str,
 
 
 def outline_goal_task(env: gym.Env, p: Pipeline, task: str, manifest: Manifest, load: Callable[[ModelEntry], Any],
-                      support: Callable[[ModelEntry], np.ndarray | None], *, seed: int = 0, labels: str = "estimated"
+                      support: Callable[[ModelEntry], np.ndarray | None], *, seed: int = 0
                       ) -> tuple[list[Goal], list[dict[str, Any]]]:
     """The task's goals and its interaction sequence as regressed from the start state of `seed` (observed
     from a reset; nothing is stepped): one entry per step, each need expanded once. NoPlanError when
@@ -282,18 +282,17 @@ def outline_goal_task(env: gym.Env, p: Pipeline, task: str, manifest: Manifest, 
     check_info(p, info, "reset", labels=False)
     goals = task_goals(p, p.tasks[task], obs)
     leaves = Sequencer(p, manifest, load, support, goals).outline(
-        obs, label_source(labels, p, manifest, load, support).reset(obs, info))
+        obs, InteractionFilter(p, manifest, load, support).reset(obs, info))
     return goals, [{"do": leaf.why[-1], "for": leaf.why[0].removeprefix("goal "), "why": leaf.why[::-1]}
                    for leaf in leaves]
 
 
 def run_goal_task(env: gym.Env, p: Pipeline, task: str, manifest: Manifest, load: Callable[[ModelEntry], Any],
                   support: Callable[[ModelEntry], np.ndarray | None], *, seed: int = 0, max_steps: int | None = None,
-                  observer: TaskObserver | None = None, step_timeout: float | None = None,
-                  labels: str = "estimated") -> RunResult:
+                  observer: TaskObserver | None = None, step_timeout: float | None = None) -> RunResult:
     """Reset to the task's start for `seed` (its `initial` state with the `randomise` draws), sequence the
-    task with the store's models (Sect. 4.2.2) and run it, with the interaction status from `labels`
-    (plan.status.label_source: "estimated", the default, or "simulator")."""
+    task with the store's models (Sect. 4.2.2) and run it on the interaction status estimated from what
+    is observed (plan.status.InteractionFilter): the simulator's own labels are never read."""
     spec = p.tasks[task]
     for entry in manifest.entries():   # loaded before the clock starts: loading is not a control step's work
         load(entry)
@@ -308,5 +307,5 @@ def run_goal_task(env: gym.Env, p: Pipeline, task: str, manifest: Manifest, load
             controllers[chain] = ChainController(p, build_levels(p, manifest, list(chain)), load)
         return controllers[chain]
 
-    return run_task(env, p, sequencer, controller, label_source(labels, p, manifest, load, support), obs, info,
+    return run_task(env, p, sequencer, controller, InteractionFilter(p, manifest, load, support), obs, info,
                     max_steps=max_steps or spec.max_steps or 1000, observer=observer, step_timeout=step_timeout)

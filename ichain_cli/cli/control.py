@@ -42,7 +42,6 @@ from ichain_cli.plan.planfile import (
     plan_levels,
     save_plan,
 )
-from ichain_cli.plan.status import LABELS
 from ichain_cli.plan.track_control import (
     CONTROLLERS,
     DEFAULT_CONTROLLER,
@@ -239,11 +238,6 @@ def execute(
     step_timeout: float = typer.Option(None, "--step-timeout", min=0.001, help="Give up on a simulator step that "
                                        "has not returned after this many seconds (the run so far is kept)."),
     controller_kind: str = ControllerOption,
-    labels: str = typer.Option("estimated", "--labels", metavar="estimated|simulator",
-                               help="Goal tasks: where the interaction status comes from each step. estimated "
-                                    "(default): from what is observed, by the learned classifiers and effects "
-                                    "(a robot's only way); simulator: the simulator's ground-truth labels, to "
-                                    "compare against (a simulator that reports none is refused)."),
     json_out: bool = JsonOption,
 ) -> None:
     """Follow a track, or reach a task's goal, against a simulator with the learned models; record the run.
@@ -277,15 +271,13 @@ def execute(
     Example: ichain execute water_dispenser --task hot_water --store stores/water --seed 3 --record runs/hot.mcap
     """
     check_controller(controller_kind, "--controller")
-    if labels not in LABELS:
-        raise UsageError(f"unknown --labels {labels!r} ({did_you_mean(labels, LABELS)})", where="--labels")
     spec = load_pipeline(pipeline)
     target = rerun_target(rerun, record, json_out)
     if task is not None and task in spec.tasks and spec.tasks[task].goal and plan_file is None:
         if track is not None:
             raise UsageError("give --track or --task, not both", where="--track/--task")
         execute_goal_task(spec, task, open_graph_store(spec, store), sim, seed, steps, record, target, json_out,
-                          step_timeout, labels)
+                          step_timeout)
         return
     if plan_file is not None and track is None and task is None:
         made = load_plan(plan_file)
@@ -296,7 +288,7 @@ def execute(
             if made.store_fingerprint != st.manifest.checksum:
                 raise PlanError("the store changed since the plan was made", file=str(plan_file),
                                 hint="make the plan again with ichain plan")
-            execute_goal_task(spec, made.task, st, sim, seed, steps, record, target, json_out, step_timeout, labels)
+            execute_goal_task(spec, made.task, st, sim, seed, steps, record, target, json_out, step_timeout)
             return
     st, levels = open_chain(spec, store)
     if plan_file is not None:
@@ -385,8 +377,8 @@ def plan_sequence(spec: Pipeline, task: str | None, st: Store, seed: int, out: P
 
 
 def execute_goal_task(spec: Pipeline, task: str, st: Store, sim: str | None, seed: int, steps: int | None,
-                      record: Path | None, target: RerunTarget, json_out: bool, step_timeout: float | None = None,
-                      labels: str = "estimated") -> None:
+                      record: Path | None, target: RerunTarget, json_out: bool, step_timeout: float | None = None
+                      ) -> None:
     """`ichain execute --task` for a goal task: sequence it with the store's models against the simulator."""
     env, _ = resolve_simulator(sim or spec.simulator or spec.name, str(spec.source) if spec.source else None)
     name = f"execute {task} seed {seed}"
@@ -394,7 +386,7 @@ def execute_goal_task(spec: Pipeline, task: str, st: Store, sim: str | None, see
     with traced(target, spec, st, variables, seed=seed, name=name,
                 start=f"start: {name}, goal: " + "; ".join(spec.tasks[task].goal)) as trace:
         result = run_goal_task(env, spec, task, st.manifest, st.model, st.support, seed=seed, max_steps=steps,
-                               observer=trace, step_timeout=step_timeout, labels=labels)
+                               observer=trace, step_timeout=step_timeout)
         if trace is not None:
             trace.finish(result.metrics)
     if record is not None:

@@ -11,8 +11,8 @@ or stayed where it was; the tank warmed, or did not). Where the two predict alik
 hand standing still) the classifiers decide alone.
 
 The estimate is the status that drove the step just observed — what a simulator's
-`info["interactions"]` reports, where it reports any. `label_source` picks, per run, the estimate or
-(on a simulator that has them, for comparison) the simulator's labels.
+`info["interactions"]` would report. Planning and execution never read those: only `ichain record`
+(to write a demonstration's labels) and the judging of a run do.
 """
 
 from __future__ import annotations
@@ -23,44 +23,17 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from ichain_cli.errors import SimulatorError
 from ichain_cli.learn.fit import predict, predict_proba
 from ichain_cli.spec import Pipeline
 from ichain_cli.store.manifest import Manifest, ModelEntry
 
 Obs = dict[str, dict[str, Any]]
-LABELS = ("estimated", "simulator")
-
-
 class LabelSource(Protocol):
     """Where a run's interaction status comes from, step by step: `reset` at the start, `update` after each step."""
 
     def reset(self, obs: Obs, info: Any) -> dict[str, bool]: ...
 
     def update(self, obs: Obs, info: Any) -> dict[str, bool]: ...
-
-
-class SimulatorLabels:
-    """The simulator's own ground truth (`info["interactions"]`), for comparing a run against the estimate
-    on a simulator that has it; a robot has none."""
-
-    def reset(self, obs: Obs, info: Any) -> dict[str, bool]:
-        if "interactions" not in info:
-            raise SimulatorError('info has no "interactions": the simulator reports no labels',
-                                 hint="use --labels estimated")
-        return dict(info["interactions"])
-
-    update = reset
-
-
-def label_source(kind: str, p: Pipeline, manifest: Manifest, load: Callable[[ModelEntry], Any],
-                 support: Callable[[ModelEntry], np.ndarray | None] | None) -> LabelSource:
-    """"estimated" (InteractionFilter: what a robot has) or "simulator" (SimulatorLabels: for comparison)."""
-    if kind not in LABELS:
-        raise ValueError(f"labels must be one of {', '.join(LABELS)}, got {kind!r}")
-    if kind == "simulator":
-        return SimulatorLabels()
-    return InteractionFilter(p, manifest, load, support)
 
 
 @dataclass(frozen=True)

@@ -108,11 +108,3 @@ def test_a_negative_seed_is_refused_before_any_work(tmp_path, args):
     assert "--seed" in result.output and "greater than or equal to 0" in result.output
     assert "Traceback" not in result.output
     assert not (tmp_path / "out").exists()
-
-
-def test_an_unknown_labels_source_is_refused_with_the_choices(tmp_path):
-    result = runner.invoke(app, ["execute", "water_dispenser", "--task", "hot_water", "--store", str(tmp_path / "s"),
-                                 "--labels", "estimatd"])
-    assert result.exit_code == 2, result.output
-    assert "--labels" in result.output and "did you mean 'estimated'" in result.output
-    assert "Traceback" not in result.output

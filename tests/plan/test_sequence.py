@@ -152,7 +152,7 @@ def test_failures_are_noticed_and_put_right(water, water_store):
     estimate's: what the robot itself saw happen)."""
     env = Mishaps(make_simulator("water_dispenser"))
     result = run_goal_task(env, water, "hot_water", water_store.manifest, water_store.model, water_store.support,
-                           seed=3, labels="estimated")
+                           seed=3)
     assert env.slipped and env.released
     assert result.metrics["success"], result.metrics["goals"]
     grasps = sum(1 for a, b in zip(result.steps, result.steps[1:])
@@ -299,7 +299,7 @@ def test_an_oven_nobody_tuned_for_heats_food_from_observations_alone(tmp_path):
     st = save_store(tmp_path / "store", result.manifest, result.blobs)
     for seed in range(3):
         env, begin = Microwave(**params), Microwave(**params)
-        run = run_goal_task(env, p, "heat_food", st.manifest, st.model, st.support, seed=seed, labels="estimated")
+        run = run_goal_task(env, p, "heat_food", st.manifest, st.model, st.support, seed=seed)
         begin.reset(seed=seed, options={"state": p.tasks["heat_food"].reset_state(seed)})
         start, end = begin.true_state, env.unwrapped.true_state
         assert run.metrics["success"] and run.metrics["steps"] <= 1000, (seed, run.failure)

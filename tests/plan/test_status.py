@@ -13,7 +13,7 @@ from ichain_cli.execute import record_run, run_goal_task
 from ichain_cli.learn.fit import learn
 from ichain_cli.learn.segment import segment
 from ichain_cli.logs.reader import iter_episodes, read_episode
-from ichain_cli.plan.status import InteractionFilter, label_source
+from ichain_cli.plan.status import InteractionFilter
 from ichain_cli.sim.registry import make_simulator
 from ichain_cli.spec import load_pipeline
 from ichain_cli.store.store import Store, save_store
@@ -159,8 +159,7 @@ def test_execution_with_estimated_labels_never_reads_the_simulators(water, water
     """Every info the simulator returns raises if its "interactions" are read; 60 steps of hot_water run."""
     env = Guarded(make_simulator("water_dispenser"))
     result = run_goal_task(env, water, "hot_water", water_store.manifest, water_store.model, water_store.support,
-                           seed=1, max_steps=60, labels="estimated")
+                           seed=1, max_steps=60)
     assert result.failure is None and result.metrics["steps"] == 60
     with pytest.raises(AssertionError, match="ground-truth"):   # the guard does guard
-        label_source("simulator", water, water_store.manifest, water_store.model, water_store.support).reset(
-            {}, result.infos[0])
+        result.infos[0]["interactions"]
