@@ -21,11 +21,11 @@ import rerun as rr
 from ichain_cli.execute import follow_track, load_track
 from ichain_cli.learn.fit import learn
 from ichain_cli.learn.segment import segment
+from ichain_cli.logs.frames import Step
 from ichain_cli.logs.reader import iter_episodes, read_episode
 from ichain_cli.logs.writer import write_steps
 from ichain_cli.plan.follow import build_levels, chain_to, chain_top
 from ichain_cli.plan.track_control import ChainModel, build_track_controller
-from ichain_cli.sim.demos import Step
 from ichain_cli.sim.registry import make_simulator
 from ichain_cli.spec import Pipeline, load_pipeline
 from ichain_cli.store.store import open_store, save_store

@@ -5,11 +5,16 @@ from __future__ import annotations
 import difflib
 from collections.abc import Iterable
 
+# The exit codes scripts rely on (docs/cli.md): the one place they are numbers.
+EXIT_FAILED = 1        # the task was understood and ran (or was planned for) but did not succeed
+EXIT_BAD_INPUT = 2     # a spec, log, store, plan, simulator or option that is wrong
+EXIT_INTERRUPTED = 130  # Ctrl-C
+
 
 class IchainError(Exception):
     """Base of ichain's own errors; the CLI prints `str(err)` as one line and exits with `exit_code`."""
 
-    exit_code = 2
+    exit_code = EXIT_BAD_INPUT
 
     def __init__(self, what: str, *, file: str | None = None, where: str | None = None,
                  hint: str | None = None) -> None:
@@ -36,7 +41,7 @@ class LogError(IchainError):
 
 
 class SimulatorError(IchainError):
-    """A simulator that cannot be found, constructed, or breaks the protocol of DESIGN.md §5."""
+    """A simulator that cannot be found, constructed, or breaks the protocol of docs/simulator-protocol.md."""
 
 
 class UsageError(IchainError):

@@ -13,16 +13,16 @@ import gymnasium as gym
 import numpy as np
 import pandas as pd
 
-from ichain_cli.errors import SimulatorError, TrackError
+from ichain_cli.errors import EXIT_FAILED, SimulatorError, TrackError
+from ichain_cli.logs.frames import Step
 from ichain_cli.logs.writer import write_steps
 from ichain_cli.plan.follow import ChainController, build_levels, tracking_error
 from ichain_cli.plan.goals import Goal, NoPlanError, task_goals
 from ichain_cli.plan.sequence import Sequencer
 from ichain_cli.plan.status import InteractionFilter, LabelSource
 from ichain_cli.plan.track_control import TrackController
-from ichain_cli.sim.demos import Step
 from ichain_cli.sim.protocol import call_simulator, check_info, check_observation
-from ichain_cli.spec import Pipeline
+from ichain_cli.spec import DEFAULT_MAX_STEPS, Pipeline
 from ichain_cli.store.manifest import Manifest, ModelEntry
 
 
@@ -65,7 +65,7 @@ class RunResult:
     executed: np.ndarray
     metrics: dict[str, Any] = field(default_factory=dict)
     failure: str | None = None
-    failure_code: int = 1   # the exit code the failure calls for (that of its IchainError)
+    failure_code: int = EXIT_FAILED   # the exit code the failure calls for (that of its IchainError)
     compute_ms: list[float] = field(default_factory=list)   # the controller's time per step
     infos: list[dict[str, Any]] = field(default_factory=list)   # the simulator's info per step, unread
 
@@ -105,7 +105,8 @@ def last_step(k: int, obs: dict[str, dict[str, Any]], info: dict[str, Any], labe
         observer.on_step(k, steps[-1], None)
 
 
-def follow_track(env: gym.Env, p: Pipeline, controller: TrackController, *, seed: int = 0, max_steps: int = 1000,
+def follow_track(env: gym.Env, p: Pipeline, controller: TrackController, *, seed: int = 0,
+                 max_steps: int = DEFAULT_MAX_STEPS,
                  observer: StepObserver | None = None, step_timeout: float | None = None,
                  status: LabelSource | None = None) -> RunResult:
     """Drive the top object of the controller's chain along its track (`plan.track_control`). A simulator
@@ -131,7 +132,7 @@ def follow_track(env: gym.Env, p: Pipeline, controller: TrackController, *, seed
     compute: list[float] = []
     done = False
     failure: str | None = None
-    failure_code = 1
+    failure_code = EXIT_FAILED
     for k in range(max_steps):
         start = time.perf_counter() - estimating
         command, planned = controller.command(obs)
@@ -185,7 +186,8 @@ class TaskObserver(StepObserver, Protocol):
 
 def run_task(env: gym.Env, p: Pipeline, sequencer: Sequencer, controller: Callable[[tuple[str, ...]], ChainController],
              status: LabelSource, obs: dict[str, dict[str, Any]], info: dict[str, Any], *,
-             max_steps: int = 1000, observer: TaskObserver | None = None, step_timeout: float | None = None
+             max_steps: int = DEFAULT_MAX_STEPS, observer: TaskObserver | None = None,
+             step_timeout: float | None = None
              ) -> RunResult:
     """Run a goal task from a reset state: each step the interaction status is estimated from what is
     observed (`status`, plan.status), and the sequencer regresses from the goals to one thing the robot does
@@ -203,7 +205,7 @@ def run_task(env: gym.Env, p: Pipeline, sequencer: Sequencer, controller: Callab
     seen_events = 0
     done = False
     failure: str | None = None
-    failure_code = 1
+    failure_code = EXIT_FAILED
     for k in range(max_steps):
         start = time.perf_counter() - estimating
         try:
@@ -308,4 +310,4 @@ def run_goal_task(env: gym.Env, p: Pipeline, task: str, manifest: Manifest, load
         return controllers[chain]
 
     return run_task(env, p, sequencer, controller, InteractionFilter(p, manifest, load, support), obs, info,
-                    max_steps=max_steps or spec.max_steps or 1000, observer=observer, step_timeout=step_timeout)
+                    max_steps=spec.step_limit(max_steps), observer=observer, step_timeout=step_timeout)

@@ -38,6 +38,15 @@ class Variable(_Strict):
     description: str | None = None
 
 
+def coerce(value: Any, var: Variable) -> float | int | bool:
+    """A value in its variable's Python type (numpy scalars and 0/1 become float, int, bool)."""
+    if var.type == "bool":
+        return bool(value)
+    if var.type == "int":
+        return int(round(float(value)))
+    return float(value)
+
+
 class ObjectSpec(_Strict):
     """An object of the interaction graph: a collection of state variables (paper Sect. 4)."""
 
@@ -50,7 +59,7 @@ class ObjectSpec(_Strict):
 
 
 class EstimatorChoice(_Strict):
-    """Which estimator learns each model of an edge (DESIGN.md §7); `params` are passed to it."""
+    """Which estimator learns each model of an edge (docs/store.md); `params` are passed to it."""
 
     forward: str | list[str] = Field(
         default="polynomial",
@@ -140,6 +149,9 @@ class Source(_Strict):
                                                   "message's header.stamp or timestamp), or a field path to a time")
 
 
+DEFAULT_MAX_STEPS = 1000   # control steps a run gets where neither --steps nor its task says
+
+
 class Task(_Strict):
     """A task: a car track to follow, or a goal predicate on object states (paper Sect. 4.2.2)."""
 
@@ -163,6 +175,11 @@ class Task(_Strict):
     bins: dict[str, int] = Field(
         default_factory=dict, description="collapsed MDP grid: cells per variable, 'object.variable' (or "
                                           "'command.variable') -> count; 10 for any variable not named")
+
+    def step_limit(self, steps: int | None = None) -> int:
+        """How many control steps a run of the task gets: `steps` (--steps) if given, else the task's own
+        `max_steps`, else DEFAULT_MAX_STEPS."""
+        return steps or self.max_steps or DEFAULT_MAX_STEPS
 
     def reset_state(self, seed: int) -> dict[str, dict[str, float | bool]]:
         """The reset state for one seed: `initial`, with the `randomise` variables drawn from the seed."""

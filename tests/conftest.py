@@ -32,7 +32,7 @@ def foreign_log(path: Path, messages: Iterable[tuple[str, int, dict[str, Any]]],
                 compression: CompressionType = CompressionType.ZSTD) -> Path:
     """An MCAP log written with the mcap library alone, in the order given, as another program would.
 
-    `messages` are (topic, log_time_ns, json_object). Schema names follow DESIGN.md §3 unless
+    `messages` are (topic, log_time_ns, json_object). Schema names follow docs/log-format.md unless
     `schema_names` overrides them; the schema text is a minimal JSON Schema of the writer's own.
     """
     with open(path, "wb") as f:

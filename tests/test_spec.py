@@ -11,7 +11,7 @@ import yaml
 from conftest import FIXTURES
 
 from ichain_cli.errors import SpecError
-from ichain_cli.logs.schemas import schema_files
+from ichain_cli.export_schemas import schema_files
 from ichain_cli.resources import builtin_pipelines, data_dir
 from ichain_cli.spec import load_pipeline, parse_condition, pipeline_from_dict
 

@@ -10,8 +10,8 @@ import numpy as np
 import typer
 
 from ichain_cli.cli.common import emit_json, err_console, out_console
-from ichain_cli.cli.sim import resolve_simulator
-from ichain_cli.errors import PlanError, UsageError, did_you_mean
+from ichain_cli.cli.sim import simulator_for
+from ichain_cli.errors import EXIT_FAILED, PlanError, UsageError, did_you_mean
 from ichain_cli.execute import RunResult, record_run
 from ichain_cli.learn.fit import predict
 from ichain_cli.plan.collapsed import (
@@ -174,10 +174,9 @@ def execute_collapsed(spec: Pipeline, plan: CollapsedPlan, plan_file: Path, st: 
     controller = None
     if plan.follow:
         controller = ChainController(spec, levels[: len(plan.follow)], st.model, margin=plan.margin)
-    env, _ = resolve_simulator(sim or spec.simulator or spec.name, str(spec.source) if spec.source else None)
-    limit = min(steps or 1000, task.max_steps or steps or 1000)
+    env = simulator_for(spec, sim)
     run = run_policy(env, spec, task, policy, grids, [g.object for g in plan.solved], action, plan.action.object,
-                     controller, seed=seed, max_steps=limit)
+                     controller, seed=seed, max_steps=task.step_limit(steps))
     if record is not None:
         record_run(record, spec, RunResult(run.steps, np.zeros((0, 2)), run.metrics, infos=run.infos), seed,
                    f"execute collapsed plan {plan_file.name} (task {plan.task})")
@@ -193,4 +192,4 @@ def execute_collapsed(spec: Pipeline, plan: CollapsedPlan, plan_file: Path, st: 
         if record is not None:
             err_console.print(f"recorded the run in {record}")
     if not m["success"]:
-        raise typer.Exit(1)
+        raise typer.Exit(EXIT_FAILED)

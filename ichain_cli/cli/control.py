@@ -20,8 +20,8 @@ from ichain_cli.cli.common import (
     serve_until_interrupted,
 )
 from ichain_cli.cli.learning import fit_store
-from ichain_cli.cli.sim import resolve_simulator
-from ichain_cli.errors import PlanError, StoreError, UsageError, did_you_mean
+from ichain_cli.cli.sim import simulator_for
+from ichain_cli.errors import EXIT_FAILED, PlanError, UsageError, did_you_mean
 from ichain_cli.execute import (
     RunResult,
     follow_track,
@@ -50,7 +50,7 @@ from ichain_cli.plan.track_control import (
     build_track_controller,
     check_controller,
 )
-from ichain_cli.spec import Pipeline, load_pipeline
+from ichain_cli.spec import DEFAULT_MAX_STEPS, Pipeline, load_pipeline
 from ichain_cli.store.store import Store, open_store
 from ichain_cli.trace.target import (
     RerunTarget,
@@ -79,9 +79,7 @@ def resolve_track(spec: Pipeline, track: str | None, task: str | None) -> Path:
 
 
 def open_chain(spec: Pipeline, store: Path) -> tuple[Store, list[Level]]:
-    st = open_store(store)
-    if st.manifest.pipeline != spec.name:
-        raise StoreError(f"store holds pipeline '{st.manifest.pipeline}', not '{spec.name}'", file=str(store))
+    st = open_store(store, spec.name)
     return st, build_levels(spec, st.manifest, chain_to(spec, chain_top(spec)))
 
 
@@ -193,7 +191,7 @@ def plan(
     if method is None:
         method = "sequence" if task in spec.tasks and spec.tasks[task].goal and track is None else "follow"
     if method == "sequence":
-        plan_sequence(spec, task, open_graph_store(spec, store), seed, out, json_out)
+        plan_sequence(spec, task, open_store(store, spec.name), seed, out, json_out)
         return
     if method == "collapsed":
         if track is not None:
@@ -276,7 +274,7 @@ def execute(
     if task is not None and task in spec.tasks and spec.tasks[task].goal and plan_file is None:
         if track is not None:
             raise UsageError("give --track or --task, not both", where="--track/--task")
-        execute_goal_task(spec, task, open_graph_store(spec, store), sim, seed, steps, record, target, json_out,
+        execute_goal_task(spec, task, open_store(store, spec.name), sim, seed, steps, record, target, json_out,
                           step_timeout)
         return
     if plan_file is not None and track is None and task is None:
@@ -284,7 +282,7 @@ def execute(
         if isinstance(made, SequencePlan):
             if made.pipeline != spec.name:
                 raise UsageError(f"plan is for pipeline '{made.pipeline}', not '{spec.name}'", where=str(plan_file))
-            st = open_graph_store(spec, store)
+            st = open_store(store, spec.name)
             if made.store_fingerprint != st.manifest.checksum:
                 raise PlanError("the store changed since the plan was made", file=str(plan_file),
                                 hint="make the plan again with ichain plan")
@@ -308,12 +306,12 @@ def execute(
     else:
         track_path = resolve_track(spec, track, task)
         waypoints, track_name = load_track(track_path, spec, levels[-1].obj), track_path.name
-    env, _ = resolve_simulator(sim or spec.simulator or spec.name, str(spec.source) if spec.source else None)
+    env = simulator_for(spec, sim)
     controller = build_track_controller(spec, st.manifest, st.model, waypoints, controller_kind, support=st.support,
                                         cache=TensorCache(st.root / "cache" / "tables"))
     with traced_track(target, spec, st, levels, waypoints, seed=seed, name=f"execute {track_name} seed {seed}") as trace:
-        result = follow_track(env, spec, controller, seed=seed, max_steps=steps or 1000, observer=trace,
-                              step_timeout=step_timeout)
+        result = follow_track(env, spec, controller, seed=seed, max_steps=steps or DEFAULT_MAX_STEPS,
+                              observer=trace, step_timeout=step_timeout)
         if trace is not None:
             if result.failure is not None:
                 trace.on_event(result.failure)
@@ -331,7 +329,8 @@ def execute(
                           f"(max {m['max_error_px']:.2f}), coverage {100 * m['coverage']:.1f} %, "
                           f"{controller_kind} controller {m['compute_ms_per_step']:.2f} ms/step "
                           f"(p99 {m['compute_ms_p99']:.2f})"
-                          + ("" if m["success"] or result.failure else f" — not finished within {steps or 1000} steps"))
+                          + ("" if m["success"] or result.failure
+                             else f" — not finished within {steps or DEFAULT_MAX_STEPS} steps"))
     end_run(result, record, trace, json_out)
 
 
@@ -345,14 +344,7 @@ def end_run(result: RunResult, record: Path | None, trace: ExecutionTrace | None
     if trace is not None and trace.recording.target.kind == "serve":
         serve_until_interrupted(trace.recording.url, "the trace")
     if not result.metrics["success"]:
-        raise typer.Exit(result.failure_code if result.failure else 1)
-
-
-def open_graph_store(spec: Pipeline, store: Path) -> Store:
-    st = open_store(store)
-    if st.manifest.pipeline != spec.name:
-        raise StoreError(f"store holds pipeline '{st.manifest.pipeline}', not '{spec.name}'", file=str(store))
-    return st
+        raise typer.Exit(result.failure_code if result.failure else EXIT_FAILED)
 
 
 def plan_sequence(spec: Pipeline, task: str | None, st: Store, seed: int, out: Path, json_out: bool) -> None:
@@ -361,7 +353,7 @@ def plan_sequence(spec: Pipeline, task: str | None, st: Store, seed: int, out: P
         goal_tasks = [n for n, t in spec.tasks.items() if t.goal]
         raise UsageError(f"--method sequence needs a goal task ({did_you_mean(task or '', goal_tasks)})",
                          where="--task")
-    env, _ = resolve_simulator(spec.simulator or spec.name, str(spec.source) if spec.source else None)
+    env = simulator_for(spec)
     goals, steps = outline_goal_task(env, spec, task, st.manifest, st.model, st.support, seed=seed)
     made = SequencePlan(pipeline=spec.name, task=task, seed=seed, store=str(st.root),
                         store_fingerprint=st.manifest.checksum, goals=[g.text() for g in goals],
@@ -380,7 +372,7 @@ def execute_goal_task(spec: Pipeline, task: str, st: Store, sim: str | None, see
                       record: Path | None, target: RerunTarget, json_out: bool, step_timeout: float | None = None
                       ) -> None:
     """`ichain execute --task` for a goal task: sequence it with the store's models against the simulator."""
-    env, _ = resolve_simulator(sim or spec.simulator or spec.name, str(spec.source) if spec.source else None)
+    env = simulator_for(spec, sim)
     name = f"execute {task} seed {seed}"
     variables = {obj: list(o.variables) for obj, o in spec.objects.items()}
     with traced(target, spec, st, variables, seed=seed, name=name,
@@ -434,7 +426,7 @@ def demo(
     st, levels = open_chain(spec, store)
     chain = ChainModel(spec, levels, st.model, st.support, TensorCache(st.root / "cache" / "tables")) \
         if controller_kind != "greedy" else None
-    env, _ = resolve_simulator(spec.simulator or spec.name, str(spec.source))
+    env = simulator_for(spec)
     rows = []
     for name, task in ((n, t) for n, t in spec.tasks.items() if t.track):
         track_path = spec.resolve(task.track)  # type: ignore[arg-type]
@@ -465,4 +457,4 @@ def demo(
         out_console.print(f"runs recorded in {out / 'runs'} (see them with: ichain logs info {out / 'runs'}; "
                           f"watch one with: ichain inspect {out / 'runs' / 'circle.rrd'})")
     if not ok:
-        raise typer.Exit(1)
+        raise typer.Exit(EXIT_FAILED)

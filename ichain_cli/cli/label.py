@@ -14,7 +14,8 @@ from ichain_cli.cli.common import (
 from ichain_cli.errors import LogError, UsageError, did_you_mean
 from ichain_cli.learn.suggest import intervals_to_rows, iou, suggest_labels
 from ichain_cli.logs.labels import LabelFile, load_labels, save_labels, sidecar_path, with_interval
-from ichain_cli.logs.reader import Episode, episode_from_log, expand_log_paths, read_raw
+from ichain_cli.logs.frames import Episode
+from ichain_cli.logs.reader import episode_from_log, expand_log_paths, read_raw
 from ichain_cli.spec import Pipeline
 
 

@@ -10,7 +10,7 @@ from rich.console import Console
 from rich.table import Table
 
 from ichain_cli.cli.common import JsonOption, RecoverOption, emit_json, err_console, handles_errors, out_console, progress_bar
-from ichain_cli.errors import StoreError, UsageError
+from ichain_cli.errors import UsageError
 from ichain_cli.learn.evaluate import evaluate as evaluate_models
 from ichain_cli.learn.fit import LearnResult
 from ichain_cli.learn.fit import learn as fit_models
@@ -82,10 +82,7 @@ def _fit_store(spec: Pipeline, logs: list[str] | None, store: Path, *, refit: bo
                recover: bool) -> tuple[Store, LearnResult, list[Path]]:
     previous = None
     if (store / "manifest.json").exists() and not refit:
-        previous = open_store(store)
-        if previous.manifest.pipeline != spec.name:
-            raise StoreError(f"store holds pipeline '{previous.manifest.pipeline}', not '{spec.name}'",
-                             file=str(store), hint="use another --store, or --refit to replace it")
+        previous = open_store(store, spec.name, hint="use another --store, or --refit to replace it")
     seg, paths = read_segments(spec, logs, quiet, recover)
     total = sum(1 + 1 + (e.activation is not None) * 2 for e in seg.edges.values()) + len(seg.passive) + len(seg.joint)
     with progress_bar(quiet) as bar:
@@ -158,9 +155,7 @@ def evaluate(
     Example: ichain evaluate car_game heldout/ --store stores/car --json
     """
     spec = load_pipeline(pipeline)
-    st = open_store(store)
-    if st.manifest.pipeline != spec.name:
-        raise StoreError(f"store holds pipeline '{st.manifest.pipeline}', not '{spec.name}'", file=str(store))
+    st = open_store(store, spec.name)
     seg, paths = read_segments(spec, logs, json_out)
     report = evaluate_models(st.manifest, seg, st.model)
     if json_out:

@@ -8,7 +8,7 @@ from typing import Any
 import typer
 
 from ichain_cli.cli.common import JsonOption, RecoverOption, emit_json, err_console, handles_errors, out_console
-from ichain_cli.errors import LogError
+from ichain_cli.errors import EXIT_BAD_INPUT, LogError
 from ichain_cli.logs.labels import load_labels
 from ichain_cli.logs.reader import check_log, episode_from_log, expand_log_paths, read_raw, reads_natively
 from ichain_cli.logs.sources import topic_reports, variable_coverage
@@ -56,7 +56,7 @@ def info(
         for s in summaries:
             _print_info(s)
     if failed:
-        raise typer.Exit(2)
+        raise typer.Exit(EXIT_BAD_INPUT)
 
 
 def _variables(raw: Any, spec: Pipeline) -> list[dict[str, Any]]:
@@ -156,7 +156,7 @@ def validate(
         bad = sum(not r["ok"] for r in results)
         err_console.print(f"{len(results) - bad} of {len(results)} logs valid for pipeline {spec.name}")
     if not ok:
-        raise typer.Exit(2)
+        raise typer.Exit(EXIT_BAD_INPUT)
 
 
 def _print_validation(r: dict[str, Any]) -> None:

@@ -11,7 +11,7 @@ from ichain_cli.sim.protocol import check_simulator
 from ichain_cli.sim.registry import BUILTIN, BY_PIPELINE, make_simulator, simulator_pipeline
 from ichain_cli.spec import Pipeline, load_pipeline
 
-app = typer.Typer(rich_markup_mode="markdown", help="Simulators: the built-in ones, and checking your own against DESIGN.md §5.",
+app = typer.Typer(rich_markup_mode="markdown", help="Simulators: the built-in ones, and checking your own against docs/simulator-protocol.md.",
                   no_args_is_help=True)
 
 
@@ -25,6 +25,13 @@ def resolve_simulator(name: str, pipeline: str | None) -> tuple[gym.Env, Pipelin
                              where="--pipeline", hint="a spec of another name serves when its objects, command "
                                                       "and edges are the simulator's pipeline's")
     return env, spec
+
+
+def simulator_for(spec: Pipeline, sim: str | None = None) -> gym.Env:
+    """The simulator a command runs a pipeline's task against: `--sim` if given, else the one the spec
+    names, else the built-in of the pipeline's name; checked to follow the spec."""
+    env, _ = resolve_simulator(sim or spec.simulator or spec.name, str(spec.source) if spec.source else None)
+    return env
 
 
 def _same_domain(spec: Pipeline, declared: str) -> bool:
@@ -61,11 +68,12 @@ def check(
     seed: int = typer.Option(0, "--seed", min=0, help="Seed of the simulator's resets."),
     json_out: bool = JsonOption,
 ) -> None:
-    """Check a simulator against the protocol of DESIGN.md §5.
+    """Check a simulator against the protocol of docs/simulator-protocol.md.
 
-    Dict observations with every object and variable, info["interactions"] for every edge and
-    info["time"], a `pipeline` attribute, and identical rollouts after reset(seed=...). Exit 2 naming
-    the first broken rule.
+    Gymnasium's own check_env first (spaces, reset and step, seeding); then dict observations with
+    every object and variable inside the spec's ranges, info["time"] increasing, info["interactions"]
+    (optional: a real robot has none) with a bool for every edge where reported, a `pipeline`
+    attribute, and identical rollouts after reset(seed=...). Exit 2 naming the first broken rule.
 
     Example: ichain sim check mypackage.sims:MyCarGame --pipeline my_car.yaml
     """

@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
-from ichain_cli.logs.reader import Episode
+from ichain_cli.logs.frames import Episode
 from ichain_cli.spec import Pipeline, Variable
 
 COMMAND = "command"
@@ -145,7 +145,7 @@ def content_digest(ep: Episode) -> str:
 
 
 def segment(p: Pipeline, episodes: Iterable[Episode]) -> Segments:
-    """Split episodes into the training sets of every model, by the timing convention of DESIGN.md §3.
+    """Split episodes into the training sets of every model, by the timing convention of docs/log-format.md.
 
     For each object j and transition t -> t+1 the active incoming edges are read from the labels at
     t+1 (always-active edges are active). None active: a passive sample of j. One edge i -> j: an
@@ -153,7 +153,7 @@ def segment(p: Pipeline, episodes: Iterable[Episode]) -> Segments:
     sample whose action is the Cartesian product of the parents' states (Eq. 4). A transition is
     used only when every object involved is covered, not across a gap, and not when an always-active
     parent is missing from the log (its effect would be unaccounted for); a labelled edge with no
-    labels in the log is inactive, as DESIGN.md §3 says of the time before a first label. Activation samples are (s_i(t), s_j(t)) of steps inactive at t, labelled by the
+    labels in the log is inactive, as docs/log-format.md says of the time before a first label. Activation samples are (s_i(t), s_j(t)) of steps inactive at t, labelled by the
     status at t+1; deactivation samples likewise for active steps.
 
     The order of the episodes does not matter (the demonstrations are unordered, Sect. 5.2): they are
@@ -206,7 +206,7 @@ def segment(p: Pipeline, episodes: Iterable[Episode]) -> Segments:
                 elif name in frame:
                     status[k] = frame[name].to_numpy(dtype=bool)[1:]
                 else:
-                    # No label topic and the parent not covered: inactive, as before a first label (§3).
+                    # No label topic and the parent not covered: inactive, as before a first label (docs/log-format.md).
                     status[k] = False
             usable = known & fresh([j] + [p.edges[nm].from_ for nm in names if p.edges[nm].from_ in covered])
             seg.skipped[j] = seg.skipped.get(j, 0) + int((~known).sum())

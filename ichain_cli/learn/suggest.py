@@ -27,7 +27,7 @@ pipeline's graph, robot and variable types/ranges and the logged states; label c
    wherever the configuration is in that place, effect seen or not (a cup under a spout with nothing
    flowing).
 
-Timing (DESIGN.md §3): evidence about transition t -> t+1, and a configuration at t, speak for grid row
+Timing (docs/log-format.md): evidence about transition t -> t+1, and a configuration at t, speak for grid row
 t+1. Row k active is returned as the half-open interval [times_s[k], times_s[k+1]) (the last row ends one
 control period later), merged into runs.
 """
@@ -39,7 +39,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ichain_cli.logs.reader import Episode
+from ichain_cli.logs.frames import Episode
 from ichain_cli.spec import Pipeline
 
 Interval = tuple[float, float]

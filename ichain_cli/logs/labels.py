@@ -23,7 +23,7 @@ class LabelFile(BaseModel):
     With `time: relative` (the default) times are seconds from the log's start, the earliest log_time of
     any message in it; with `time: absolute`, seconds since the Unix epoch (the clock of MCAP log_time).
     An edge's label is true at grid time t when start <= t < end for one of its intervals, the same as a
-    label topic saying true at `start` and false at `end` (DESIGN.md §3); an edge named here replaces
+    label topic saying true at `start` and false at `end` (docs/log-format.md); an edge named here replaces
     that edge's label topic."""
 
     model_config = ConfigDict(extra="forbid")

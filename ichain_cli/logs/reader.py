@@ -1,4 +1,4 @@
-"""Reading ichain-log/1 MCAP files into Episodes on the pipeline's control grid (DESIGN.md §3)."""
+"""Reading ichain-log/1 MCAP files into Episodes on the pipeline's control grid (docs/log-format.md)."""
 
 from __future__ import annotations
 
@@ -7,165 +7,46 @@ import json
 import math
 import struct
 from collections.abc import Iterable, Iterator
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
 import numpy as np
 import pandas as pd
 import zstandard
-from mcap.exceptions import McapError
+from mcap.exceptions import EndOfFile, InvalidMagic, McapError, RecordLengthLimitExceeded
 from mcap.reader import SeekingReader
 from mcap.records import Channel, Header, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader
+from mcap.stream_reader import CRCValidationError, StreamReader
 
 from ichain_cli.errors import LogError, did_you_mean
 from ichain_cli.logs.decode import Decoders
-from ichain_cli.logs.labels import LabelFile, load_labels, sidecar_path
-from ichain_cli.logs.schemas import (
-    COMMAND_SCHEMA, COMMAND_TOPIC, FORMAT, INTERACTION_PREFIX, INTERACTION_SCHEMA, METADATA_NAME, SOURCES,
-    STATE_PREFIX, state_schema_name,
+from ichain_cli.logs.frames import (
+    Episode,
+    Problem,
+    RawLog,
+    Recovery,
+    Topic,
+    control_grid,
+    find_gaps,
+    first_problem,
+    label_columns,
+    resample_topic,
 )
+from ichain_cli.logs.labels import LabelFile, load_labels
+from ichain_cli.logs.schemas import (
+    COMMAND_SCHEMA,
+    COMMAND_TOPIC,
+    FORMAT,
+    INTERACTION_PREFIX,
+    INTERACTION_SCHEMA,
+    METADATA_NAME,
+    SOURCES,
+    STATE_PREFIX,
+    state_schema_name,
+)
+from ichain_cli.logs.sources import episode_from_sources
 from ichain_cli.spec import Pipeline, Variable
 
-
-@dataclass(frozen=True)
-class Problem:
-    """One thing wrong with a log. `fatal` problems stop reading; the others only fail validation."""
-
-    what: str
-    where: str | None = None
-    hint: str | None = None
-    fatal: bool = True
-
-    def error(self, path: str) -> LogError:
-        return LogError(self.what, file=path, where=self.where, hint=self.hint)
-
-
-@dataclass
-class Topic:
-    """Messages of one topic, decoded: log times (ns, in file order) and JSON objects."""
-
-    name: str
-    schema_name: str
-    schema_encoding: str
-    message_encoding: str
-    times_ns: list[int] = field(default_factory=list)
-    messages: list[Any] = field(default_factory=list)
-
-    @property
-    def count(self) -> int:
-        return len(self.times_ns)
-
-
-@dataclass(frozen=True)
-class Recovery:
-    """What `--recover` salvaged from a damaged log: messages kept, lost (None when the file no longer
-    says how many it held), and what was wrong."""
-
-    damage: str
-    kept: int
-    lost: int | None
-
-    def text(self) -> str:
-        lost = f"{self.lost} lost" if self.lost is not None else "how many were lost is unknown (no summary)"
-        return f"recovered {self.kept} messages, {lost} ({self.damage})"
-
-
-@dataclass
-class RawLog:
-    """Everything ichain reads from one MCAP file, before any pipeline is applied."""
-
-    path: Path
-    metadata: dict[str, str] | None
-    topics: dict[str, Topic]
-    problems: list[Problem]
-    library: str = ""
-    profile: str = ""
-    recovery: Recovery | None = None
-    decode: frozenset[str] = frozenset()   # foreign topics decoded too (a pipeline's `sources:`)
-    decoders: Decoders | None = field(default=None, repr=False)
-
-    @property
-    def state_topics(self) -> dict[str, Topic]:
-        """State topics by object name."""
-        return {t[len(STATE_PREFIX):]: topic for t, topic in self.topics.items() if t.startswith(STATE_PREFIX)}
-
-    @property
-    def label_topics(self) -> dict[str, Topic]:
-        """Label topics by edge name `<from>/<to>`."""
-        return {t[len(INTERACTION_PREFIX):]: topic for t, topic in self.topics.items()
-                if t.startswith(INTERACTION_PREFIX)}
-
-    @property
-    def command_topic(self) -> Topic | None:
-        return self.topics.get(COMMAND_TOPIC)
-
-    def span_ns(self) -> tuple[int, int] | None:
-        times = [t for topic in self.topics.values() for t in (topic.times_ns[:1] + topic.times_ns[-1:])]
-        return (min(times), max(times)) if times else None
-
-
-@dataclass(frozen=True)
-class Gap:
-    """A topic silent for more than two control periods (or a source's `max_lag_s`), from `start_ns` to
-    `end_ns`; rows within it hold stale values of `objects` (object names, or `command`)."""
-
-    topic: str
-    start_ns: int
-    end_ns: int
-    objects: tuple[str, ...] = ()
-
-    @property
-    def seconds(self) -> float:
-        return (self.end_ns - self.start_ns) / 1e9
-
-    def covers(self, times_ns: np.ndarray, tolerance_ns: int = 0) -> np.ndarray:
-        """Which grid times held a stale value through this gap: after its start, and before the sample
-        that ends it by more than the resampling tolerance (which counts that sample)."""
-        return (times_ns > self.start_ns) & (times_ns + tolerance_ns < self.end_ns)
-
-
-@dataclass(frozen=True)
-class Episode:
-    """One demonstration on the control grid.
-
-    `frame` is indexed by grid time `time_ns` (log time, nanoseconds) and has columns
-    `<object>.<variable>` for every covered object, `command.<variable>` when the robot command was
-    logged, and a boolean column `<from>/<to>` per labelled edge (sample-and-hold; inactive before
-    its first label). Row t and row t+1 are one transition; by the paper's timing convention the
-    label in row t+1 says whether the edge drove it, and the command in row t drove it.
-    """
-
-    path: Path | None
-    pipeline: str
-    source: str
-    metadata: dict[str, str]
-    frame: pd.DataFrame
-    objects: tuple[str, ...]
-    edges: tuple[str, ...]
-    has_command: bool
-    period_ns: int
-    gaps: tuple[Gap, ...] = ()
-    recovery: Recovery | None = None   # what `recover` salvaged, when the file was damaged
-
-    @property
-    def times_s(self) -> np.ndarray:
-        """Grid times in seconds from the episode's first row."""
-        t = self.frame.index.to_numpy(dtype=np.int64)
-        return (t - t[0]) / 1e9 if len(t) else np.zeros(0)
-
-    @property
-    def n_transitions(self) -> int:
-        return max(len(self.frame) - 1, 0)
-
-    def state(self, obj: str) -> pd.DataFrame:
-        """The columns of one object, named by variable."""
-        cols = [c for c in self.frame.columns if c.startswith(obj + ".")]
-        return self.frame[cols].rename(columns=lambda c: c.split(".", 1)[1])
-
-
-# -- reading the file ----------------------------------------------------------------------
 
 def read_raw(path: str | Path, *, recover: bool = False, decode: Iterable[str] = ()) -> RawLog:
     """Decode every ichain topic of an MCAP file, and the topics named in `decode` in whatever encoding they
@@ -188,31 +69,63 @@ def read_raw(path: str | Path, *, recover: bool = False, decode: Iterable[str] =
     raw = RawLog(path, None, {}, [], decode=frozenset(decode), decoders=Decoders(shown))
     with f:
         try:
-            reader = SeekingReader(f, validate_crcs=True, record_size_limit=size)
-            header = reader.get_header()
+            reader = _library(SeekingReader, f, validate_crcs=True, record_size_limit=size)
+            header = _library(reader.get_header)
             raw.library, raw.profile = header.library, header.profile
-            summary = reader.get_summary()
+            summary = _library(reader.get_summary)
             for channel in (summary.channels.values() if summary else ()):  # listed even without messages
                 schema = summary.schemas.get(channel.schema_id)  # type: ignore[union-attr]
                 raw.topics.setdefault(channel.topic, Topic(channel.topic, schema.name if schema else "",
                                                            schema.encoding if schema else "", channel.message_encoding))
-            for record in reader.iter_metadata():
+            for record in _records(reader.iter_metadata()):
                 if record.name == METADATA_NAME:
                     raw.metadata = dict(record.metadata)
-            for schema, channel, message in reader.iter_messages(log_time_order=False):
+            for schema, channel, message in _records(reader.iter_messages(log_time_order=False)):
                 _take(raw, schema, channel, message)
-        except READ_ERRORS as err:
-            failure = _translate(err, shown)
+        except _Damaged as damaged:
+            failure = _translate(damaged.err, shown)
             if not recover or failure.what.startswith("not an MCAP"):
-                raise failure from err
+                raise failure from damaged.err
             return _salvage(f, raw, failure.what, size)
     return raw
 
 
-# A damaged length field can ask for any amount of memory: records are limited to the file's size, and
-# a chunk that still claims too much to decompress is damage like any other.
+# What mcap and zstandard raise on a damaged file, from inside their own code: their own errors, and the
+# built-ins a bad length or offset sends their parsing into. A damaged length field can ask for any
+# amount of memory: records are limited to the file's size, and a chunk that still claims too much to
+# decompress is damage like any other. Only calls into those libraries are guarded (`_library`,
+# `_records`): the same exceptions from ichain's own code are bugs, and surface as such.
 READ_ERRORS = (McapError, zstandard.ZstdError, ValueError, RuntimeError, EOFError, struct.error, OSError, MemoryError,
                ArithmeticError, LookupError)
+
+
+class _Damaged(Exception):
+    """A library's error while reading the file: the file's fault."""
+
+    def __init__(self, err: BaseException) -> None:
+        super().__init__(str(err))
+        self.err = err
+
+
+def _library(fn: Any, *args: Any, **kwargs: Any) -> Any:
+    """Call into mcap, its errors as _Damaged."""
+    try:
+        return fn(*args, **kwargs)
+    except READ_ERRORS as err:
+        raise _Damaged(err) from err
+
+
+def _records(items: Iterable[Any]) -> Iterator[Any]:
+    """A library's records one by one, its errors while producing them as _Damaged."""
+    it = _library(iter, items)
+    while True:
+        try:
+            item = next(it)
+        except StopIteration:
+            return
+        except READ_ERRORS as err:
+            raise _Damaged(err) from err
+        yield item
 
 
 def _take(raw: RawLog, schema: Any, channel: Any, message: Any) -> None:
@@ -250,14 +163,14 @@ def _salvage(f: IO[bytes], failed: RawLog, damage: str, size: int) -> RawLog:
     summary = None
     try:
         f.seek(0)
-        seeking = SeekingReader(f, validate_crcs=True, record_size_limit=size)
-        summary = seeking.get_summary()
-        header = seeking.get_header()
+        seeking = _library(SeekingReader, f, validate_crcs=True, record_size_limit=size)
+        summary = _library(seeking.get_summary)
+        header = _library(seeking.get_header)
         raw.library, raw.profile = header.library, header.profile
-        for record in seeking.iter_metadata():
+        for record in _records(seeking.iter_metadata()):
             if record.name == METADATA_NAME:
                 raw.metadata = dict(record.metadata)
-    except READ_ERRORS:
+    except _Damaged:
         summary = None
     kept = 0
     if summary is not None and summary.chunk_indexes:
@@ -269,13 +182,14 @@ def _salvage(f: IO[bytes], failed: RawLog, damage: str, size: int) -> RawLog:
             f.seek(index.chunk_start_offset)
             batch = []
             try:
-                for record in StreamReader(f, skip_magic=True, emit_chunks=False, validate_crcs=True,
-                                           record_size_limit=size).records:
+                stream = _library(StreamReader, f, skip_magic=True, emit_chunks=False, validate_crcs=True,
+                                  record_size_limit=size)
+                for record in _records(stream.records):
                     if f.tell() > end:
                         break
                     if isinstance(record, Message):
                         batch.append(record)
-            except READ_ERRORS:
+            except _Damaged:
                 continue
             for message in batch:
                 channel = channels.get(message.channel_id)
@@ -287,7 +201,8 @@ def _salvage(f: IO[bytes], failed: RawLog, damage: str, size: int) -> RawLog:
         return raw
     f.seek(0)
     try:  # no summary: the records in file order, up to the damage
-        for record in StreamReader(f, emit_chunks=False, validate_crcs=True, record_size_limit=size).records:
+        stream = _library(StreamReader, f, emit_chunks=False, validate_crcs=True, record_size_limit=size)
+        for record in _records(stream.records):
             if isinstance(record, Header):
                 raw.library, raw.profile = record.library, record.profile
             elif isinstance(record, Schema):
@@ -300,24 +215,24 @@ def _salvage(f: IO[bytes], failed: RawLog, damage: str, size: int) -> RawLog:
                 channel = channels[record.channel_id]
                 _take(raw, schemas.get(channel.schema_id), channel, record)
                 kept += 1
-    except READ_ERRORS:
+    except _Damaged:
         pass
     raw.recovery = Recovery(damage, kept, None)
     return raw
 
 
-def _translate(err: Exception, shown: str) -> LogError:
-    name = type(err).__name__
-    if name == "InvalidMagic":
+def _translate(err: BaseException, shown: str) -> LogError:
+    """A library's error on a damaged file as the one line that says what is wrong with it."""
+    if isinstance(err, InvalidMagic):
         return LogError("not an MCAP file (bad magic bytes)", file=shown, hint="ichain reads MCAP logs (.mcap)")
-    if name == "EndOfFile":
+    if isinstance(err, EndOfFile):
         return LogError("file ends early: empty or truncated", file=shown)
-    if name == "RecordLengthLimitExceeded":
+    if isinstance(err, RecordLengthLimitExceeded):
         return LogError("truncated or unfinished MCAP file (no valid footer)", file=shown,
                         hint="was the recorder stopped before it finished the file?")
-    if name in ("CRCValidationError", "ZstdError", "MemoryError", "OverflowError"):
+    if isinstance(err, (CRCValidationError, zstandard.ZstdError, MemoryError, OverflowError)):
         return LogError(f"damaged chunk: {err}", file=shown, hint="part of the file is corrupt")
-    return LogError(f"cannot read MCAP: {name}: {err}", file=shown)
+    return LogError(f"cannot read MCAP: {type(err).__name__}: {err}", file=shown)
 
 
 # -- checking against a pipeline -----------------------------------------------------------
@@ -439,9 +354,9 @@ def episode_from_raw(raw: RawLog, p: Pipeline, sidecar: LabelFile | None = None)
     columns: dict[str, np.ndarray] = {}
     objects = tuple(o for o in p.objects if o in states)
     for obj in objects:
-        columns.update(_resample(states[obj], p.objects[obj].variables, obj, grid, tol))
+        columns.update(resample_topic(states[obj], p.objects[obj].variables, obj, grid, tol))
     if command:
-        columns.update(_resample(command, p.command, "command", grid, tol))
+        columns.update(resample_topic(command, p.command, "command", grid, tol))
     edges = label_columns(raw, p, objects, grid, sidecar, columns)
     frame = pd.DataFrame(columns, index=pd.Index(grid, name="time_ns"))
     silences = [(t.name, np.asarray(t.times_ns, dtype=np.int64),
@@ -450,89 +365,6 @@ def episode_from_raw(raw: RawLog, p: Pipeline, sidecar: LabelFile | None = None)
     md = raw.metadata or {}
     return Episode(raw.path, p.name, md.get("source", ""), md, frame, objects, edges, command is not None,
                    p.period_ns, gaps)
-
-
-def first_problem(fatal: list[Problem], shown: str) -> LogError:
-    """The first fatal problem as the error, saying how many more there are."""
-    first = fatal[0]
-    if len(fatal) == 1:
-        return first.error(shown)
-    return LogError(first.what + f" (and {len(fatal) - 1} more problem{'s' * (len(fatal) > 2)}; "
-                    "ichain logs validate lists them)", file=shown, where=first.where, hint=first.hint)
-
-
-def control_grid(p: Pipeline, origin: int, start: int, end: int, shown: str) -> np.ndarray:
-    """Grid times origin + k / rate_hz (rounded to the ns so long logs do not drift) from the first at which
-    every sampled topic has a value (`start`) to the last at which every state topic still has (`end`)."""
-    tol = round(p.resample.tolerance_s * 1e9)
-    step = 1e9 / p.rate_hz
-    first_k = max(0, math.ceil((start - tol - origin) / step))
-    last_k = math.floor((end + tol - origin) / step)
-    grid = origin + np.round(np.arange(first_k, max(last_k, first_k - 1) + 1) * step).astype(np.int64)
-    if grid.size == 0:
-        raise LogError("log is shorter than one control period on its common span", file=shown,
-                       hint=f"topics overlap from {start} to {end} ns")
-    return grid
-
-
-def hold_index(times_ns: np.ndarray, grid: np.ndarray, tol: int) -> np.ndarray:
-    """Per grid time, the index of the last sample at or before it (up to `tol` late still counts); -1 if none."""
-    return np.searchsorted(times_ns, grid + tol, side="right") - 1
-
-
-def label_columns(raw: RawLog, p: Pipeline, objects: tuple[str, ...], grid: np.ndarray,
-                  sidecar: LabelFile | None, columns: dict[str, np.ndarray]) -> tuple[str, ...]:
-    """Add a sample-and-hold bool column per labelled edge the log covers, from its label topic or the
-    sidecar (which wins for the edges it names); returns the edges."""
-    tol = round(p.resample.tolerance_s * 1e9)
-    topics = raw.label_topics
-    named = set(sidecar.edges) if sidecar else set()
-    where = str(sidecar_path(raw.path))
-    for edge in sorted(named):
-        if edge not in p.edges:
-            raise LogError(f"label for unknown edge '{edge}' ({did_you_mean(edge, p.labelled_edges)})",
-                           file=where, where=f"edges.{edge}")
-        if p.edges[edge].always_active:
-            raise LogError(f"label on always-active edge '{edge}'", file=where, where=f"edges.{edge}",
-                           hint="always-active (chain) edges take no labels")
-    span = raw.span_ns()
-    edges = tuple(e for e in p.labelled_edges
-                  if e in topics or e in named or all(o in objects for o in e.split("/")))
-    for edge in edges:
-        if sidecar is not None and edge in named:
-            times, active = sidecar.events_ns(edge, span[0] if span else 0)
-        elif edge in topics and topics[edge].count:
-            times = np.asarray(topics[edge].times_ns, dtype=np.int64)
-            active = np.array([bool(m["active"]) for m in topics[edge].messages])
-        else:
-            times, active = np.zeros(0, dtype=np.int64), np.zeros(0, dtype=bool)
-        if not times.size:
-            columns[edge] = np.zeros(grid.size, dtype=bool)
-            continue
-        idx = hold_index(times, grid, tol)
-        columns[edge] = np.where(idx >= 0, active[np.maximum(idx, 0)], False)
-    return edges
-
-
-def _resample(topic: Topic, variables: dict[str, Variable], prefix: str, grid: np.ndarray,
-              tol: int) -> dict[str, np.ndarray]:
-    """Last value at or before each grid time (a sample up to `tol` late still counts)."""
-    idx = hold_index(np.asarray(topic.times_ns, dtype=np.int64), grid, tol)
-    out = {}
-    for name, var in variables.items():
-        dtype = {"float": np.float64, "int": np.int64, "bool": bool}[var.type]
-        values = np.array([m[name] for m in topic.messages], dtype=dtype)
-        out[f"{prefix}.{name}"] = values[idx]
-    return out
-
-
-def find_gaps(series: list[tuple[str, np.ndarray, tuple[str, ...]]], limit: int, first: int,
-              last: int) -> Iterator[Gap]:
-    """Silences longer than `limit` ns within each (topic, times, objects fed), and at either end of the span."""
-    for name, times, objects in series:
-        times = np.concatenate(([min(first, times[0])], times, [max(last, times[-1])]))
-        for i in np.flatnonzero(np.diff(times) > limit):
-            yield Gap(name, int(times[i]), int(times[i + 1]), objects)
 
 
 # -- convenience ---------------------------------------------------------------------------
@@ -547,7 +379,6 @@ def episode_from_log(raw: RawLog, p: Pipeline, sidecar: LabelFile | None = None)
     """A read log as an Episode: as ichain-log/1 if it is one, else through the pipeline's `sources:`."""
     if reads_natively(raw, p):
         return episode_from_raw(raw, p, sidecar)
-    from ichain_cli.logs.sources import episode_from_sources  # that module builds on this one
     return episode_from_sources(raw, p, sidecar)
 
 

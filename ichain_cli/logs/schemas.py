@@ -4,10 +4,9 @@ from __future__ import annotations
 
 import hashlib
 import json
-from pathlib import Path
 from typing import Any
 
-from ichain_cli.spec import Pipeline, Variable, pipeline_json_schema
+from ichain_cli.spec import Pipeline, Variable
 
 FORMAT = "ichain-log/1"
 METADATA_NAME = "ichain.episode"
@@ -95,35 +94,3 @@ def message_schemas(p: Pipeline) -> dict[str, dict[str, Any]]:
     out[COMMAND_SCHEMA] = command_schema(p)
     out[INTERACTION_SCHEMA] = interaction_schema()
     return out
-
-
-def schema_files(pipelines: list[Pipeline]) -> dict[str, bytes]:
-    """The contents of schemas/, by path relative to it."""
-    from ichain_cli.logs.labels import labels_json_schema
-    from ichain_cli.plan.planfile import plan_json_schema
-    from ichain_cli.store.manifest import store_json_schema
-
-    files = {"pipeline.schema.json": schema_bytes(pipeline_json_schema()),
-             "labels.schema.json": schema_bytes(labels_json_schema()),
-             "store.schema.json": schema_bytes(store_json_schema()),
-             "plan.schema.json": schema_bytes(plan_json_schema()),
-             f"messages/{INTERACTION_SCHEMA}.json": schema_bytes(interaction_schema())}
-    for p in pipelines:
-        for name, schema in message_schemas(p).items():
-            if name != INTERACTION_SCHEMA:
-                files[f"messages/{p.name}/{name}.json"] = schema_bytes(schema)
-    return files
-
-
-def export_schemas(dest: Path) -> list[Path]:
-    """Write schemas/ for the built-in pipelines; returns the files written."""
-    from ichain_cli.resources import builtin_pipelines
-    from ichain_cli.spec import load_pipeline
-
-    written = []
-    for rel, data in schema_files([load_pipeline(p) for p in builtin_pipelines().values()]).items():
-        path = dest / rel
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_bytes(data)
-        written.append(path)
-    return written

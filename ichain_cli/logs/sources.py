@@ -13,10 +13,17 @@ import numpy as np
 import pandas as pd
 
 from ichain_cli.errors import LogError, did_you_mean
-from ichain_cli.logs.labels import LabelFile
-from ichain_cli.logs.reader import (
-    Episode, RawLog, Topic, control_grid, find_gaps, first_problem, hold_index, label_columns,
+from ichain_cli.logs.frames import (
+    Episode,
+    RawLog,
+    Topic,
+    control_grid,
+    find_gaps,
+    first_problem,
+    hold_index,
+    label_columns,
 )
+from ichain_cli.logs.labels import LabelFile
 from ichain_cli.logs.schemas import COMMAND_TOPIC, STATE_PREFIX
 from ichain_cli.spec import Pipeline, Source, Variable
 
@@ -247,7 +254,7 @@ def iter_coverage(raw: RawLog, p: Pipeline) -> Iterator[tuple[str, str, Source, 
 
 
 def episode_from_sources(raw: RawLog, p: Pipeline, sidecar: LabelFile | None = None) -> Episode:
-    """Resample the mapped variables of a log onto the control grid (DESIGN.md §3's rules for any topics).
+    """Resample the mapped variables of a log onto the control grid (docs/log-format.md's rules for any topics).
 
     An object is covered when every topic it is mapped to has messages; one with only some is an error
     naming the missing topic. Each variable's values are read from its field (angles from quaternions,

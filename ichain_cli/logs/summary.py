@@ -6,7 +6,7 @@ from typing import Any
 
 import numpy as np
 
-from ichain_cli.logs.reader import RawLog
+from ichain_cli.logs.frames import RawLog
 
 
 def label_coverage(times_ns: list[int], messages: list[Any], span: tuple[int, int]) -> float:

@@ -1,4 +1,4 @@
-"""Writing ichain-log/1 MCAP files (DESIGN.md §3), atomically: a log appears whole or not at all."""
+"""Writing ichain-log/1 MCAP files (docs/log-format.md), atomically: a log appears whole or not at all."""
 
 from __future__ import annotations
 
@@ -13,13 +13,23 @@ from mcap.writer import CompressionType, Writer
 
 from ichain_cli import __version__
 from ichain_cli.errors import LogError
+from ichain_cli.logs.frames import Step
 from ichain_cli.logs.schemas import (
-    COMMAND_SCHEMA, COMMAND_TOPIC, FORMAT, INTERACTION_SCHEMA, METADATA_NAME, SOURCES, command_schema,
-    interaction_schema, interaction_topic, schema_bytes, state_schema, state_schema_name, state_topic,
+    COMMAND_SCHEMA,
+    COMMAND_TOPIC,
+    FORMAT,
+    INTERACTION_SCHEMA,
+    METADATA_NAME,
+    SOURCES,
+    command_schema,
+    interaction_schema,
+    interaction_topic,
+    schema_bytes,
+    state_schema,
+    state_schema_name,
+    state_topic,
 )
-from ichain_cli.sim.demos import Step
-from ichain_cli.sim.protocol import coerce
-from ichain_cli.spec import Pipeline, Variable
+from ichain_cli.spec import Pipeline, Variable, coerce
 
 # Recorded logs start at a fixed epoch so that the same seed gives byte-identical files.
 EPOCH_NS = 1_767_225_600_000_000_000  # 2026-01-01T00:00:00Z

@@ -22,12 +22,12 @@ import gymnasium as gym
 import numpy as np
 
 from ichain_cli.errors import PlanError, SpecError, did_you_mean
+from ichain_cli.logs.frames import Step
 from ichain_cli.plan.discretize import Grid, dependence, level_tensor, removable
 from ichain_cli.plan.follow import ChainController, Level
 from ichain_cli.plan.mdp import ChainMDP, solve_chain
-from ichain_cli.sim.demos import Step
 from ichain_cli.sim.protocol import call_simulator, check_info, check_observation
-from ichain_cli.spec import Pipeline, Task
+from ichain_cli.spec import DEFAULT_MAX_STEPS, Pipeline, Task
 
 CACHE_FORMAT = "ichain-level-tensor/1"   # part of every cache key: bump it when level_tensor changes
 DEFAULT_BINS = 10
@@ -266,7 +266,7 @@ class PolicyRun:
 
 def run_policy(env: gym.Env, p: Pipeline, task: Task, policy: np.ndarray, grids: list[Grid], solved: list[str],
                action_grid: Grid, action_object: str, controller: ChainController | None, *, seed: int = 0,
-               max_steps: int = 1000) -> PolicyRun:
+               max_steps: int = DEFAULT_MAX_STEPS) -> PolicyRun:
     """Each control step: the solved levels' cells from the observation, the policy's action there, and
     — when the action is a state of a level below (Algorithm 2) — the chain controller's command toward
     it (`move_one_step_toward`); else the action is the robot command itself. Stops in the goal region."""

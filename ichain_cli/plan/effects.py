@@ -172,6 +172,15 @@ class EffectModels:
         return eff.direction * (predict(self.load(eff.entry), eff.entry, X)[:, out]
                                 - self.passive_next(succ, X[:, :n])[:, k])
 
+    def seen_at_work(self, eff: Effect) -> dict[str, np.ndarray]:
+        """Each object's states in the effect's rows (the successor's, and each parent's): where the
+        demonstrations had them while it worked (the food's places while it heated)."""
+        succ = self.p.edges[eff.edges[0]].to
+        out = {succ: eff.rows[:, :len(self.names(succ))]}
+        for parent, start in self.blocks(eff):
+            out[parent] = eff.rows[:, start:start + len(self.names(parent))]
+        return out
+
     def blocks(self, eff: Effect) -> list[tuple[str, int]]:
         """Each parent with the column its state starts at in the effect's rows."""
         start = len(self.names(self.p.edges[eff.edges[0]].to))

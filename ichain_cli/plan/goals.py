@@ -8,7 +8,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from ichain_cli.errors import PlanError
+from ichain_cli.errors import EXIT_FAILED, PlanError
 from ichain_cli.spec import Condition, Pipeline, Task, Variable, parse_condition
 
 Obs = dict[str, dict[str, Any]]
@@ -63,7 +63,7 @@ class SequencerSettings:
 class NoPlanError(PlanError):
     """Nothing learned can reach the goal (exit 1: the task was understood, it cannot be done with this store)."""
 
-    exit_code = 1
+    exit_code = EXIT_FAILED
 
 
 class CycleError(NoPlanError):

@@ -9,7 +9,7 @@ Public API (README, "The collapsed MDP"):
     P, R = collapse_chain(chain)   # (A, S*, S*), S* = S1 * ... * Sn in C order
 
 The joint transition is T1[a, s1, s1'] * prod_i Ti[s_{i-1}', s_i, s_i'] and the joint reward the
-sum of the levels' rewards (Eq. 3 of the paper, with the timing convention of DESIGN.md §3).
+sum of the levels' rewards (Eq. 3 of the paper, with the timing convention of docs/log-format.md).
 """
 
 from __future__ import annotations
@@ -187,7 +187,7 @@ class GraphMDP:
 
     The joint state is (s_0, ..., s_{n-1}, I_1, ..., I_E), one activation bit per edge in edge
     order, in C order (`sizes` = (S0, ..., S_{n-1}, 2, ..., 2)). One step from (s, I) under a:
-    the bits move first, each by its classifiers on the current states (DESIGN.md §3: the label at
+    the bits move first, each by its classifiers on the current states (docs/log-format.md: the label at
     t+1 says whether the edge drove t -> t+1) — Q_ij of the paper, 0 for a bit the classifiers do
     not allow; then the objects move in index order, each by T_true: its passive dynamics if none
     of its edges is active at t+1, else its active edges' transitions one after another in edge

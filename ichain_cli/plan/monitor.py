@@ -54,6 +54,10 @@ class Monitor(OnModels):
             self._settled.add(goal.key)
         return goal.key in self._settled
 
+    def begin_step(self) -> None:
+        """A new regression: nothing driven yet."""
+        self.driving = set()
+
     def track(self, obs: Obs) -> None:
         """Progress of the goals being driven this step; one that stalls counts as reached (as far as it goes)."""
         for key in self.driving:

@@ -73,7 +73,7 @@ class Sequencer:
     def decide(self, obs: Obs, active: dict[str, bool]) -> Leaf | None:
         """What the robot does this step toward the task; None when every goal holds."""
         self.active = active
-        self.monitor.driving = set()
+        self.monitor.begin_step()
         if all(self.monitor.holds(g, obs) for g in self.goals):
             return None
         # Stay with the goal being worked on until it holds: a goal broken on the way (the cup's water,
@@ -95,7 +95,7 @@ class Sequencer:
         the way meets by itself, like the cup emptied by pouring, show or vanish when execution gets there).
         Raises NoPlanError when some goal cannot be reached with what was learned."""
         self.active = dict(active)
-        self.monitor.driving = set()
+        self.monitor.begin_step()
         out: list[Leaf] = []
         self._outlined = set()
         try:
@@ -189,7 +189,7 @@ class Sequencer:
             # (the oven's button toggles), and the status of an edge that acts only with others is the
             # hardest to read off what is observed
             if not working and not self.active.get(edge, False):
-                yield from self.activate(edge, obs, depth + 1, why)
+                yield from self.activate(edge, obs, depth + 1, why, seen=self.models.seen_at_work(eff))
         drive = [need for need, lasts in needs if not lasts and need.obj != robot]
         for need in drive:
             if not self.monitor.holds(need, obs):
@@ -223,7 +223,8 @@ class Sequencer:
             self.events.append(f"{need.text()} for {eff.name}: not reachable "
                                f"({err.what.removeprefix('no plan: ')}); trying without it")
 
-    def activate(self, edge: str, obs: Obs, depth: int, why: list[str]) -> Iterator[Leaf]:
+    def activate(self, edge: str, obs: Obs, depth: int, why: list[str],
+                 seen: dict[str, np.ndarray] | None = None) -> Iterator[Leaf]:
         """Switch `edge` on: by an activation skill if the robot is its predecessor (after switching its
         other interaction off), else by moving whichever of its two objects the robot can move into the
         classifier's accept region."""
@@ -247,7 +248,7 @@ class Sequencer:
             for obj in (src, dst):
                 movable = self.models.movable(obj)
                 found = self.switches.switch_by_moving(classify, self.support(entry), src, dst, obj, movable,
-                                                       obs, assume) if movable else None
+                                                       obs, assume, seen) if movable else None
                 if found is not None:
                     goals = self.switches.switch_goals(classify, src, dst, obj, movable, found, obs)
                     if all(self.monitor.holds(g, obs) for g in goals):  # there, and still off: go as far as it was seen

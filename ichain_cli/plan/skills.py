@@ -1,19 +1,14 @@
-"""Activation skills and interaction choice on an interaction graph (paper Sect. 4.2.2), from learned models."""
+"""Activation skills on an interaction graph (paper Sect. 4.2.2): the states where a learned classifier switches an edge."""
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
-from ichain_cli.learn.fit import predict
-from ichain_cli.spec import Pipeline, Variable
-from ichain_cli.store.manifest import Manifest, ModelEntry
+from ichain_cli.spec import Variable
 
 Classify = Callable[[np.ndarray], np.ndarray]  # (n, |s_i| + |s_j|) -> (n,) bool: the edge switches (on, or off) at t+1
-Predict = Callable[[np.ndarray], np.ndarray]   # (n, inputs) -> (n, outputs)
 
 
 def _scale(variables: list[Variable]) -> np.ndarray:
@@ -189,81 +184,3 @@ def _near(X: np.ndarray, support: np.ndarray, scale: np.ndarray, radius: float) 
         block = X[start:start + 256] / scale
         out[start:start + 256] = (((block[:, None, :] - S[None, :, :]) ** 2).sum(axis=2)).min(axis=1) <= radius ** 2
     return out
-
-
-@dataclass(frozen=True)
-class Effect:
-    """What an incoming edge can do to one variable of its successor in one step, from here."""
-
-    edge: str
-    change: float             # the largest predicted change in the wanted direction, beyond passive
-    predecessor: np.ndarray   # the predecessor's next state that produces it
-
-
-def best_effect(edge: str, forward: Predict, s_j: np.ndarray, predecessor: list[Variable], output: int,
-                direction: float, passive_next: float, *, support: np.ndarray | None = None,
-                successor: list[Variable] | None = None, support_radius: float = 0.1,
-                candidates: int = 1024, seed: int = 0) -> Effect | None:
-    """The most a predecessor state can move output `output` of s_j(t+1) in `direction` (+1 or -1)
-    beyond where the successor goes on its own (`passive_next`), by the edge's learned forward model
-    T_ij(s_j(t), s_i(t+1)) — the "inverse with interaction choice" of Sect. 4.2.2: an edge whose
-    best change is no more than noise cannot produce the wanted change from this state.
-
-    With `support` (the forward model's training inputs (s_j(t), s_i(t+1)) and the `successor`'s
-    variables) only inputs within `support_radius` of the data count, and the data's predecessor
-    states are candidates too: None when the model was never seen near this successor state.
-    """
-    rng = np.random.default_rng(seed)
-    low, high = _bounds(predecessor)
-    s_j = np.asarray(s_j, dtype=float)
-    cands = _typed(rng.uniform(low, high, size=(candidates, len(predecessor))), predecessor)
-    if support is not None and len(support):
-        cands = np.vstack([cands, np.asarray(support, dtype=float)[:, len(s_j):]])
-    X = np.hstack([np.repeat(s_j[None, :], len(cands), 0), cands])
-    if support is not None and successor is not None and len(support):
-        keep = _near(X, support, np.concatenate([_scale(successor), _scale(predecessor)]), support_radius)
-        cands, X = cands[keep], X[keep]
-        if not len(X):
-            return None
-    pred = np.asarray(forward(X))
-    gain = direction * (pred[:, output] - passive_next)
-    k = int(np.argmax(gain))
-    return Effect(edge, float(gain[k]), cands[k])
-
-
-def choose_interaction(effects: list[Effect], noise: dict[str, float]) -> list[Effect]:
-    """The edges that can produce the change, best first: those whose change exceeds twice the edge's
-    noise (the residual standard deviation of that output in its forward model)."""
-    able = [e for e in effects if e.change > 2.0 * noise.get(e.edge, 0.0) and e.change > 0]
-    return sorted(able, key=lambda e: -e.change)
-
-
-def incoming_effects(p: Pipeline, manifest: Manifest, load: Callable[[ModelEntry], Any],
-                     support: Callable[[ModelEntry], np.ndarray | None], obs: dict[str, dict[str, Any]], obj: str,
-                     var: str, direction: float) -> list[Effect]:
-    """Which incoming edges of `obj` can move `obj.var` in `direction` from the observed state, by their
-    learned forward models against the object's learned passive dynamics — best first (Sect. 4.2.2:
-    the inverse also chooses the interaction). Only edges the store has a forward model for count,
-    each judged only near its training data (`support`, e.g. `Store.support`)."""
-    names = list(p.objects[obj].variables)
-    s_j = np.array([float(obs[obj][v]) for v in names])
-    passive = manifest.passive.get(obj)
-    k = names.index(var)
-    passive_next = float(predict(load(passive), passive, s_j[None, :])[0, k]) if passive else float(s_j[k])
-    effects, noise = [], {}
-    for edge in p.interactions:
-        entry = manifest.edges[edge.name].models.get("forward") if edge.to == obj and edge.name in manifest.edges \
-            else None
-        column = f"{obj}.{var}[t+1]"
-        if entry is None or column not in entry.outputs:
-            continue
-        out = entry.outputs.index(column)
-        model = load(entry)
-        effect = best_effect(edge.name, lambda X, m=model, e=entry: predict(m, e, X), s_j,
-                             list(p.objects[edge.from_].variables.values()), out, direction, passive_next,
-                             support=support(entry), successor=list(p.objects[obj].variables.values()))
-        if effect is not None:
-            effects.append(effect)
-        if entry.noise_covariance:
-            noise[edge.name] = float(np.sqrt(entry.noise_covariance[out][out]))
-    return choose_interaction(effects, noise)

@@ -65,6 +65,13 @@ class StatusSettings:
     # there it is taken not to be doing, until an effect shows otherwise.
     unseen: float = 2.0
     unseen_reach: float = 2.0
+    # The box around the states the demonstrations switched an edge in (`seen_region`): each continuous
+    # input's span widened by this share of it on either side (a dozen switches show part of where an
+    # edge switches: half their spread again is what they let one say about the rest). The planner places
+    # an object inside it before it switches an edge by moving the other; the filter bounds only the
+    # discrete inputs by it (their spans exactly), as a box around a dozen poses is narrower than where a
+    # cup is really taken.
+    region_slack: float = 0.5
     # Predictions of the edge and of the passive dynamics closer than this (in noise units, over the outputs)
     # say nothing about which drove the step. A model fitted on a few demonstrations extrapolates along
     # relations its data always kept (every demonstration's cup started full, so the tank's water was
@@ -95,7 +102,7 @@ class _Edge:
     constant: list[tuple[int, np.ndarray]] | None = None   # forward inputs constant per episode: values seen
     seen: tuple[np.ndarray, np.ndarray, float] | None = None   # forward support (scaled), its scale, spacing
     switched: tuple[np.ndarray, np.ndarray, float] | None = None   # likewise, the states it switched on from
-    settings_seen: tuple[list[int], np.ndarray, np.ndarray] | None = None   # ... their discrete inputs' spans
+    region: tuple[np.ndarray, np.ndarray] | None = None   # ... the box around them (`seen_region`)
     relations: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None   # exact relations of the forward support
     moves: frozenset[str] = frozenset()   # the outputs its forward model was seen to move
 
@@ -127,25 +134,28 @@ class InteractionFilter:
                          outputs, self._noise(manifest, e.to, outputs, forward, passive),
                          self._constant(forward, support), _spacing(forward, support),
                          _spacing(models.get("activation"), support),
-                         self._discrete_span(models.get("activation"), support),
+                         self._switch_region(models.get("activation"), support),
                          exact_relations(forward, support, self.settings.exact), frozenset(outputs))
             self.edges.append(self._separated(edge, support))
         self.belief: dict[str, float] = {}
         self._previous: Obs | None = None
 
-    def _discrete_span(self, entry: ModelEntry | None, support: Callable[[ModelEntry], np.ndarray | None] | None
-                       ) -> tuple[list[int], np.ndarray, np.ndarray] | None:
-        """The integer and boolean inputs of a classifier and the span of each over the states it was seen
-        switching in: a knob at 0 was never seen to set food heating, however near the food's place is to
-        where it did — a tree fitted to switches that all came with the knob already turned splits on the
-        food alone, and a distance over every input lets one unit of knob pass."""
+    def _switch_region(self, entry: ModelEntry | None, support: Callable[[ModelEntry], np.ndarray | None] | None
+                       ) -> tuple[np.ndarray, np.ndarray] | None:
+        """The span of each discrete input over the states a classifier was seen switching in: a knob at 0
+        was never seen to set food heating, however near the food's place is to where it did — a tree
+        fitted to switches that all came with the knob already turned splits on the food alone, and a
+        distance over every input lets one unit of knob pass."""
         rows = support(entry) if entry is not None and support is not None else None
         if rows is None or not len(rows):
             return None
-        cols = [k for k, name in enumerate(entry.inputs)
-                if self.p.objects[name.split(".", 1)[0]].variables[name.split(".", 1)[1].rsplit("[", 1)[0]].type
-                in ("int", "bool")]
-        return (cols, rows[:, cols].min(axis=0), rows[:, cols].max(axis=0)) if cols else None
+        discrete = np.array([self.p.objects[n.split(".", 1)[0]].variables[n.split(".", 1)[1].rsplit("[", 1)[0]].type
+                             in ("int", "bool") for n in entry.inputs])
+        lo, hi = seen_region(rows, discrete, self.settings.region_slack)
+        # only the discrete inputs: a box around a dozen poses is narrower than where the edges switch (a
+        # cup taken a little outside every demonstrated grasp is still taken), and the distance test
+        # (`unseen_reach`) already keeps a switch near the poses demonstrated
+        return np.where(discrete, lo, -np.inf), np.where(discrete, hi, np.inf)
 
     @staticmethod
     def _constant(forward: ModelEntry | None, support: Callable[[ModelEntry], np.ndarray | None] | None
@@ -211,7 +221,7 @@ class InteractionFilter:
     def reset(self, obs: Obs, info: Any = None) -> dict[str, bool]:
         """Start a run at `obs`: each edge on with its activation classifier's probability there. (`info`,
         the simulator's, is not read: the signature is LabelSource's.)"""
-        self.belief = {e.name: self._clip(self._switch(e.activation, obs, e.switched, e.settings_seen))
+        self.belief = {e.name: self._clip(self._switch(e.activation, obs, e.switched, e.region))
                        if e.activation else 0.0
                        for e in self.edges}
         self._previous = obs
@@ -231,7 +241,7 @@ class InteractionFilter:
             taken = frozenset().union(*(o.moves for o in on_now if o is not e and o.succ == e.succ))
             # the activation classifier is believed where the demonstrations switched the edge on, not
             # where it extrapolates (a cup let go 4 cm from any place it was seen under the spout)
-            on = self._switch(e.activation, before, e.switched, e.settings_seen)
+            on = self._switch(e.activation, before, e.switched, e.region)
             off = self._switch(e.deactivation, before) if e.deactivation else 0.0
             prior = self._clip(b * (1.0 - off) + (1.0 - b) * on)
             shown = self._evidence(e, before, obs, taken)
@@ -244,16 +254,16 @@ class InteractionFilter:
         return float(np.clip(b, self.settings.floor, 1.0 - self.settings.floor))
 
     def _switch(self, entry: ModelEntry | None, obs: Obs, seen: tuple[np.ndarray, np.ndarray, float] | None = None,
-                span: tuple[list[int], np.ndarray, np.ndarray] | None = None) -> float:
+                region: tuple[np.ndarray, np.ndarray] | None = None) -> float:
         """The classifier's switching probability at `obs` (at most switch_max); 0 without one, or away from
-        every state the demonstrations switched in (`seen`, where given), or with a discrete input outside
-        the values they switched at (`span`)."""
+        every state the demonstrations switched in (`seen`, where given), or outside the box around them
+        (`region`)."""
         if entry is None:
             return 0.0
         x = _row(entry.inputs, obs, obs)
         if not _near(seen, x[0], self.settings):
             return 0.0
-        if span is not None and (np.any(x[0, span[0]] < span[1]) or np.any(x[0, span[0]] > span[2])):
+        if region is not None and (np.any(x[0] < region[0]) or np.any(x[0] > region[1])):
             return 0.0
         return min(float(predict_proba(self.load(entry), entry, x)[0]), self.settings.switch_max)
 
@@ -316,6 +326,16 @@ def largest_step(manifest: Manifest, obj: str, var: str) -> float:
 def _near(seen: tuple[np.ndarray, np.ndarray, float] | None, x: np.ndarray, settings: StatusSettings) -> bool:
     """Whether `x` lies within `unseen_reach` spacings of a row of `seen` (`_spacing`); True without rows."""
     return seen is None or bool(within_reach(seen, x, settings.unseen_reach).any())
+
+
+def seen_region(rows: np.ndarray, discrete: np.ndarray, slack: float) -> tuple[np.ndarray, np.ndarray]:
+    """The box (low, high per column) around `rows`: a discrete column's span exactly, a continuous one's
+    widened by `slack` of its span on either side, one that never varied unbounded (it says nothing)."""
+    lo, hi = rows.min(axis=0).astype(float), rows.max(axis=0).astype(float)
+    width = hi - lo
+    lo = np.where(discrete, lo, np.where(width > 1e-12, lo - slack * width, -np.inf))
+    hi = np.where(discrete, hi, np.where(width > 1e-12, hi + slack * width, np.inf))
+    return lo, hi
 
 
 def within_reach(seen: tuple[np.ndarray, np.ndarray, float], x: np.ndarray, reach: float) -> np.ndarray:

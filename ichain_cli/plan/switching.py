@@ -12,7 +12,7 @@ from ichain_cli.learn.fit import predict
 from ichain_cli.plan.effects import EffectModels, OnModels
 from ichain_cli.plan.goals import Goal, NoPlanError, Obs, width
 from ichain_cli.plan.skills import _scale, find_switch, typical_switch
-from ichain_cli.plan.status import StatusSettings, spacing, within_reach
+from ichain_cli.plan.status import StatusSettings, seen_region
 from ichain_cli.store.manifest import ModelEntry
 
 
@@ -138,14 +138,16 @@ class SwitchSearch(OnModels):
         return out
 
     def switch_by_moving(self, classify: Callable[[np.ndarray], np.ndarray], support: np.ndarray | None,
-                         src: str, dst: str, obj: str, movable: list[str], obs: Obs, assume: bool
-                         ) -> np.ndarray | None:
+                         src: str, dst: str, obj: str, movable: list[str], obs: Obs, assume: bool,
+                         seen: dict[str, np.ndarray] | None = None) -> np.ndarray | None:
         """A state of `obj` (changing only its `movable` variables) that the classifier switches the edge in,
         with the other object as it is — or, with `assume` and if the robot can move the other one too,
         as the demonstrations had it when they switched the edge (the food in the oven, for the oven's
         button to act on it): find_switch with the two objects' roles swapped when the one to move is the
         successor. The support counts by `obj`'s part (a depression the demonstrations switched heating on
-        with, whatever the tank held), and by what the robot places of the other one (the food's place)."""
+        with, whatever the tank held), and by what the robot places of the other one (the food's place):
+        inside the span of the states the demonstrations switched the edge in, or (`seen`, per object)
+        those the effect the switch is for was seen at work in."""
         other = dst if obj == src else src
         n_src = len(self.models.names(src))
         fixed = [v not in movable for v in self.models.names(obj)]
@@ -154,16 +156,18 @@ class SwitchSearch(OnModels):
         tries = [s_now]
         other_movable = self.models.movable(other)
         if not assume and support is not None and len(support) and other_movable:
-            # what the robot places of the other object counts too, within the reach the status filter
-            # believes a switch in: a tree's box reaches past every demonstration, and a door shut on food
-            # held short of the cavity heats nothing
+            # what the robot places of the other object counts too: it must be inside the region the
+            # demonstrations switched the edge with it in, as the status filter believes it (seen_region):
+            # a tree's box reaches past every demonstration, and a door shut on food held short of the
+            # cavity heats nothing
             part = support[:, n_src:] if obj == src else support[:, :n_src]
+            if seen is not None and other in seen:
+                part = np.vstack([part, seen[other]])
             idx = [self.models.names(other).index(v) for v in other_movable]
-            seen = spacing(part[:, idx])
-            if seen is not None:
-                support = support[within_reach(seen, s_now[idx], StatusSettings().unseen_reach)]
-                if not len(support):
-                    return None
+            discrete = np.array([self.p.objects[other].variables[v].type != "float" for v in other_movable])
+            lo, hi = seen_region(part[:, idx], discrete, StatusSettings().region_slack)
+            if np.any(s_now[idx] < lo) or np.any(s_now[idx] > hi):
+                return None
         if assume:
             if support is None or not len(support) or not other_movable:
                 return None

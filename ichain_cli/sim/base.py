@@ -1,4 +1,4 @@
-"""InteractionEnv: the shared frame of ichain's built-in simulators (DESIGN.md §5)."""
+"""InteractionEnv: the shared frame of ichain's built-in simulators (docs/simulator-protocol.md)."""
 
 from __future__ import annotations
 
@@ -11,9 +11,8 @@ from typing import Any, ClassVar, TypeVar
 import gymnasium as gym
 
 from ichain_cli.errors import SimulatorError, did_you_mean
-from ichain_cli.sim.protocol import action_space, coerce, observation_space
-from ichain_cli.spec import Pipeline, load_pipeline
-
+from ichain_cli.sim.protocol import action_space, observation_space
+from ichain_cli.spec import Pipeline, coerce, load_pipeline
 
 P = TypeVar("P")
 

@@ -9,8 +9,9 @@ from typing import Any, ClassVar
 import gymnasium as gym
 import numpy as np
 
+from ichain_cli.logs.frames import Step
 from ichain_cli.sim.base import InteractionEnv
-from ichain_cli.sim.demos import Demonstration, Step, rollout
+from ichain_cli.sim.demos import Demonstration, rollout
 
 SCREEN = (800.0, 600.0)
 CAR_START = (400.0, 300.0)
@@ -19,7 +20,7 @@ CURVES = ("tanh", "power")     # the shapes a joystick axis may have (CarGame `c
 
 
 class CarGame(InteractionEnv):
-    """Chain hand -> joystick -> car (paper Sect. 5.1, DESIGN.md §4).
+    """Chain hand -> joystick -> car (paper Sect. 5.1; names and units: pipelines/car_game.yaml).
 
     The hand is position-controlled: each control step it moves toward the commanded target by at
     most `max_step_cm`, with Gaussian noise. Each joystick axis is a non-linear, saturating function

@@ -9,22 +9,11 @@ from typing import Any, Literal
 import gymnasium as gym
 import numpy as np
 
+from ichain_cli.logs.frames import Command, Step
 from ichain_cli.sim.protocol import sample_command
 from ichain_cli.spec import Pipeline
 
-Command = dict[str, Any]
 Policy = Callable[[dict[str, dict[str, Any]], dict[str, Any]], "Command | None"]
-
-
-@dataclass(frozen=True)
-class Step:
-    """One control step of a demonstration: the state at `time_s`, its labels (None: the simulator reports
-    none), and the command issued then."""
-
-    time_s: float
-    obs: dict[str, dict[str, Any]]
-    interactions: dict[str, bool] | None
-    command: Command | None
 
 
 @dataclass(frozen=True)

@@ -10,8 +10,10 @@ from typing import Any, ClassVar
 import gymnasium as gym
 import numpy as np
 
-from ichain_cli.sim.base import InteractionEnv, check_points, make_params
-from ichain_cli.sim.demos import Demonstration, Step, rollout
+from ichain_cli.logs.frames import Step
+from ichain_cli.sim.base import check_points, make_params
+from ichain_cli.sim.hand import HandEnv
+from ichain_cli.sim.demos import Demonstration, rollout
 from ichain_cli.sim.water_dispenser import TELEOP_FINE_AIM_M, Leg, Teleop
 
 Vec3 = tuple[float, float, float]
@@ -59,10 +61,6 @@ GRASP_RADIUS = 0.02                               # food centre this close to th
 FALL_EPS = 0.01                                   # released food higher than its rest + this falls
 
 # -- dynamics, per control step (1 s) -------------------------------------------------------------
-HAND_MAX_STEP_M = 0.05
-HAND_MAX_STEP_RAD = 0.3
-HAND_NOISE_M = 0.001
-HAND_NOISE_RAD = 0.005
 HEAT_PER_LEVEL = 1.0 / 300.0                      # temperature per second per power level: full power (5) heats 0 -> 1 in 60 s
 FOOD_OBS_NOISE_M = 0.002
 
@@ -200,7 +198,7 @@ def interaction_rules(s: WorldState, q: MicrowaveParams = DEFAULT) -> dict[str, 
     }
 
 
-class Microwave(InteractionEnv):
+class Microwave(HandEnv):
     """Interaction graph of the microwave oven (paper Sect. 4, Fig. 3).
 
     Edges hand->door, hand->button, hand->knob, hand->food, door->food, button->food, knob->food:
@@ -245,7 +243,7 @@ class Microwave(InteractionEnv):
         super().__init__()
         self.noise_scale = noise_scale
         self.params = make_params(MicrowaveParams, params, "microwave")
-        self._hand_ranges = {v: self.pipeline_spec.objects["hand"].variables[v].range for v in ("x", "y", "z", "theta")}
+        self._init_hand()
         self._food_ranges = {v: self.pipeline_spec.objects["food"].variables[v].range for v in ("x", "y", "z")}
         self._state = self._default_state()
         self._active = interaction_rules(self._state, self.params)
@@ -259,13 +257,7 @@ class Microwave(InteractionEnv):
     # -- InteractionEnv ----------------------------------------------------------------------
     def _reset_state(self, overrides: dict[str, dict[str, Any]]) -> None:
         s = self._default_state()
-        hand = overrides.get("hand", {})
-        for i, name in enumerate("xyz"):
-            if name in hand:
-                s.hand[i] = hand[name]
-        s.hand = self._clip_hand(s.hand)
-        s.hand_theta = float(np.clip(hand.get("theta", s.hand_theta), *self._hand_ranges["theta"]))
-        s.hand_closed = bool(hand.get("closed", s.hand_closed))
+        self._reset_hand(s, overrides.get("hand", {}))
         s.door = float(np.clip(overrides.get("door", {}).get("angle", s.door), 0.0, DOOR_MAX_RAD))
         button = overrides.get("button", {})
         s.depression = int(np.clip(button.get("depression", 0), 0, MAX_DEPRESSION))
@@ -287,16 +279,7 @@ class Microwave(InteractionEnv):
         active = interaction_rules(old, q)  # decided by the configuration at t, before anything moves
         s = old.copy()
 
-        # Robot hand: toward the commanded target at a bounded speed, with noise.
-        move = np.array([command["x"], command["y"], command["z"]]) - old.hand
-        dist = float(np.linalg.norm(move))
-        if dist > HAND_MAX_STEP_M:
-            move *= HAND_MAX_STEP_M / dist
-        s.hand = self._clip_hand(old.hand + move + self.np_random.normal(0.0, HAND_NOISE_M * self.noise_scale, 3))
-        turn = float(np.clip(command["theta"] - old.hand_theta, -HAND_MAX_STEP_RAD, HAND_MAX_STEP_RAD))
-        s.hand_theta = float(np.clip(old.hand_theta + turn + self.np_random.normal(0.0, HAND_NOISE_RAD * self.noise_scale),
-                                     *self._hand_ranges["theta"]))
-        s.hand_closed = bool(command["closed"])
+        self._move_hand(old, s, command)
 
         # hand -> door: the gripped handle follows the hand round the hinge; a door let go stays put.
         if active["hand/door"]:
@@ -330,31 +313,18 @@ class Microwave(InteractionEnv):
         self._active = active
         self._obs = self._make_observation()
 
-    def _observe(self) -> Obs:
-        # The noisy observation is drawn once per state (in reset/step), so observing twice agrees
-        # and does not disturb the random stream.
-        return {obj: dict(values) for obj, values in self._obs.items()}
-
-    def _interactions(self) -> dict[str, bool]:
-        return {name: bool(self._active[name]) for name in self.pipeline_spec.edges}
-
     # -- helpers -----------------------------------------------------------------------------
     @staticmethod
     def _default_state() -> WorldState:
         return WorldState(hand=np.array(HAND_START), hand_theta=0.0, hand_closed=False, door=0.0, depression=0,
                           running=False, level=0, food=np.array(FOOD_START), temp=0.0)
 
-    def _clip_hand(self, p: np.ndarray) -> np.ndarray:
-        r = self._hand_ranges
-        return np.clip(p, [r["x"][0], r["y"][0], r["z"][0]], [r["x"][1], r["y"][1], r["z"][1]])
-
     def _make_observation(self) -> Obs:
         s = self._state
         r = self._food_ranges
         food = s.food + np.array(self.params.camera_offset) + self.np_random.normal(0.0, FOOD_OBS_NOISE_M * self.noise_scale, 3)
         return {
-            "hand": {"x": float(s.hand[0]), "y": float(s.hand[1]), "z": float(s.hand[2]),
-                     "theta": float(s.hand_theta), "closed": bool(s.hand_closed)},
+            "hand": self._hand_observation(s),
             "door": {"angle": float(s.door)},
             "button": {"depression": int(s.depression), "running": bool(s.running)},
             "knob": {"level": int(s.level)},

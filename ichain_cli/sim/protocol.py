@@ -1,10 +1,11 @@
-"""The simulator protocol of DESIGN.md §5: spaces from a pipeline spec, and check_simulator."""
+"""The simulator protocol (docs/simulator-protocol.md): spaces from a pipeline spec, and check_simulator."""
 
 from __future__ import annotations
 
 import math
 import queue
 import threading
+import warnings
 from typing import Any
 
 import gymnasium as gym
@@ -32,15 +33,6 @@ def observation_space(p: Pipeline) -> spaces.Dict:
 
 def action_space(p: Pipeline) -> spaces.Dict:
     return spaces.Dict({v: variable_space(var) for v, var in p.command.items()})
-
-
-def coerce(value: Any, var: Variable) -> float | int | bool:
-    """A value in its variable's Python type (numpy scalars and 0/1 become float, int, bool)."""
-    if var.type == "bool":
-        return bool(value)
-    if var.type == "int":
-        return int(round(float(value)))
-    return float(value)
 
 
 def sample_command(p: Pipeline, rng: np.random.Generator) -> dict[str, float | int | bool]:
@@ -141,7 +133,9 @@ def call_simulator(fn: Any, where: str, *args: Any, timeout: float | None = None
 
 
 def check_simulator(env: gym.Env, p: Pipeline, *, steps: int = 5, seed: int = 0) -> None:
-    """Check `env` against DESIGN.md §5: dict observations and info, `pipeline`, seeded determinism.
+    """Check `env` against the simulator protocol (docs/simulator-protocol.md): Gymnasium's own
+    `check_env` first, then dict observations of every variable inside the spec's ranges, the info,
+    `pipeline`, seeded determinism.
 
     Raises SimulatorError naming the first broken rule. Runs two seeded rollouts of `steps` steps.
     """
@@ -149,17 +143,20 @@ def check_simulator(env: gym.Env, p: Pipeline, *, steps: int = 5, seed: int = 0)
     if name != p.name and not (isinstance(name, str) and _names_same_domain(name, p)):
         raise SimulatorError(f"env.pipeline is {name!r}, expected {p.name!r}",
                              hint="give the simulator class an attribute pipeline = '<name>'")
+    _check_env(env)
     rollouts = []
     for _ in range(2):
         rng = np.random.default_rng(seed)
         obs, info = call_simulator(env.reset, "reset", seed=seed)
         check_observation(p, obs, "reset")
+        _check_ranges(p, obs, "reset")
         check_info(p, info, "reset")
         trace = [(obs, info.get("interactions"), float(info["time"]))]
         for k in range(steps):
             where = f"step {k + 1}"
             obs, reward, terminated, truncated, info = call_simulator(env.step, where, sample_command(p, rng))
             check_observation(p, obs, where)
+            _check_ranges(p, obs, where)
             check_info(p, info, where)
             if float(info["time"]) <= trace[-1][2]:
                 raise SimulatorError('info["time"] does not increase', where=where)
@@ -170,6 +167,37 @@ def check_simulator(env: gym.Env, p: Pipeline, *, steps: int = 5, seed: int = 0)
     if rollouts[0] != rollouts[1]:
         raise SimulatorError(f"two rollouts after reset(seed={seed}) with the same actions differ",
                              hint="draw all randomness from self.np_random, seeded by reset(seed=...)")
+
+
+def _check_env(env: gym.Env) -> None:
+    """Gymnasium's environment checker (spaces, reset and step signatures, seeding), its failures as one
+    SimulatorError. Observations are plain Python numbers by the protocol: Gymnasium's note that it casts
+    them to arrays is not a fault."""
+    from gymnasium.utils.env_checker import check_env
+
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=".*Casting input x to numpy array.*")
+        try:
+            check_env(env.unwrapped, skip_render_check=True)
+        except Exception as err:  # a user simulator may fail Gymnasium's checks in any way
+            raise SimulatorError(f"gymnasium's check_env: {type(err).__name__}: {err}",
+                                 hint="spaces that describe what reset and step take and return "
+                                      "(protocol.observation_space builds them from a pipeline), all randomness "
+                                      "from self.np_random seeded by reset(seed=...); docs/simulator-protocol.md"
+                                 ) from err
+
+
+def _check_ranges(p: Pipeline, obs: dict[str, dict[str, Any]], where: str) -> None:
+    """Every numeric variable of an observation inside its range in the spec."""
+    for obj, spec in p.objects.items():
+        for name, var in spec.variables.items():
+            if var.type == "bool" or not var.range:
+                continue
+            low, high = var.range
+            value = float(obs[obj][name])
+            if not low - 1e-9 * (high - low) <= value <= high + 1e-9 * (high - low):
+                raise SimulatorError(f"observation['{obj}']['{name}'] = {value:g} is outside its range "
+                                     f"[{low:g}, {high:g}] in pipeline {p.name}", where=where)
 
 
 def _names_same_domain(name: str, p: Pipeline) -> bool:

@@ -1,4 +1,4 @@
-"""The simulator registry: built-in ids, pipeline names, and `module:Class` loading (DESIGN.md §5)."""
+"""The simulator registry: built-in ids, pipeline names, and `module:Class` loading (docs/simulator-protocol.md)."""
 
 from __future__ import annotations
 
@@ -8,6 +8,7 @@ from typing import Any
 import gymnasium as gym
 
 from ichain_cli.errors import SimulatorError, did_you_mean
+from ichain_cli.spec import load_pipeline
 
 BUILTIN: dict[str, str] = {
     "ichain/CarGame-v0": "ichain_cli.sim.car_game:CarGame",
@@ -22,10 +23,15 @@ BY_PIPELINE: dict[str, str] = {
 
 
 def register_builtins() -> None:
-    """Register the built-in simulators with gymnasium, so `gymnasium.make('ichain/CarGame-v0')` works too."""
-    for env_id, entry in BUILTIN.items():
-        if env_id not in gym.registry:
-            gym.register(id=env_id, entry_point=entry)
+    """Register the built-in simulators with Gymnasium (importing `ichain_cli.sim` does), so that
+    `gymnasium.make("ichain/CarGame-v0")` works: each with `max_episode_steps` the longest of its
+    pipeline's tasks allows (none where a task has no limit, as a track followed to its end)."""
+    for pipeline, env_id in BY_PIPELINE.items():
+        if env_id in gym.registry:
+            continue
+        limits = [t.max_steps for t in load_pipeline(pipeline).tasks.values()]
+        longest = None if not limits or None in limits else max(limits)
+        gym.register(id=env_id, entry_point=BUILTIN[env_id], max_episode_steps=longest)
 
 
 def _load_entry(entry: str, shown: str) -> Any:
@@ -46,20 +52,25 @@ def _load_entry(entry: str, shown: str) -> Any:
 def make_simulator(name: str) -> gym.Env:
     """A simulator from a registered id (`ichain/CarGame-v0`), a pipeline name (`car_game`), or `module:Class`.
 
-    `module:Class` may name a class or a factory; it is called with no arguments.
+    A built-in is made by `gymnasium.make` (its time limit and order checks; Gymnasium's passive checker
+    is left to `check_simulator`). `module:Class` may name a class or a factory; it is called with no
+    arguments.
     """
-    entry = BUILTIN.get(BY_PIPELINE.get(name, name))
-    if entry is None and ":" not in name:
+    env_id = BY_PIPELINE.get(name, name)
+    if env_id in BUILTIN:
+        register_builtins()
+        return gym.make(env_id, disable_env_checker=True)
+    if ":" not in name:
         raise SimulatorError("unknown simulator", file=name,
                              hint=did_you_mean(name, [*BUILTIN, *BY_PIPELINE]) + ", or package.module:Class")
-    factory = _load_entry(entry or name, name)
+    factory = _load_entry(name, name)
     try:
         env = factory()
     except Exception as err:  # a user simulator may raise anything while constructing
         raise SimulatorError(f"constructing the simulator failed: {type(err).__name__}: {err}", file=name) from err
     if not isinstance(env, gym.Env):
         raise SimulatorError(f"{type(env).__name__} is not a gymnasium.Env", file=name,
-                             hint="a simulator subclasses gymnasium.Env (DESIGN.md §5)")
+                             hint="a simulator subclasses gymnasium.Env (docs/simulator-protocol.md)")
     return env
 
 
@@ -68,5 +79,5 @@ def simulator_pipeline(env: gym.Env, shown: str) -> str:
     name = getattr(env.unwrapped, "pipeline", None)
     if not isinstance(name, str) or not name:
         raise SimulatorError("the simulator has no `pipeline` attribute naming its pipeline", file=shown,
-                             hint="set pipeline = '<name>' on the class (DESIGN.md §5)")
+                             hint="set pipeline = '<name>' on the class (docs/simulator-protocol.md)")
     return name

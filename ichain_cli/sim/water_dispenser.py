@@ -10,13 +10,15 @@ from typing import Any, ClassVar
 import gymnasium as gym
 import numpy as np
 
-from ichain_cli.sim.base import InteractionEnv, check_points, make_params
-from ichain_cli.sim.demos import Demonstration, Step, rollout
+from ichain_cli.logs.frames import Step
+from ichain_cli.sim.base import check_points, make_params
+from ichain_cli.sim.hand import HandEnv
+from ichain_cli.sim.demos import Demonstration, rollout
 
 Vec3 = tuple[float, float, float]
 Obs = dict[str, dict[str, Any]]
 
-# -- geometry, robot frame, metres (DESIGN.md §4: part of the contract) ---------------------------
+# -- geometry, robot frame, metres (the domain of pipelines/water_dispenser.yaml) ------
 TABLE_Z = 0.0
 CUP_HEIGHT = 0.10
 CUP_REST_Z = TABLE_Z + CUP_HEIGHT / 2        # a cup standing on the table (or the drip tray)
@@ -44,10 +46,6 @@ CAMERA_YAW = 0.4
 CAMERA_ORIGIN = (0.5, 0.0, -0.1)
 
 # -- dynamics, per control step (1 s) -------------------------------------------------------------
-HAND_MAX_STEP_M = 0.05
-HAND_MAX_STEP_RAD = 0.3
-HAND_NOISE_M = 0.001
-HAND_NOISE_RAD = 0.005
 POUR_START_RAD = 0.8                         # no water leaves a cup tilted less than this
 POUR_FULL_RAD = 1.5                          # ... and POUR_RATE per second from this tilt on
 POUR_RATE = 0.25
@@ -193,8 +191,8 @@ def interaction_rules(s: WorldState, q: DispenserParams = DEFAULT) -> dict[str, 
     }
 
 
-class WaterDispenser(InteractionEnv):
-    """Interaction graph of the hot water dispenser (paper Sect. 5.2, DESIGN.md §4).
+class WaterDispenser(HandEnv):
+    """Interaction graph of the hot water dispenser (paper Sect. 5.2; names and units: pipelines/water_dispenser.yaml).
 
     Edges hand->cup, hand->power_button, hand->dispense_button, power_button->tank,
     dispense_button->tank, cup->tank (pouring) and tank->cup (dispensing). Control at 1 Hz.
@@ -219,7 +217,7 @@ class WaterDispenser(InteractionEnv):
         self.params = make_params(DispenserParams, params, "dispenser")
         super().__init__()
         self.noise_scale = noise_scale
-        self._hand_ranges = {v: self.pipeline_spec.objects["hand"].variables[v].range for v in ("x", "y", "z", "theta")}
+        self._init_hand()
         self._cup_ranges = {v: self.pipeline_spec.objects["cup"].variables[v].range for v in ("x", "y", "z", "theta")}
         self._state = self._default_state()
         self._active = interaction_rules(self._state, self.params)
@@ -233,13 +231,7 @@ class WaterDispenser(InteractionEnv):
     # -- InteractionEnv ----------------------------------------------------------------------
     def _reset_state(self, overrides: dict[str, dict[str, Any]]) -> None:
         s = self._default_state()
-        hand = overrides.get("hand", {})
-        for i, name in enumerate("xyz"):
-            if name in hand:
-                s.hand[i] = hand[name]
-        s.hand = self._clip_hand(s.hand)
-        s.hand_theta = float(np.clip(hand.get("theta", s.hand_theta), *self._hand_ranges["theta"]))
-        s.hand_closed = bool(hand.get("closed", s.hand_closed))
+        self._reset_hand(s, overrides.get("hand", {}))
         cup = overrides.get("cup", {})
         if any(name in cup for name in "xyz"):
             # The cup's pose variables live in the camera frame, so their overrides do too.
@@ -269,16 +261,7 @@ class WaterDispenser(InteractionEnv):
         active = interaction_rules(old, q)  # decided by the configuration at t, before anything moves
         s = old.copy()
 
-        # Robot hand: toward the commanded target at a bounded speed, with noise.
-        move = np.array([command["x"], command["y"], command["z"]]) - old.hand
-        dist = float(np.linalg.norm(move))
-        if dist > HAND_MAX_STEP_M:
-            move *= HAND_MAX_STEP_M / dist
-        s.hand = self._clip_hand(old.hand + move + self.np_random.normal(0.0, HAND_NOISE_M * self.noise_scale, 3))
-        turn = float(np.clip(command["theta"] - old.hand_theta, -HAND_MAX_STEP_RAD, HAND_MAX_STEP_RAD))
-        s.hand_theta = float(np.clip(old.hand_theta + turn + self.np_random.normal(0.0, HAND_NOISE_RAD * self.noise_scale),
-                                     *self._hand_ranges["theta"]))
-        s.hand_closed = bool(command["closed"])
+        self._move_hand(old, s, command)
 
         # hand -> cup: a held cup takes the hand's new pose and pours when tilted; a free one rests.
         poured = 0.0
@@ -321,24 +304,12 @@ class WaterDispenser(InteractionEnv):
         self._active = active
         self._obs = self._make_observation()
 
-    def _observe(self) -> Obs:
-        # The noisy observation is drawn once per state (in reset/step), so observing twice agrees
-        # and does not disturb the random stream.
-        return {obj: dict(values) for obj, values in self._obs.items()}
-
-    def _interactions(self) -> dict[str, bool]:
-        return {name: bool(self._active[name]) for name in self.pipeline_spec.edges}
-
     # -- helpers -----------------------------------------------------------------------------
     @staticmethod
     def _default_state() -> WorldState:
         return WorldState(hand=np.array(HAND_START), hand_theta=0.0, hand_closed=False,
                           cup=np.array(CUP_START), cup_theta=0.0, cup_water=1.0, cup_temp=0.0, cup_dwater=0.0,
                           power=0, dispense=0, tank_water=0.0, tank_temp=0.0, tank_dwater=0.0)
-
-    def _clip_hand(self, p: np.ndarray) -> np.ndarray:
-        r = self._hand_ranges
-        return np.clip(p, [r["x"][0], r["y"][0], r["z"][0]], [r["x"][1], r["y"][1], r["z"][1]])
 
     @staticmethod
     def _button(active: bool, hand: np.ndarray, button_xy: tuple[float, float]) -> int:
@@ -352,8 +323,7 @@ class WaterDispenser(InteractionEnv):
         cam = to_camera(s.cup, self.params) + self.np_random.normal(0.0, CUP_OBS_NOISE_M * self.noise_scale, 3)
         theta = s.cup_theta + self.np_random.normal(0.0, CUP_OBS_NOISE_RAD * self.noise_scale)
         return {
-            "hand": {"x": float(s.hand[0]), "y": float(s.hand[1]), "z": float(s.hand[2]),
-                     "theta": float(s.hand_theta), "closed": bool(s.hand_closed)},
+            "hand": self._hand_observation(s),
             "cup": {"x": float(np.clip(cam[0], *r["x"])), "y": float(np.clip(cam[1], *r["y"])),
                     "z": float(np.clip(cam[2], *r["z"])), "theta": float(np.clip(theta, *r["theta"])),
                     "water": float(s.cup_water), "temp": float(s.cup_temp), "dwater": float(s.cup_dwater)},

@@ -1,4 +1,4 @@
-"""The model store: a folder with a JSON manifest and content-addressed skops model files (DESIGN.md §7).
+"""The model store: a folder with a JSON manifest and content-addressed skops model files (docs/store.md).
 
 The only module that serialises models. Model files are skops archives loaded with an explicit
 allow-list of the types ichain writes, never pickle, so loading a file cannot run its code; the
@@ -133,9 +133,17 @@ class Store:
             self.support(entry)
 
 
-def open_store(root: str | Path) -> Store:
-    """Open a store, checking the manifest's format and checksum; models are checked as they load."""
-    root = Path(root)
+def open_store(root: str | Path, pipeline: str | None = None, *, hint: str | None = None) -> Store:
+    """Open a store, checking the manifest's format and checksum (and, given `pipeline`, that it is that
+    pipeline's store); models are checked as they load."""
+    st = _open(Path(root))
+    if pipeline is not None and st.manifest.pipeline != pipeline:
+        raise StoreError(f"store holds pipeline '{st.manifest.pipeline}', not '{pipeline}'", file=str(root),
+                         hint=hint)
+    return st
+
+
+def _open(root: Path) -> Store:
     path = root / MANIFEST
     if not path.is_file():
         raise StoreError("no model store here (no manifest.json)", file=str(root),

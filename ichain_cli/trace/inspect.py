@@ -16,7 +16,7 @@ from rerun.chunk import RrdReader
 
 from ichain_cli.errors import LogError, UsageError
 from ichain_cli.learn.explain import ModelView
-from ichain_cli.logs.reader import Episode
+from ichain_cli.logs.frames import Episode
 from ichain_cli.spec import Pipeline
 from ichain_cli.trace.layout import (EVENTS, SIM_TIME, STEP, command_path, interaction_path, log_styling,
                                      spatial_objects, state_path, world_path)

@@ -1,4 +1,4 @@
-"""The entity layout other tools rely on (DESIGN.md §6, issue #5): paths, static styling, the default blueprint."""
+"""The entity layout other tools rely on (docs/cli.md, issue #5): paths, static styling, the default blueprint."""
 
 from __future__ import annotations
 

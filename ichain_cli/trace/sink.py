@@ -13,7 +13,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from ichain_cli import __version__
-from ichain_cli.sim.demos import Step
+from ichain_cli.logs.frames import Step
 from ichain_cli.spec import Pipeline
 from ichain_cli.trace.layout import (
     EVENTS,

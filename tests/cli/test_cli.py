@@ -123,7 +123,7 @@ def test_sim_check_and_record_a_user_simulator(tmp_path, monkeypatch):
     spec = str(FIXTURES / "slider.yaml")
     assert run("sim", "check", "usersim:Slider", "--pipeline", spec).exit_code == 0
     result = run("sim", "check", "usersim:NoisyUnseeded", "--pipeline", spec)
-    assert result.exit_code == 2 and "differ" in result.stderr
+    assert result.exit_code == 2 and "not equivalent for the same seed" in result.stderr
     result = run("record", "usersim:Slider", "--pipeline", spec, "-n", "2", "--out", tmp_path, "--json")
     assert result.exit_code == 0 and len(json.loads(result.stdout)["logs"]) == 2
     listing = json.loads(run("sim", "list", "--json").stdout)["simulators"]

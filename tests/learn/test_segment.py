@@ -8,7 +8,7 @@ import pytest
 
 from conftest import FIXTURES
 from ichain_cli.learn.segment import segment
-from ichain_cli.logs.reader import Episode, Gap
+from ichain_cli.logs.frames import Episode, Gap
 from ichain_cli.spec import load_pipeline
 
 SEC = 10**9

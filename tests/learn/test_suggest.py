@@ -13,7 +13,8 @@ from ichain_cli.learn.suggest import (
     rows_to_intervals,
     suggest_labels,
 )
-from ichain_cli.logs.reader import Episode, expand_log_paths, read_episode
+from ichain_cli.logs.frames import Episode
+from ichain_cli.logs.reader import expand_log_paths, read_episode
 from ichain_cli.spec import load_pipeline
 
 SEC = 10**9

@@ -23,7 +23,7 @@ def grid(k: int) -> int:
 
 def test_round_trip_of_a_recorded_episode(tmp_path, car):
     env = make_simulator("car_game")
-    demo = env.demonstrations[0]
+    demo = env.unwrapped.demonstrations[0]
     steps = list(demo.run(env, np.random.default_rng(5), 30))
     write_steps(tmp_path / "a.mcap", car, steps, source="robot", objects=demo.objects)
     ep = read_episode(tmp_path / "a.mcap", car)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ichain_cli.plan.skills import Effect, best_effect, choose_interaction, find_switch
+from ichain_cli.plan.skills import find_switch
 from ichain_cli.spec import Variable
 
 HAND = [Variable(type="float", range=(0.0, 1.0)), Variable(type="float", range=(0.0, 1.0)), Variable(type="bool")]
@@ -52,70 +52,6 @@ def test_support_keeps_the_search_where_the_edge_was_seen_to_switch():
     assert np.hypot(*(target[:2] - CUP)) < RADIUS and target[2] == 1.0
     elsewhere = CUP + 0.3  # a cup where no grasp was ever seen: nothing is trusted
     assert find_switch(spurious, hand, elsewhere, HAND, want=True, support=seen, successor=HAND[:2]) is None
-
-
-def test_interaction_choice_picks_the_edge_that_can_produce_the_change():
-    tank = np.array([1.0, 0.2])                        # water, temp
-    button = [Variable(type="int", range=(0.0, 6.0))]  # depression in px
-
-    def heat(X):      # power_button -> tank: depressed more than 3 heats by 1/80 per step
-        return np.column_stack([X[:, 0], X[:, 1] + (X[:, 2] > 3) / 80])
-
-    def dispense(X):  # dispense_button -> tank: empties the tank, never heats it
-        return np.column_stack([X[:, 0] - (X[:, 2] > 3) / 16, X[:, 1]])
-
-    up = [best_effect("power_button/tank", heat, tank, button, 1, +1.0, 0.2),
-          best_effect("dispense_button/tank", dispense, tank, button, 1, +1.0, 0.2)]
-    (chosen,) = choose_interaction(up, {"power_button/tank": 0.001, "dispense_button/tank": 0.001})
-    assert chosen.edge == "power_button/tank" and abs(chosen.change - 1 / 80) < 1e-12
-    assert chosen.predecessor[0] > 3  # the button state that heats
-    down = [best_effect("dispense_button/tank", dispense, tank, button, 0, -1.0, 1.0)]
-    assert choose_interaction(down, {})[0].predecessor[0] > 3
-    assert choose_interaction([Effect("a/b", 0.001, np.zeros(1))], {"a/b": 0.01}) == []  # within noise
-
-
-def test_incoming_effects_judge_each_edge_only_near_its_data():
-    from sklearn.linear_model import LinearRegression
-
-    from conftest import FIXTURES
-    from ichain_cli.plan.skills import incoming_effects
-    from ichain_cli.spec import load_pipeline
-    from ichain_cli.store.manifest import ArrayFile, EdgeEntry, Manifest, ModelEntry, OutputType
-
-    p = load_pipeline(FIXTURES / "graph.yaml")
-    rng = np.random.default_rng(0)
-    b = np.column_stack([rng.uniform(-100, 100, 300), rng.integers(0, 2, 300)])
-    pushes = rng.uniform(0, 50, 300)  # a was only ever seen pushing from 0 to 50
-    models, supports = {}, {}
-
-    def entry(name, X, Y, inputs):
-        models[name] = LinearRegression().fit(X, Y)
-        supports[name] = X
-        return ModelEntry(role="forward", file=name, sha256="-", estimator="linear", inputs=inputs,
-                          outputs=["b.x[t+1]", "b.lit[t+1]"], n_samples=len(X), data_hash="-", config_hash="-",
-                          output_types=[OutputType(type="float", range=(-100.0, 100.0)), OutputType(type="bool")],
-                          noise_covariance=[[1e-4, 0.0], [0.0, 1e-4]],
-                          support=ArrayFile(file=name, sha256="-", rows=len(X)))
-
-    push = entry("a/b", np.column_stack([b, pushes]), np.column_stack([b[:, 0] + pushes / 10, b[:, 1]]),
-                 ["b.x[t]", "b.lit[t]", "a.x[t+1]"])
-    light = entry("hand/b", np.column_stack([b, rng.uniform(-10, 10, 300)]), np.column_stack([b[:, 0], np.ones(300)]),
-                  ["b.x[t]", "b.lit[t]", "hand.x[t+1]"])
-    manifest = Manifest(pipeline="graph", versions={}, edges={
-        "a/b": EdgeEntry(**{"from": "a", "to": "b"}, schema_fingerprints={}, models={"forward": push}),
-        "hand/b": EdgeEntry(**{"from": "hand", "to": "b"}, schema_fingerprints={}, models={"forward": light})})
-    load, support = (lambda e: models[e.file]), (lambda e: supports[e.file])
-    obs = {"hand": {"x": 0.0}, "a": {"x": 0.0}, "b": {"x": 10.0, "lit": False}}
-    (up,) = incoming_effects(p, manifest, load, support, obs, "b", "x", +1.0)
-    # not 10 (a = 100 is within a's range but was never seen): what the data showed, give or take the
-    # support radius (0.1 of a's 200-wide range: a up to 70)
-    assert up.edge == "a/b" and 4.5 < up.change <= 7.0 + 1e-9 and up.predecessor[0] <= 70.0
-    # a never pulled in the data: backwards it goes only as far as the radius reaches below 0 (a = -20)
-    assert all(e.change <= 2.0 + 1e-9 for e in incoming_effects(p, manifest, load, support, obs, "b", "x", -1.0))
-    (lit,) = incoming_effects(p, manifest, load, support, obs, "b", "lit", +1.0)
-    assert lit.edge == "hand/b"
-    far = {**obs, "b": {"x": 500.0, "lit": False}}  # b where no edge was ever seen acting on it
-    assert incoming_effects(p, manifest, load, support, far, "b", "x", +1.0) == []
 
 
 def run_skill(env, p, controller, obs, info, edge, want, target, max_steps):

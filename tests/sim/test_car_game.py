@@ -1,4 +1,4 @@
-"""The car game simulator: the dynamics of DESIGN.md §4, its parameters, determinism, and its demonstrators."""
+"""The car game simulator (docs/simulator-protocol.md): its dynamics, its parameters, determinism, and its demonstrators."""
 
 from __future__ import annotations
 

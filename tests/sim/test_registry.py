@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import subprocess
 import sys
 
 import gymnasium as gym
@@ -28,10 +29,23 @@ def test_every_registered_simulator_follows_the_protocol(env_id):
 
 
 def test_names_and_gymnasium_registration():
-    assert type(make_simulator("car_game")).__name__ == "CarGame"
-    register_builtins()
-    env = gym.make("ichain/CarGame-v0")
-    assert env.unwrapped.pipeline == "car_game"
+    env = make_simulator("car_game")   # made by gymnasium.make: the wrappers, then the class
+    assert type(env.unwrapped).__name__ == "CarGame" and env.spec.id == "ichain/CarGame-v0"
+    assert make_simulator("water_dispenser").spec.max_episode_steps == 1000   # hot_water's limit
+    assert env.spec.max_episode_steps is None                                  # tracks run to their end
+    register_builtins()   # again: nothing twice
+    assert gym.make("ichain/CarGame-v0").unwrapped.pipeline == "car_game"
+
+
+def test_importing_the_package_registers_every_built_in_and_each_passes_check_env():
+    """In a fresh interpreter, as a Gymnasium user would: import, gymnasium.make, Gymnasium's own checker."""
+    code = ("import warnings; warnings.simplefilter('ignore'); import gymnasium as gym, ichain_cli.sim\n"
+            "from gymnasium.utils.env_checker import check_env\n"
+            f"for env_id in {sorted(BUILTIN)!r}:\n"
+            "    check_env(gym.make(env_id).unwrapped, skip_render_check=True); print(env_id, 'ok')\n")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.split() == [w for env_id in sorted(BUILTIN) for w in (env_id, "ok")]
 
 
 def test_user_simulator_by_module_and_class():
@@ -40,7 +54,8 @@ def test_user_simulator_by_module_and_class():
 
 
 def test_checker_catches_unseeded_noise():
-    with pytest.raises(SimulatorError, match="rollouts after reset\\(seed=0\\) with the same actions differ"):
+    with pytest.raises(SimulatorError, match="check_env: .*Deterministic step observations are not equivalent.*"
+                                             "self.np_random seeded by reset"):
         check_simulator(make_simulator("usersim:NoisyUnseeded"), load_pipeline(FIXTURES / "slider.yaml"))
 
 

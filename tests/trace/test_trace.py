@@ -4,17 +4,16 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from conftest import SEC, foreign_log
+from rrdcheck import read_series, strict_rerun
+
 from ichain_cli.errors import LogError, UsageError
+from ichain_cli.logs.frames import Step
 from ichain_cli.logs.reader import read_episode
-from ichain_cli.sim.demos import Step
-from ichain_cli.trace.layout import blueprint
+from ichain_cli.trace.inspect import describe_rrd, log_episode, merge_rrds
+from ichain_cli.trace.layout import blueprint, frames, spatial_objects
 from ichain_cli.trace.sink import ExecutionTrace, Recording, log_path
 from ichain_cli.trace.target import RerunTarget, check_display, parse_target
-from ichain_cli.trace.inspect import describe_rrd, log_episode, merge_rrds
-from ichain_cli.trace.layout import frames, spatial_objects
-from rrdcheck import read_series, strict_rerun
 
 strict = pytest.fixture(autouse=True)(strict_rerun)
 
