@@ -65,12 +65,10 @@ class StatusSettings:
     # there it is taken not to be doing, until an effect shows otherwise.
     unseen: float = 2.0
     unseen_reach: float = 2.0
-    # The box around the states the demonstrations switched an edge in (`seen_region`): each continuous
+    # The box around the states the demonstrations switched an edge in (`seen_region`), each continuous
     # input's span widened by this share of it on either side (a dozen switches show part of where an
-    # edge switches: half their spread again is what they let one say about the rest). The planner places
-    # an object inside it before it switches an edge by moving the other; the filter bounds only the
-    # discrete inputs by it (their spans exactly), as a box around a dozen poses is narrower than where a
-    # cup is really taken.
+    # edge switches: half their spread again is what they let one say about the rest): the planner places
+    # an object inside it before it switches an edge by moving the other.
     region_slack: float = 0.5
     # Predictions of the edge and of the passive dynamics closer than this (in noise units, over the outputs)
     # say nothing about which drove the step. A model fitted on a few demonstrations extrapolates along
@@ -151,11 +149,11 @@ class InteractionFilter:
             return None
         discrete = np.array([self.p.objects[n.split(".", 1)[0]].variables[n.split(".", 1)[1].rsplit("[", 1)[0]].type
                              in ("int", "bool") for n in entry.inputs])
-        lo, hi = seen_region(rows, discrete, self.settings.region_slack)
         # only the discrete inputs: a box around a dozen poses is narrower than where the edges switch (a
         # cup taken a little outside every demonstrated grasp is still taken), and the distance test
         # (`unseen_reach`) already keeps a switch near the poses demonstrated
-        return np.where(discrete, lo, -np.inf), np.where(discrete, hi, np.inf)
+        return (np.where(discrete, rows.min(axis=0), -np.inf).astype(float),
+                np.where(discrete, rows.max(axis=0), np.inf).astype(float))
 
     @staticmethod
     def _constant(forward: ModelEntry | None, support: Callable[[ModelEntry], np.ndarray | None] | None
