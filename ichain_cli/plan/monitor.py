@@ -18,7 +18,6 @@ class Monitor(OnModels):
     without the switch, the wait under way, and the events to report."""
 
     models: EffectModels
-    step: int = 0
     relaxed: set[str] = field(default_factory=set)
     events: list[str] = field(default_factory=list)
     driving: set[str] = field(default_factory=set)         # goals this step's leaf drives directly
@@ -75,7 +74,6 @@ class Monitor(OnModels):
                 self.relaxed.add(key)
                 self.events.append(f"{goal.text()}: no progress for {self.settings.stall_steps} steps, as reached "
                                    f"as it gets ({goal.vars[0]} = {obs[goal.obj][goal.vars[0]]:.3g})")
-        self.step += 1
 
     def watch_switch(self, leaf: Leaf, obs: Obs) -> None:
         """A switching skill whose robot stands at its target for `switch_steps` without the switch: that

@@ -323,7 +323,10 @@ def largest_step(manifest: Manifest, obj: str, var: str) -> float:
 
 def _near(seen: tuple[np.ndarray, np.ndarray, float] | None, x: np.ndarray, settings: StatusSettings) -> bool:
     """Whether `x` lies within `unseen_reach` spacings of a row of `seen` (`_spacing`); True without rows."""
-    return seen is None or bool(within_reach(seen, x, settings.unseen_reach).any())
+    if seen is None:
+        return True
+    rows, scale, gap = seen
+    return float(np.min(np.linalg.norm((rows - x) / scale, axis=1))) <= settings.unseen_reach * gap
 
 
 def seen_region(rows: np.ndarray, discrete: np.ndarray, slack: float) -> tuple[np.ndarray, np.ndarray]:
@@ -336,15 +339,11 @@ def seen_region(rows: np.ndarray, discrete: np.ndarray, slack: float) -> tuple[n
     return lo, hi
 
 
-def within_reach(seen: tuple[np.ndarray, np.ndarray, float], x: np.ndarray, reach: float) -> np.ndarray:
-    """Which rows of `seen` (`spacing`) lie within `reach` of their spacing of `x`."""
-    rows, scale, gap = seen
-    return np.linalg.norm((rows - x) / scale, axis=1) <= reach * gap
-
-
-def spacing(rows: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, float] | None:
-    """Rows, their spread, and how far apart they lie (the 95th percentile of each one's distance to its
-    nearest other, in spreads); None for fewer than three."""
+def _spacing(entry: ModelEntry | None, support: Callable[[ModelEntry], np.ndarray | None] | None
+             ) -> tuple[np.ndarray, np.ndarray, float] | None:
+    """A model's support (a forward model's training inputs; a classifier's states that switched), their
+    spread, and how far apart they lie (the 95th percentile of each one's distance to its nearest other)."""
+    rows = support(entry) if entry is not None and support is not None else None
     if rows is None or len(rows) < 3:
         return None
     spread = rows.std(axis=0)
@@ -352,13 +351,6 @@ def spacing(rows: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, float] | N
     d = np.linalg.norm((rows[:, None, :] - rows[None, :, :]) / scale, axis=2)
     np.fill_diagonal(d, np.inf)
     return rows, scale, float(np.quantile(d.min(axis=1), 0.95))
-
-
-def _spacing(entry: ModelEntry | None, support: Callable[[ModelEntry], np.ndarray | None] | None
-             ) -> tuple[np.ndarray, np.ndarray, float] | None:
-    """A model's support (a forward model's training inputs; a classifier's states that switched), as
-    `spacing` has it."""
-    return spacing(support(entry) if entry is not None and support is not None else None)
 
 
 def exact_relations(forward: ModelEntry | None, support: Callable[[ModelEntry], np.ndarray | None] | None,
