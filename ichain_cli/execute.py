@@ -22,8 +22,10 @@ from ichain_cli.plan.sequence import Sequencer
 from ichain_cli.plan.status import InteractionFilter, LabelSource
 from ichain_cli.plan.track_control import TrackController
 from ichain_cli.sim.protocol import call_simulator, check_info, check_observation
-from ichain_cli.spec import DEFAULT_MAX_STEPS, Pipeline
+from ichain_cli.spec import DEFAULT_MAX_STEPS, Pipeline, Task
 from ichain_cli.store.manifest import Manifest, ModelEntry
+
+Obs = dict[str, dict[str, Any]]
 
 
 def load_track(path: str | Path, p: Pipeline, obj: str) -> np.ndarray:
@@ -59,10 +61,9 @@ def load_track(path: str | Path, p: Pipeline, obj: str) -> np.ndarray:
 
 @dataclass
 class RunResult:
-    """What one execution did: the steps taken, the executed path and the metrics."""
+    """What one execution did: the steps taken and the metrics."""
 
     steps: list[Step]
-    executed: np.ndarray
     metrics: dict[str, Any] = field(default_factory=dict)
     failure: str | None = None
     failure_code: int = EXIT_FAILED   # the exit code the failure calls for (that of its IchainError)
@@ -70,102 +71,168 @@ class RunResult:
     infos: list[dict[str, Any]] = field(default_factory=list)   # the simulator's info per step, unread
 
 
-class StepObserver(Protocol):
+class RunObserver(Protocol):
     """Sees each control step as it happens (the Rerun trace): the step, and the next state planned per level
-    (None after the last step)."""
+    (None after the last step); and the method's events (what a task's sequencer works on, and why)."""
 
     def on_step(self, k: int, step: Step, planned: dict[str, np.ndarray] | None) -> None: ...
 
-
-def take_step(env: gym.Env, p: Pipeline, k: int, obs: dict[str, dict[str, Any]], info: dict[str, Any],
-              labels: dict[str, bool], command: dict[str, Any], planned: dict[str, np.ndarray] | None,
-              steps: list[Step], infos: list[dict[str, Any]], observer: StepObserver | None,
-              timeout: float | None = None) -> tuple[dict[str, dict[str, Any]], dict[str, Any], bool]:
-    """Control step k: record the state it starts from with the interaction status the run estimates
-    (`labels`) and its command, show it to the observer, step the simulator (within `timeout` seconds) and
-    check what it answers. Returns the next observation, info and whether the episode ended; a
-    SimulatorError if the simulator raised, hung or answered badly. `info` is kept as it came (`infos`),
-    for a recording to take ground-truth labels from; nothing here reads them."""
-    steps.append(Step(float(info["time"]), obs, dict(labels), command))
-    infos.append(info)
-    if observer is not None:
-        observer.on_step(k, steps[-1], planned)
-    obs, _, terminated, truncated, info = call_simulator(env.step, f"step {k + 1}", command, timeout=timeout)
-    check_observation(p, obs, f"step {k + 1}")
-    check_info(p, info, f"step {k + 1}", labels=False)
-    return obs, info, bool(terminated or truncated)
+    def on_event(self, text: str) -> None: ...
 
 
-def last_step(k: int, obs: dict[str, dict[str, Any]], info: dict[str, Any], labels: dict[str, bool],
-              steps: list[Step], infos: list[dict[str, Any]], observer: StepObserver | None) -> None:
-    """The state a run ends in, recorded with no command."""
-    steps.append(Step(float(info["time"]), obs, dict(labels), None))
-    infos.append(info)
-    if observer is not None:
-        observer.on_step(k, steps[-1], None)
+Action = tuple[dict[str, Any], dict[str, np.ndarray] | None]   # a command, and the next state planned per level
 
 
-def follow_track(env: gym.Env, p: Pipeline, controller: TrackController, *, seed: int = 0,
-                 max_steps: int = DEFAULT_MAX_STEPS,
-                 observer: StepObserver | None = None, step_timeout: float | None = None,
-                 status: LabelSource | None = None) -> RunResult:
-    """Drive the top object of the controller's chain along its track (`plan.track_control`). A simulator
-    that fails midway (raises, hangs past `step_timeout`, answers badly) ends the run there: the steps so
-    far are kept, with the failure. The steps' labels come from `status` (the chain's edges, always
-    active, without one)."""
-    top = controller.levels[-1]
-    tracker = controller.tracker
-    obs, info = call_simulator(env.reset, "reset", seed=seed)
+class Policy(Protocol):
+    """A control method inside the closed loop (`run`): the trajectory follower, the graph planner, the
+    collapsed MDP's policy. `observe` sees each state the run reaches, the reset's first; `act` gives this
+    step's command and plan, or None once the method is done, and raises NoPlanError when nothing learned
+    goes on; `events` grows with what it reports; `outcome` is its own share of the metrics at the end."""
+
+    events: list[str]
+
+    def observe(self, obs: Obs) -> None: ...
+
+    def act(self, obs: Obs, labels: dict[str, bool]) -> Action | None: ...
+
+    def outcome(self, obs: Obs, done: bool) -> dict[str, Any]: ...
+
+
+class ChainLabels:
+    """The status of a chain's run: its always-active edges on, at every step (nothing is estimated)."""
+
+    def __init__(self, p: Pipeline) -> None:
+        self.labels = {e.name: True for e in p.interactions if e.always_active}
+
+    def reset(self, obs: Obs, info: Any) -> dict[str, bool]:
+        return dict(self.labels)
+
+    def update(self, obs: Obs, info: Any) -> dict[str, bool]:
+        return dict(self.labels)
+
+
+def reset(env: gym.Env, p: Pipeline, seed: int, task: Task | None = None) -> tuple[Obs, dict[str, Any]]:
+    """Reset the simulator for `seed` — to the task's start (its `initial` state with the `randomise` draws)
+    if it sets one — and check what it answers."""
+    state = task.reset_state(seed) if task is not None else None
+    obs, info = call_simulator(env.reset, "reset", seed=seed, options={"state": state} if state else None)
     check_observation(p, obs, "reset")
     check_info(p, info, "reset", labels=False)
+    return obs, info
+
+
+def run(env: gym.Env, p: Pipeline, policy: Policy, obs: Obs, info: dict[str, Any], *, status: LabelSource | None = None,
+        max_steps: int = DEFAULT_MAX_STEPS, observer: RunObserver | None = None, step_timeout: float | None = None
+        ) -> RunResult:
+    """The closed loop, from a reset state: each step the interaction status (`status`: estimated from what
+    is observed, plan.status; a chain's edges always on without one), the policy's command, the step
+    recorded and shown to the observer, the simulator stepped (within `step_timeout` seconds) and its
+    answer checked. Stops when the policy is done, after `max_steps`, or where nothing learned goes on or
+    the simulator fails: the steps so far are kept, with the failure. The simulator's info is kept as it
+    came (`infos`), for a recording to take ground-truth labels from; nothing here reads them."""
+    status = status if status is not None else ChainLabels(p)
     steps: list[Step] = []
     infos: list[dict[str, Any]] = []
-    chain = {e.name: True for e in p.interactions if e.always_active}
-    begin = time.perf_counter()
-    labels = status.reset(obs, info) if status is not None else chain
-    estimating = time.perf_counter() - begin   # the status is part of the next step's compute
-
-    def where(o: dict[str, dict[str, Any]]) -> np.ndarray:
-        return np.array([float(o[top.obj]["x"]), float(o[top.obj]["y"])])
-
-    executed = [where(obs)]
     compute: list[float] = []
+    begin = time.perf_counter()
+    labels = status.reset(obs, info)
+    estimating = time.perf_counter() - begin   # the status is part of the next step's compute
+    policy.observe(obs)
+    reported = 0
     done = False
     failure: str | None = None
     failure_code = EXIT_FAILED
+
+    def report() -> None:
+        nonlocal reported
+        if observer is not None:
+            for text in policy.events[reported:]:
+                observer.on_event(text)
+        reported = len(policy.events)
+
     for k in range(max_steps):
         start = time.perf_counter() - estimating
-        command, planned = controller.command(obs)
-        if command is None:
+        try:
+            action = policy.act(obs, labels)
+        except NoPlanError as err:  # stop here, keeping the run so far (recorded and traced like any other)
+            failure, failure_code = err.message(), err.exit_code
+            break
+        finally:
+            report()
+        if action is None:
             done = True
             break
+        command, planned = action
         compute.append(time.perf_counter() - start)
+        steps.append(Step(float(info["time"]), obs, dict(labels), command))
+        infos.append(info)
+        if observer is not None:
+            observer.on_step(k, steps[-1], planned)
         try:
-            obs, info, ended = take_step(env, p, k, obs, info, labels, command, planned, steps, infos, observer,
-                                         step_timeout)
+            after, _, terminated, truncated, answer = call_simulator(env.step, f"step {k + 1}", command,
+                                                                     timeout=step_timeout)
+            check_observation(p, after, f"step {k + 1}")
+            check_info(p, answer, f"step {k + 1}", labels=False)
         except SimulatorError as err:
-            failure, failure_code, done = err.message(), err.exit_code, False
+            failure, failure_code = err.message(), err.exit_code
             steps.pop()  # its command never took effect: the run ends in the state it was issued from
             infos.pop()
             break
+        obs, info = after, answer
         begin = time.perf_counter()
-        labels = status.update(obs, info) if status is not None else chain
+        labels = status.update(obs, info)
         estimating = time.perf_counter() - begin
-        executed.append(where(obs))
-        if ended:
+        policy.observe(obs)
+        if terminated or truncated:
             break
-    if not done and failure is None:
-        tracker.target(executed[-1])   # the progress the last step made
-        done = tracker.progress >= tracker.length - 0.5
-    last_step(len(steps), obs, info, labels, steps, infos, observer)
-    path = np.array(executed)
-    mean, worst = tracking_error(path, tracker.dense)
+    if failure is not None and observer is not None:
+        observer.on_event(failure)
+    steps.append(Step(float(info["time"]), obs, dict(labels), None))   # the state it ends in, with no command
+    infos.append(info)
+    if observer is not None:
+        observer.on_step(len(steps) - 1, steps[-1], None)
     ms = 1000 * np.array(compute) if compute else np.zeros(1)
-    metrics = {"steps": len(steps) - 1, "success": bool(done), "mean_error_px": mean, "max_error_px": worst,
-               "coverage": tracker.progress / tracker.length if tracker.length else 1.0,
+    metrics = {"steps": len(steps) - 1, **policy.outcome(obs, done),
                "compute_ms_per_step": float(ms.mean()), "compute_ms_p50": float(np.percentile(ms, 50)),
-               "compute_ms_p99": float(np.percentile(ms, 99)), "path_length": tracker.length}
-    return RunResult(steps, path, metrics, failure, failure_code, list(ms[:len(compute)]), infos)
+               "compute_ms_p99": float(np.percentile(ms, 99))}
+    if failure is not None:
+        metrics["success"] = False
+    return RunResult(steps, metrics, failure, failure_code, list(ms[:len(compute)]), infos)
+
+
+class TrackPolicy:
+    """Trajectory following (`plan.track_control`): the top object of the controller's chain along its track."""
+
+    def __init__(self, controller: TrackController) -> None:
+        self.controller = controller
+        self.events: list[str] = []
+        self.executed: list[np.ndarray] = []
+
+    def observe(self, obs: Obs) -> None:
+        top = self.controller.levels[-1].obj
+        self.executed.append(np.array([float(obs[top]["x"]), float(obs[top]["y"])]))
+
+    def act(self, obs: Obs, labels: dict[str, bool]) -> Action | None:
+        command, planned = self.controller.command(obs)
+        return None if command is None else (command, planned)
+
+    def outcome(self, obs: Obs, done: bool) -> dict[str, Any]:
+        tracker = self.controller.tracker
+        if not done:
+            tracker.target(self.executed[-1])   # the progress the last step made
+            done = tracker.progress >= tracker.length - 0.5
+        mean, worst = tracking_error(np.array(self.executed), tracker.dense)
+        return {"success": bool(done), "mean_error_px": mean, "max_error_px": worst,
+                "coverage": tracker.progress / tracker.length if tracker.length else 1.0, "path_length": tracker.length}
+
+
+def follow_track(env: gym.Env, p: Pipeline, controller: TrackController, *, seed: int = 0,
+                 max_steps: int = DEFAULT_MAX_STEPS, observer: RunObserver | None = None,
+                 step_timeout: float | None = None, status: LabelSource | None = None) -> RunResult:
+    """Drive the top object of the controller's chain along its track from the simulator's reset for `seed`."""
+    obs, info = reset(env, p, seed)
+    return run(env, p, TrackPolicy(controller), obs, info, status=status, max_steps=max_steps, observer=observer,
+               step_timeout=step_timeout)
 
 
 def record_run(path: str | Path, p: Pipeline, result: RunResult, seed: int, description: str) -> None:
@@ -178,88 +245,63 @@ def record_run(path: str | Path, p: Pipeline, result: RunResult, seed: int, desc
                 labels=None if truth else "estimated")
 
 
-class TaskObserver(StepObserver, Protocol):
-    """A step observer that also hears the sequencer's phases (what it works on, and why)."""
+class GoalPolicy:
+    """A goal task on an interaction graph: each step the sequencer regresses from the goals to one thing the
+    robot does now (paper Sect. 4.2.2), which the chain controller of that leaf turns into the command. The
+    goals are stated on the first observation (where things must end is where they start)."""
 
-    def on_event(self, text: str) -> None: ...
+    def __init__(self, p: Pipeline, task: Task, manifest: Manifest, load: Callable[[ModelEntry], Any],
+                 support: Callable[[ModelEntry], np.ndarray | None]) -> None:
+        self.p, self.task, self.manifest, self.load, self.support = p, task, manifest, load, support
+        for entry in manifest.entries():   # loaded before the clock starts: loading is not a control step's work
+            load(entry)
+        self.sequencer: Sequencer | None = None
+        self.events: list[str] = []
+        self.phases: list[dict[str, Any]] = []
+        self._controllers: dict[tuple[str, ...], ChainController] = {}
+        self._phase: str | None = None
+        self._step = 0
+        self._seen = 0
 
+    def observe(self, obs: Obs) -> None:
+        if self.sequencer is None:
+            self.sequencer = Sequencer(self.p, self.manifest, self.load, self.support, task_goals(self.p, self.task, obs))
 
-def run_task(env: gym.Env, p: Pipeline, sequencer: Sequencer, controller: Callable[[tuple[str, ...]], ChainController],
-             status: LabelSource, obs: dict[str, dict[str, Any]], info: dict[str, Any], *,
-             max_steps: int = DEFAULT_MAX_STEPS, observer: TaskObserver | None = None,
-             step_timeout: float | None = None
-             ) -> RunResult:
-    """Run a goal task from a reset state: each step the interaction status is estimated from what is
-    observed (`status`, plan.status), and the sequencer regresses from the goals to one thing the robot does
-    now (paper Sect. 4.2.2), which the chain controller of that leaf turns into the command. Stops when
-    every goal holds, after `max_steps`, or where nothing learned goes on or the simulator fails (the steps
-    so far kept, with the failure)."""
-    steps: list[Step] = []
-    infos: list[dict[str, Any]] = []
-    begin = time.perf_counter()
-    labels = status.reset(obs, info)
-    estimating = time.perf_counter() - begin   # the status is part of the next step's compute
-    compute: list[float] = []
-    phases: list[dict[str, Any]] = []
-    phase: str | None = None
-    seen_events = 0
-    done = False
-    failure: str | None = None
-    failure_code = EXIT_FAILED
-    for k in range(max_steps):
-        start = time.perf_counter() - estimating
+    def controller(self, chain: tuple[str, ...]) -> ChainController:
+        if chain not in self._controllers:
+            self._controllers[chain] = ChainController(self.p, build_levels(self.p, self.manifest, list(chain)), self.load)
+        return self._controllers[chain]
+
+    def act(self, obs: Obs, labels: dict[str, bool]) -> Action | None:
+        assert self.sequencer is not None, "observe the reset first"
+        k, self._step = self._step, self._step + 1
         try:
-            leaf = sequencer.decide(obs, labels)
-        except NoPlanError as err:  # stop here, keeping the run so far (recorded and traced like any other)
-            failure, failure_code = err.message(), err.exit_code
-            if observer is not None:
-                observer.on_event(failure)
-            break
-        for text in sequencer.events[seen_events:]:
-            if observer is not None:
-                observer.on_event(text)
-        seen_events = len(sequencer.events)
+            leaf = self.sequencer.decide(obs, labels)
+        finally:
+            self.events.extend(self.sequencer.events[self._seen:])
+            self._seen = len(self.sequencer.events)
         if leaf is None:
-            done = True
-            break
+            return None
         now = " <- ".join(leaf.why[::-1])
-        if now != phase:
-            phases.append({"step": k, "do": leaf.why[-1], "for": leaf.why[0].removeprefix("goal "), "why": leaf.why[::-1]})
-            if observer is not None:
-                observer.on_event(now)
-        phase = now
-        command, planned = controller(leaf.chain).command(obs, leaf.target)
+        if now != self._phase:
+            self.phases.append({"step": k, "do": leaf.why[-1], "for": leaf.why[0].removeprefix("goal "),
+                                "why": leaf.why[::-1]})
+            self.events.append(now)
+        self._phase = now
+        command, planned = self.controller(leaf.chain).command(obs, leaf.target)
         if len(leaf.chain) > 1:  # moving an object through the robot: keep its grip (a discrete state) as it is
-            for var in p.command:
-                if p.command[var].type == "bool" and var in obs[p.robot]:
-                    command[var] = bool(obs[p.robot][var])
-        compute.append(time.perf_counter() - start)
-        try:
-            obs, info, ended = take_step(env, p, k, obs, info, labels, command, planned, steps, infos, observer,
-                                         step_timeout)
-        except SimulatorError as err:
-            failure, failure_code = err.message(), err.exit_code
-            if observer is not None:
-                observer.on_event(failure)
-            steps.pop()  # its command never took effect: the run ends in the state it was issued from
-            infos.pop()
-            break
-        begin = time.perf_counter()
-        labels = status.update(obs, info)
-        estimating = time.perf_counter() - begin
-        if ended:
-            break
-    last_step(len(steps), obs, info, labels, steps, infos, observer)
-    ms = 1000 * np.array(compute) if compute else np.zeros(1)
-    metrics = {"steps": len(steps) - 1, "finished": done, **task_outcome(sequencer.goals, obs),
-               "compute_ms_per_step": float(ms.mean()), "compute_ms_p50": float(np.percentile(ms, 50)),
-               "compute_ms_p99": float(np.percentile(ms, 99)), "relaxed": sorted(sequencer.relaxed), "phases": phases}
-    if failure is not None:
-        metrics["success"] = False
-    return RunResult(steps, np.zeros((0, 2)), metrics, failure, failure_code, list(ms[:len(compute)]), infos)
+            for var in self.p.command:
+                if self.p.command[var].type == "bool" and var in obs[self.p.robot]:
+                    command[var] = bool(obs[self.p.robot][var])
+        return command, planned
+
+    def outcome(self, obs: Obs, done: bool) -> dict[str, Any]:
+        assert self.sequencer is not None, "observe the reset first"
+        return {"finished": done, **task_outcome(self.sequencer.goals, obs), "relaxed": sorted(self.sequencer.relaxed),
+                "phases": self.phases}
 
 
-def task_outcome(goals: list[Goal], end: dict[str, dict[str, Any]]) -> dict[str, Any]:
+def task_outcome(goals: list[Goal], end: Obs) -> dict[str, Any]:
     """How a goal task ended, judged from its last recorded state: each goal with its final
     value(s) and whether it holds (strictly: a goal given up as reached-as-far-as-it-goes does not count),
     how far each object that must end where it started is from there, and success if every goal holds."""
@@ -279,9 +321,7 @@ def outline_goal_task(env: gym.Env, p: Pipeline, task: str, manifest: Manifest, 
     """The task's goals and its interaction sequence as regressed from the start state of `seed` (observed
     from a reset; nothing is stepped): one entry per step, each need expanded once. NoPlanError when
     nothing learned reaches a goal."""
-    obs, info = call_simulator(env.reset, "reset", seed=seed, options={"state": p.tasks[task].reset_state(seed)})
-    check_observation(p, obs, "reset")
-    check_info(p, info, "reset", labels=False)
+    obs, info = reset(env, p, seed, p.tasks[task])
     goals = task_goals(p, p.tasks[task], obs)
     leaves = Sequencer(p, manifest, load, support, goals).outline(
         obs, InteractionFilter(p, manifest, load, support).reset(obs, info))
@@ -291,23 +331,12 @@ def outline_goal_task(env: gym.Env, p: Pipeline, task: str, manifest: Manifest, 
 
 def run_goal_task(env: gym.Env, p: Pipeline, task: str, manifest: Manifest, load: Callable[[ModelEntry], Any],
                   support: Callable[[ModelEntry], np.ndarray | None], *, seed: int = 0, max_steps: int | None = None,
-                  observer: TaskObserver | None = None, step_timeout: float | None = None) -> RunResult:
-    """Reset to the task's start for `seed` (its `initial` state with the `randomise` draws), sequence the
-    task with the store's models (Sect. 4.2.2) and run it on the interaction status estimated from what
-    is observed (plan.status.InteractionFilter): the simulator's own labels are never read."""
+                  observer: RunObserver | None = None, step_timeout: float | None = None) -> RunResult:
+    """Reset to the task's start for `seed`, sequence the task with the store's models (Sect. 4.2.2) and run
+    it on the interaction status estimated from what is observed (plan.status.InteractionFilter): the
+    simulator's own labels are never read."""
     spec = p.tasks[task]
-    for entry in manifest.entries():   # loaded before the clock starts: loading is not a control step's work
-        load(entry)
-    obs, info = call_simulator(env.reset, "reset", seed=seed, options={"state": spec.reset_state(seed)})
-    check_observation(p, obs, "reset")
-    check_info(p, info, "reset", labels=False)
-    sequencer = Sequencer(p, manifest, load, support, task_goals(p, spec, obs))
-    controllers: dict[tuple[str, ...], ChainController] = {}
-
-    def controller(chain: tuple[str, ...]) -> ChainController:
-        if chain not in controllers:
-            controllers[chain] = ChainController(p, build_levels(p, manifest, list(chain)), load)
-        return controllers[chain]
-
-    return run_task(env, p, sequencer, controller, InteractionFilter(p, manifest, load, support), obs, info,
-                    max_steps=spec.step_limit(max_steps), observer=observer, step_timeout=step_timeout)
+    policy = GoalPolicy(p, spec, manifest, load, support)
+    obs, info = reset(env, p, seed, spec)
+    return run(env, p, policy, obs, info, status=InteractionFilter(p, manifest, load, support),
+               max_steps=spec.step_limit(max_steps), observer=observer, step_timeout=step_timeout)

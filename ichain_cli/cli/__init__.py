@@ -7,7 +7,9 @@ from threadpoolctl import threadpool_limits
 
 from ichain_cli import __version__
 from ichain_cli.cli import learning, logs, pipeline, sim
-from ichain_cli.cli.control import demo, execute, plan
+from ichain_cli.cli.demo import demo
+from ichain_cli.cli.executing import execute
+from ichain_cli.cli.planning import plan
 from ichain_cli.cli.inspect import inspect
 from ichain_cli.cli.label import label
 from ichain_cli.cli.common import state

@@ -1,4 +1,4 @@
-"""`ichain plan --method collapsed` and `ichain execute --plan` of such a plan (paper Sect. 3.2.1, Algorithm 2)."""
+"""`ichain plan --method collapsed`, and the policy such a plan holds for `ichain execute --plan` (paper Sect. 3.2.1, Algorithm 2)."""
 
 from __future__ import annotations
 
@@ -7,21 +7,18 @@ import os
 from pathlib import Path
 
 import numpy as np
-import typer
 
 from ichain_cli.cli.common import emit_json, err_console, out_console
-from ichain_cli.cli.sim import simulator_for
-from ichain_cli.errors import EXIT_FAILED, PlanError, UsageError, did_you_mean
-from ichain_cli.execute import RunResult, record_run
+from ichain_cli.errors import PlanError, UsageError, did_you_mean
 from ichain_cli.learn.fit import predict
 from ichain_cli.plan.collapsed import (
     TOL,
     Collapsed,
+    CollapsedPolicy,
     TensorCache,
     grids_for,
     level_tables,
     parse_bins,
-    run_policy,
     solve,
 )
 from ichain_cli.plan.discretize import Grid
@@ -161,35 +158,14 @@ def _report(plan: CollapsedPlan, made: Collapsed, out: Path, cache_dir: Path, js
     out_console.print(f"wrote {out} and its policy {out.parent / plan.policy.file}")
 
 
-def execute_collapsed(spec: Pipeline, plan: CollapsedPlan, plan_file: Path, st: Store, levels: list[Level], *,
-                      sim: str | None, seed: int, steps: int | None, record: Path | None, json_out: bool) -> None:
-    """Run a collapsed plan: the policy at the discretised state each step, realised down the chain."""
+def collapsed_policy(spec: Pipeline, plan: CollapsedPlan, plan_file: Path, st: Store, levels: list[Level]
+                     ) -> CollapsedPolicy:
+    """A collapsed plan's policy, checked against the store's models, ready for the closed loop."""
     check_plan_models(plan, levels, str(plan_file))
     if plan.task not in spec.tasks:
         raise PlanError(f"the plan's task '{plan.task}' is no longer in pipeline {spec.name}", file=str(plan_file))
-    task = spec.tasks[plan.task]
-    policy = load_policy(plan, plan_file)
     grids = [Grid(tuple(g.variables), tuple(np.array(e) for e in g.edges)) for g in plan.solved]
     action = Grid(tuple(plan.action.variables), tuple(np.array(e) for e in plan.action.edges))
-    controller = None
-    if plan.follow:
-        controller = ChainController(spec, levels[: len(plan.follow)], st.model, margin=plan.margin)
-    env = simulator_for(spec, sim)
-    run = run_policy(env, spec, task, policy, grids, [g.object for g in plan.solved], action, plan.action.object,
-                     controller, seed=seed, max_steps=task.step_limit(steps))
-    if record is not None:
-        record_run(record, spec, RunResult(run.steps, np.zeros((0, 2)), run.metrics, infos=run.infos), seed,
-                   f"execute collapsed plan {plan_file.name} (task {plan.task})")
-    m = run.metrics
-    if json_out:
-        emit_json({"pipeline": spec.name, "task": plan.task, "plan": str(plan_file), "method": "collapsed",
-                   "store": str(st.root), "seed": seed, "record": str(record) if record else None,
-                   "removed": [r.object for r in plan.removed], "region": task.region, **m})
-    else:
-        where = ", ".join(f"{o}.{v} {x:.1f}" for o, vals in m["final"].items() for v, x in vals.items())
-        out_console.print(f"{plan.task}: {'reached the goal region' if m['success'] else 'did not reach the goal region'}"
-                          f" in {m['steps']} steps (ends at {where}), policy {m['compute_ms_per_step']:.2f} ms/step")
-        if record is not None:
-            err_console.print(f"recorded the run in {record}")
-    if not m["success"]:
-        raise typer.Exit(EXIT_FAILED)
+    controller = ChainController(spec, levels[: len(plan.follow)], st.model, margin=plan.margin) if plan.follow else None
+    return CollapsedPolicy(spec, spec.tasks[plan.task], load_policy(plan, plan_file), grids,
+                           [g.object for g in plan.solved], action, plan.action.object, controller)

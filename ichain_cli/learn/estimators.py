@@ -8,7 +8,7 @@ decision tree per model. Classifiers are class-weighted, since activations are r
 from __future__ import annotations
 
 import warnings
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any
@@ -32,6 +32,8 @@ from sklearn.neural_network import MLPRegressor
 from sklearn.preprocessing import PolynomialFeatures, StandardScaler
 from sklearn.tree import DecisionTreeClassifier, DecisionTreeRegressor
 
+from ichain_cli.spec import CLASSIFIERS as CLASSIFIER_NAMES
+from ichain_cli.spec import ESTIMATORS as ESTIMATOR_NAMES
 from ichain_cli.spec import Variable
 
 SEED = 0
@@ -51,6 +53,124 @@ def _n_poly(n: int, d: int) -> int:
     return comb(n + d, d)
 
 
+Builder = Callable[[dict[str, Any], int, int], tuple[BaseEstimator, dict[str, Any]]]
+REGRESSORS: dict[str, Builder] = {}    # name -> (params, n_features, n_samples) -> (estimator, its grid)
+CLASSIFIERS: dict[str, Builder] = {}
+
+
+def _registered(table: dict[str, Builder], name: str) -> Callable[[Builder], Builder]:
+    def register(build: Builder) -> Builder:
+        table[name] = build
+        return build
+    return register
+
+
+@_registered(REGRESSORS, "polynomial")
+def _polynomial(params: dict[str, Any], n_features: int, n_samples: int) -> tuple[BaseEstimator, dict[str, Any]]:
+    grid = {"regressor__poly__degree": params.pop("degree", None) or _degrees(n_features, n_samples),
+            "regressor__ridge__alpha": params.pop("alpha", None) or [1e-6, 1e-3, 1e-1]}
+    params = _split(params, "regressor__ridge__", grid)
+    return Pipeline([("scale", StandardScaler()), ("poly", PolynomialFeatures(include_bias=False)),
+                     ("ridge", Ridge(**params))]), grid
+
+
+@_registered(REGRESSORS, "knn")
+def _knn(params: dict[str, Any], n_features: int, n_samples: int) -> tuple[BaseEstimator, dict[str, Any]]:
+    grid = {"regressor__knn__n_neighbors": params.pop("n_neighbors", None) or [3, 5, 10]}
+    params = _split(params, "regressor__knn__", grid)
+    return Pipeline([("scale", StandardScaler()), ("knn", KNeighborsRegressor(weights="distance", **params))]), grid
+
+
+@_registered(REGRESSORS, "gradient_boosting")
+def _boosting(params: dict[str, Any], n_features: int, n_samples: int) -> tuple[BaseEstimator, dict[str, Any]]:
+    grid = {"regressor__estimator__max_iter": params.pop("max_iter", None) or [200]}
+    params = _split(params, "regressor__estimator__", grid)
+    return MultiOutputRegressor(HistGradientBoostingRegressor(random_state=SEED, **params)), grid
+
+
+@_registered(REGRESSORS, "gaussian_process")
+def _gaussian_process(params: dict[str, Any], n_features: int, n_samples: int
+                      ) -> tuple[BaseEstimator, dict[str, Any]]:
+    grid: dict[str, Any] = {}
+    params = _split(params, "regressor__gp__", grid)
+    kernel = ConstantKernel() * RBF(length_scale=np.ones(n_features)) + WhiteKernel()
+    return Pipeline([("scale", StandardScaler()),
+                     ("gp", GaussianProcessRegressor(kernel=kernel, random_state=SEED, **params))]), grid
+
+
+@_registered(REGRESSORS, "mlp")
+def _mlp(params: dict[str, Any], n_features: int, n_samples: int) -> tuple[BaseEstimator, dict[str, Any]]:
+    # a ReLU network is piecewise linear: it bends at a dead zone or a saturation where a polynomial
+    # smooths over it and boosted trees leave steps; L-BFGS suits a few thousand samples
+    grid: dict[str, Any] = {}
+    width, layers = params.pop("width", 64), params.pop("layers", 2)
+    if isinstance(width, list) or isinstance(layers, list):
+        grid["regressor__mlp__hidden_layer_sizes"] = [(w,) * n for w in _listed(width) for n in _listed(layers)]
+        shape = {}
+    else:
+        shape = {"hidden_layer_sizes": (width,) * layers}
+    params = _split({"alpha": 1e-2, "max_iter": 500, **shape, **params}, "regressor__mlp__", grid)
+    return Pipeline([("scale", StandardScaler()),
+                     ("mlp", MLPRegressor(solver="lbfgs", random_state=SEED, **params))]), grid
+
+
+@_registered(REGRESSORS, "decision_tree")
+def _tree(params: dict[str, Any], n_features: int, n_samples: int) -> tuple[BaseEstimator, dict[str, Any]]:
+    grid = {"regressor__max_depth": params.pop("max_depth", None) or [4, 8, 16]}
+    params = _split(params, "regressor__", grid)
+    return DecisionTreeRegressor(random_state=SEED, **params), grid
+
+
+@_registered(CLASSIFIERS, "logistic")
+def _logistic_classifier(params: dict[str, Any], n_features: int, n_samples: int
+                         ) -> tuple[BaseEstimator, dict[str, Any]]:
+    grid = {"poly__degree": params.pop("degree", None) or [d for d in _degrees(n_features, n_samples) if d <= 3],
+            "logistic__C": params.pop("C", None) or [1.0, 100.0]}
+    params = _split(params, "logistic__", grid)
+    return Pipeline([("scale", StandardScaler()), ("poly", PolynomialFeatures(include_bias=False)),
+                     ("post", StandardScaler()),
+                     ("logistic", LogisticRegression(class_weight="balanced", max_iter=5000, **params))]), grid
+
+
+@_registered(CLASSIFIERS, "knn")
+def _knn_classifier(params: dict[str, Any], n_features: int, n_samples: int) -> tuple[BaseEstimator, dict[str, Any]]:
+    grid = {"knn__n_neighbors": params.pop("n_neighbors", None) or [1, 3, 5]}
+    params = _split(params, "knn__", grid)
+    return Pipeline([("scale", StandardScaler()), ("knn", KNeighborsClassifier(weights="distance", **params))]), grid
+
+
+@_registered(CLASSIFIERS, "gradient_boosting")
+def _boosting_classifier(params: dict[str, Any], n_features: int, n_samples: int
+                         ) -> tuple[BaseEstimator, dict[str, Any]]:
+    grid = {"max_iter": params.pop("max_iter", None) or [200]}
+    params = _split(params, "", grid)
+    return HistGradientBoostingClassifier(class_weight="balanced", random_state=SEED, **params), grid
+
+
+@_registered(CLASSIFIERS, "gaussian_process")
+def _gaussian_process_classifier(params: dict[str, Any], n_features: int, n_samples: int
+                                 ) -> tuple[BaseEstimator, dict[str, Any]]:
+    grid: dict[str, Any] = {}
+    params = _split(params, "gp__", grid)
+    return Pipeline([("scale", StandardScaler()),
+                     ("gp", GaussianProcessClassifier(random_state=SEED, **params))]), grid
+
+
+@_registered(CLASSIFIERS, "decision_tree")
+def _tree_classifier(params: dict[str, Any], n_features: int, n_samples: int
+                     ) -> tuple[BaseEstimator, dict[str, Any]]:
+    grid = {"max_depth": params.pop("max_depth", None) or [2, 4, 8]}
+    params = _split(params, "", grid)
+    return DecisionTreeClassifier(class_weight="balanced", random_state=SEED, **params), grid
+
+
+# The pipeline spec validates estimator names without importing scikit-learn: its lists must name exactly
+# the builders registered here, in the same order (the order the spec's schema and errors show them in).
+if tuple(REGRESSORS) != ESTIMATOR_NAMES or tuple(CLASSIFIERS) != CLASSIFIER_NAMES:
+    raise ImportError(f"spec.ESTIMATORS {ESTIMATOR_NAMES} / spec.CLASSIFIERS {CLASSIFIER_NAMES} do not match the "
+                      f"registered builders {tuple(REGRESSORS)} / {tuple(CLASSIFIERS)}")
+
+
 def regressor(name: str, params: dict[str, Any], n_features: int, n_samples: int, own: int = 0
               ) -> tuple[BaseEstimator, dict[str, list[Any]]]:
     """An unfitted regressor (targets standardised) and its cross-validation grid.
@@ -67,45 +187,9 @@ def regressor(name: str, params: dict[str, Any], n_features: int, n_samples: int
             raise ValueError(f"inputs must be one of {', '.join(INPUTS)} (or a list of them), got {choice!r}")
         if choice == "action" and not 0 < own < n_features:
             raise ValueError("inputs: action is for forward models, whose first inputs are the level's own state")
-    if name == "polynomial":
-        grid = {"regressor__poly__degree": params.pop("degree", None) or _degrees(n_features, n_samples),
-                "regressor__ridge__alpha": params.pop("alpha", None) or [1e-6, 1e-3, 1e-1]}
-        params = _split(params, "regressor__ridge__", grid)
-        model = Pipeline([("scale", StandardScaler()), ("poly", PolynomialFeatures(include_bias=False)),
-                          ("ridge", Ridge(**params))])
-    elif name == "knn":
-        grid = {"regressor__knn__n_neighbors": params.pop("n_neighbors", None) or [3, 5, 10]}
-        params = _split(params, "regressor__knn__", grid)
-        model = Pipeline([("scale", StandardScaler()), ("knn", KNeighborsRegressor(weights="distance", **params))])
-    elif name == "gradient_boosting":
-        grid = {"regressor__estimator__max_iter": params.pop("max_iter", None) or [200]}
-        params = _split(params, "regressor__estimator__", grid)
-        model = MultiOutputRegressor(HistGradientBoostingRegressor(random_state=SEED, **params))
-    elif name == "gaussian_process":
-        grid = {}
-        params = _split(params, "regressor__gp__", grid)
-        kernel = ConstantKernel() * RBF(length_scale=np.ones(n_features)) + WhiteKernel()
-        model = Pipeline([("scale", StandardScaler()),
-                          ("gp", GaussianProcessRegressor(kernel=kernel, random_state=SEED, **params))])
-    elif name == "mlp":
-        # a ReLU network is piecewise linear: it bends at a dead zone or a saturation where a polynomial
-        # smooths over it and boosted trees leave steps; L-BFGS suits a few thousand samples
-        grid = {}
-        width, layers = params.pop("width", 64), params.pop("layers", 2)
-        if isinstance(width, list) or isinstance(layers, list):
-            grid["regressor__mlp__hidden_layer_sizes"] = [(w,) * n for w in _listed(width) for n in _listed(layers)]
-            shape = {}
-        else:
-            shape = {"hidden_layer_sizes": (width,) * layers}
-        params = _split({"alpha": 1e-2, "max_iter": 500, **shape, **params}, "regressor__mlp__", grid)
-        model = Pipeline([("scale", StandardScaler()),
-                          ("mlp", MLPRegressor(solver="lbfgs", random_state=SEED, **params))])
-    elif name == "decision_tree":
-        grid = {"regressor__max_depth": params.pop("max_depth", None) or [4, 8, 16]}
-        params = _split(params, "regressor__", grid)
-        model = DecisionTreeRegressor(random_state=SEED, **params)
-    else:
+    if name not in REGRESSORS:
         raise ValueError(f"unknown estimator {name!r}")
+    model, grid = REGRESSORS[name](params, n_features, n_samples)
     if inputs != "all":
         columns = {"all": list(range(n_features)), "action": list(range(own, n_features))}
         choices = inputs if isinstance(inputs, list) else [inputs]
@@ -119,33 +203,9 @@ def regressor(name: str, params: dict[str, Any], n_features: int, n_samples: int
 def classifier(name: str, params: dict[str, Any], n_features: int, n_samples: int
                ) -> tuple[BaseEstimator, dict[str, list[Any]]]:
     """An unfitted, class-balanced classifier and its cross-validation grid."""
-    params = dict(params)
-    if name == "logistic":
-        grid = {"poly__degree": params.pop("degree", None) or [d for d in _degrees(n_features, n_samples) if d <= 3],
-                "logistic__C": params.pop("C", None) or [1.0, 100.0]}
-        params = _split(params, "logistic__", grid)
-        model = Pipeline([("scale", StandardScaler()), ("poly", PolynomialFeatures(include_bias=False)),
-                          ("post", StandardScaler()),
-                          ("logistic", LogisticRegression(class_weight="balanced", max_iter=5000, **params))])
-    elif name == "knn":
-        grid = {"knn__n_neighbors": params.pop("n_neighbors", None) or [1, 3, 5]}
-        params = _split(params, "knn__", grid)
-        model = Pipeline([("scale", StandardScaler()), ("knn", KNeighborsClassifier(weights="distance", **params))])
-    elif name == "gradient_boosting":
-        grid = {"max_iter": params.pop("max_iter", None) or [200]}
-        params = _split(params, "", grid)
-        model = HistGradientBoostingClassifier(class_weight="balanced", random_state=SEED, **params)
-    elif name == "gaussian_process":
-        grid = {}
-        params = _split(params, "gp__", grid)
-        model = Pipeline([("scale", StandardScaler()),
-                          ("gp", GaussianProcessClassifier(random_state=SEED, **params))])
-    elif name == "decision_tree":
-        grid = {"max_depth": params.pop("max_depth", None) or [2, 4, 8]}
-        params = _split(params, "", grid)
-        model = DecisionTreeClassifier(class_weight="balanced", random_state=SEED, **params)
-    else:
+    if name not in CLASSIFIERS:
         raise ValueError(f"unknown classifier {name!r}")
+    model, grid = CLASSIFIERS[name](dict(params), n_features, n_samples)
     return model, _as_lists(grid)
 
 

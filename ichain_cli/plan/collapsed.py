@@ -18,16 +18,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 
 from ichain_cli.errors import PlanError, SpecError, did_you_mean
-from ichain_cli.logs.frames import Step
 from ichain_cli.plan.discretize import Grid, dependence, level_tensor, removable
 from ichain_cli.plan.follow import ChainController, Level
 from ichain_cli.plan.mdp import ChainMDP, solve_chain
-from ichain_cli.sim.protocol import call_simulator, check_info, check_observation
-from ichain_cli.spec import DEFAULT_MAX_STEPS, Pipeline, Task
+from ichain_cli.spec import Pipeline, Task
 
 CACHE_FORMAT = "ichain-level-tensor/1"   # part of every cache key: bump it when level_tensor changes
 DEFAULT_BINS = 10
@@ -258,51 +255,39 @@ def in_region(task: Task, obs: dict[str, dict[str, Any]]) -> bool:
 
 
 @dataclass
-class PolicyRun:
-    steps: list[Step]
-    metrics: dict[str, Any]
-    infos: list[dict[str, Any]] = field(default_factory=list)   # the simulator's info per step, unread
+class CollapsedPolicy:
+    """A solved collapsed MDP in the closed loop (execute.run), Algorithm 2: each step the solved levels'
+    cells from the observation and the policy's action there — when the action is a state of a level below,
+    the chain controller's command toward it (`move_one_step_toward`), else the robot command itself.
+    Done in the task's goal region."""
 
+    p: Pipeline
+    task: Task
+    policy: np.ndarray
+    grids: list[Grid]
+    solved: list[str]
+    action_grid: Grid
+    action_object: str
+    controller: ChainController | None
+    events: list[str] = field(default_factory=list)
 
-def run_policy(env: gym.Env, p: Pipeline, task: Task, policy: np.ndarray, grids: list[Grid], solved: list[str],
-               action_grid: Grid, action_object: str, controller: ChainController | None, *, seed: int = 0,
-               max_steps: int = DEFAULT_MAX_STEPS) -> PolicyRun:
-    """Each control step: the solved levels' cells from the observation, the policy's action there, and
-    — when the action is a state of a level below (Algorithm 2) — the chain controller's command toward
-    it (`move_one_step_toward`); else the action is the robot command itself. Stops in the goal region."""
-    options = {"state": task.initial} if task.initial else None
-    obs, info = call_simulator(env.reset, "reset", seed=seed, options=options)
-    check_observation(p, obs, "reset")
-    check_info(p, info, "reset")
-    centres = action_grid.centres()
-    # the collapsed MDP is over a chain: its edges are always active (nothing here reads the simulator's labels)
-    labels = {e.name: True for e in p.interactions if e.always_active}
-    steps: list[Step] = []
-    infos: list[dict[str, Any]] = []
-    compute: list[float] = []
-    success = in_region(task, obs)
-    for k in range(max_steps):
-        if success:
-            break
-        start = time.perf_counter()
-        cells = tuple(g.cell(np.array([float(obs[obj][v]) for v in g.variables])) for obj, g in zip(solved, grids))
-        target = centres[int(policy[cells])]
-        if action_object == "command":
-            command: dict[str, Any] = {v: (bool(target[i] > 0.5) if p.command[v].type == "bool" else float(target[i]))
-                                       for i, v in enumerate(action_grid.variables)}
-        else:
-            command, _ = controller.command(obs, target)  # type: ignore[union-attr]
-        compute.append(time.perf_counter() - start)
-        steps.append(Step(float(info["time"]), obs, dict(labels), command))
-        infos.append(info)
-        obs, _, terminated, truncated, info = call_simulator(env.step, f"step {k + 1}", command)
-        check_observation(p, obs, f"step {k + 1}")
-        check_info(p, info, f"step {k + 1}")
-        success = in_region(task, obs)
-        if terminated or truncated:
-            break
-    steps.append(Step(float(info["time"]), obs, dict(labels), None))
-    infos.append(info)
-    return PolicyRun(steps, {"steps": len(steps) - 1, "success": bool(success),
-                             "final": {obj: dict(obs[obj]) for obj in solved},
-                             "compute_ms_per_step": 1000 * float(np.mean(compute)) if compute else 0.0}, infos)
+    def __post_init__(self) -> None:
+        self._centres = self.action_grid.centres()
+
+    def observe(self, obs: dict[str, dict[str, Any]]) -> None:
+        pass
+
+    def act(self, obs: dict[str, dict[str, Any]], labels: dict[str, bool]
+            ) -> tuple[dict[str, Any], dict[str, np.ndarray] | None] | None:
+        if in_region(self.task, obs):
+            return None
+        cells = tuple(g.cell(np.array([float(obs[obj][v]) for v in g.variables]))
+                      for obj, g in zip(self.solved, self.grids))
+        target = self._centres[int(self.policy[cells])]
+        if self.action_object == "command":
+            return {v: (bool(target[i] > 0.5) if self.p.command[v].type == "bool" else float(target[i]))
+                    for i, v in enumerate(self.action_grid.variables)}, None
+        return self.controller.command(obs, target)  # type: ignore[union-attr]
+
+    def outcome(self, obs: dict[str, dict[str, Any]], done: bool) -> dict[str, Any]:
+        return {"success": in_region(self.task, obs), "final": {obj: dict(obs[obj]) for obj in self.solved}}

@@ -38,6 +38,10 @@ class SequencerSettings:
     switch_steps: int = 3
     # A goal driven this many steps without progress is as reached as it gets (the cup poured out).
     stall_steps: int = 6
+    # A goal the passive model predicts is reached by itself at the next step, still not reached after this
+    # many steps of waiting, is not (a button held short of where it starts the oven, which its passive
+    # model, fitted on presses let go, says starts it): it is driven instead. One step, and two for noise.
+    passive_steps: int = 3
     # A goal variable that moved this share of its range over a step is moving (the effect under way).
     progress: float = 2e-3
     # A robot this near its switching state sets its discrete settings there (closes the gripper).

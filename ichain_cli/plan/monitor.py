@@ -28,6 +28,9 @@ class Monitor(OnModels):
     _at_target: int = 0
     _settled: set[str] = field(default_factory=set)        # goals where an object must end, reached (holds)
     _hold: tuple[str, np.ndarray] | None = None             # the wait under way and where it holds the robot
+    unkept: set[str] = field(default_factory=set)           # goals the passive model said come by themselves; did not
+    _waits: dict[str, tuple[int, int]] = field(default_factory=dict)   # goal key -> (steps waited, last step)
+    _step: int = 0
 
     def end_step(self, leaf: Leaf, obs: Obs) -> Leaf:
         """Account for this step's leaf (progress, switching, the wait) and return it as the robot runs it."""
@@ -56,6 +59,22 @@ class Monitor(OnModels):
     def begin_step(self) -> None:
         """A new regression: nothing driven yet."""
         self.driving = set()
+        self._step += 1
+
+    def expects(self, goal: Goal) -> bool:
+        """Whether to go on waiting for `goal`, which the passive model predicts is reached by itself at the
+        next step: not once that has been predicted for `passive_steps` steps in a row and has not come."""
+        if goal.key in self.unkept:
+            return False
+        waited, last = self._waits.get(goal.key, (0, -1))
+        waited = waited + 1 if last == self._step - 1 else 1
+        self._waits[goal.key] = (waited, self._step)
+        if waited <= self.settings.passive_steps:
+            return True
+        self.unkept.add(goal.key)
+        self.events.append(f"{goal.text()}: predicted to come by itself, still not after {waited - 1} steps; "
+                           "driven instead")
+        return False
 
     def track(self, obs: Obs) -> None:
         """Progress of the goals being driven this step; one that stalls counts as reached (as far as it goes)."""

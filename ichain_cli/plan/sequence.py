@@ -151,11 +151,13 @@ class Sequencer:
                 target[names.index(v)] = x
             yield Leaf((robot, goal.obj), target, why + [f"move {goal.obj} with {edge}"])
             return
-        if goal.obj in self.manifest.passive and not force:
-            after = self.models.passive_next(goal.obj, self.models.state(obs, goal.obj)[None, :])[0]
-            if Goal(goal.obj, goal.vars, goal.op, goal.values, goal.tol).holds(
-                    {goal.obj: dict(zip(self.models.names(goal.obj), after))}):
+        if goal.obj in self.manifest.passive and not force and self._comes_by_itself(goal, obs):
+            if self._outlined is not None or self.monitor.expects(goal):
                 yield self.monitor.wait(obs, why + [f"wait: {goal.obj} gets there by itself"])
+                return
+            held = self._holding(goal.obj)
+            if held is not None:  # it would, let go of: the robot's hold may keep it where it is
+                yield from self.deactivate(held, obs, depth + 1, why + [f"let go: {goal.obj} gets there by itself"])
                 return
         var, direction = goal.vars[0], 1.0 if goal.op == ">=" else -1.0
         options = self.models.effects(goal.obj, var, direction)
@@ -179,7 +181,7 @@ class Sequencer:
         working = self.monitor.under_way(goal, eff.direction, obs)
         if not working:  # an effect at work goes on where it is: only its drive matters
             for need, lasts in needs:
-                if lasts and not self.monitor.holds(need, obs):
+                if lasts and not self.monitor.holds(need, obs) and not self._after_letting_go(need, obs):
                     yield from self._need(eff, need, obs, depth, why)
             for need in self.models.successor_goals(eff, obs, goal.vars):
                 if not self.monitor.holds(need, obs):
@@ -206,6 +208,31 @@ class Sequencer:
             yield self.monitor.wait(obs, why + ["wait"])
             return
         yield from self.achieve(drive[0], obs, depth + 1, why, force=True)
+
+    def _after_letting_go(self, need: Goal, obs: Obs) -> bool:
+        """Whether a need comes by itself once the robot lets go of its object, which it is holding: the
+        object's passive model meets the need at the next step (a button pressed in springs back out), and
+        the robot's edge to it is on, or over the last step the object moved against the need (the status
+        may not have seen the press yet). Such a need waits until the switches are made: pressing the button
+        to start the oven pushes it in past where the heating was seen, and waiting there, held, for it to
+        come back stops the press short of starting the oven."""
+        if need.obj not in self.manifest.passive or not self._comes_by_itself(need, obs):
+            return False
+        held = any(e.from_ == self.p.robot and e.to == need.obj and self.active.get(e.name, False)
+                   for e in self.p.interactions)
+        return held or self.monitor.under_way(need, 1.0 if need.op == "<=" else -1.0, obs)
+
+    def _holding(self, obj: str) -> str | None:
+        """The robot's edge to `obj`: the one on if the status says so, else any (the status may have missed it)."""
+        edges = [e.name for e in self.p.interactions if e.from_ == self.p.robot and e.to == obj
+                 and self.models.model(e.name, "deactivation") is not None]
+        return next((e for e in edges if self.active.get(e, False)), edges[0] if edges else None)
+
+    def _comes_by_itself(self, goal: Goal, obs: Obs) -> bool:
+        """Whether the passive model of `goal`'s object meets it at the next step."""
+        after = self.models.passive_next(goal.obj, self.models.state(obs, goal.obj)[None, :])[0]
+        return Goal(goal.obj, goal.vars, goal.op, goal.values, goal.tol).holds(
+            {goal.obj: dict(zip(self.models.names(goal.obj), after))})
 
     def _need(self, eff: Effect, need: Goal, obs: Obs, depth: int, why: list[str]) -> Iterator[Leaf]:
         """Achieve a state the effect needs. A need read off where the effect was seen (`aim` None: heating

@@ -14,6 +14,7 @@ from typer.testing import CliRunner
 from ichain_cli.cli import app
 from ichain_cli.errors import PlanError, SpecError
 from ichain_cli.learn.fit import predict
+from ichain_cli.logs.reader import iter_episodes
 from ichain_cli.plan.collapsed import (
     LevelTable,
     TensorCache,
@@ -24,7 +25,7 @@ from ichain_cli.plan.collapsed import (
 )
 from ichain_cli.plan.discretize import Grid
 from ichain_cli.plan.follow import build_levels, chain_to
-from ichain_cli.spec import pipeline_from_dict
+from ichain_cli.spec import load_pipeline, pipeline_from_dict
 from ichain_cli.store.store import open_store
 
 runner = CliRunner()
@@ -58,6 +59,21 @@ def test_the_collapsed_plan_drops_the_joystick_and_reaches_the_corner(corner_pla
         car = run["final"]["car"]
         assert run["success"] and 640 <= car["x"] <= 800 and 0 <= car["y"] <= 120
         assert 8 <= run["steps"] <= 12      # 240 px across at 30 px a step at best: 8 steps
+
+
+def test_a_collapsed_plan_runs_in_the_same_loop_recorded_and_traced(corner_plan, learned_car_store, tmp_path):
+    """Issue #17: the policy runs in execute.run like every method — --record writes a learnable log of
+    the run, --rerun a trace, and the JSON carries the loop's fields."""
+    out, _ = corner_plan
+    run = _run("execute", "car_game", "--plan", str(out), "--store", str(learned_car_store),
+               "--record", str(tmp_path / "run.mcap"), "--rerun", f"save:{tmp_path / 'run.rrd'}")
+    assert run["success"] and run["failure"] is None and run["rerun"] == str(tmp_path / "run.rrd")
+    assert run["compute_ms_p99"] >= run["compute_ms_p50"] > 0
+    episode = next(iter_episodes([tmp_path / "run.mcap"], load_pipeline("car_game")))
+    assert episode.n_transitions == run["steps"] and episode.has_command
+    end = episode.frame.iloc[-1]
+    assert 640 <= end["car.x"] <= 800 and 0 <= end["car.y"] <= 120          # the log ends where the run did
+    assert (tmp_path / "run.rrd").stat().st_size > 10_000
 
 
 def test_plan_reports_the_removal_and_the_sweeps(learned_car_store, tmp_path):

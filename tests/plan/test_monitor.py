@@ -44,3 +44,30 @@ def test_a_grasp_closes_on_arrival_and_letting_go_is_at_once():
     release = Leaf(("hand",), np.array([0.6, 0.0, 0.3, 0.0, 0.0]), ["let go"], edge="hand/cup", want=False)
     now["hand"].update(closed=1.0)
     assert m.arriving(release, now).target.tolist() == release.target.tolist()
+
+
+def test_a_wait_the_passive_model_promised_for_the_next_step_is_trusted_a_few_steps_in_a_row():
+    m = monitor()
+    out = Goal("button", ("depression",), "<=", (1.5,))
+    trusted = []
+    for _ in range(m.settings.passive_steps + 2):
+        m.begin_step()
+        trusted.append(m.expects(out))
+    assert trusted == [True] * m.settings.passive_steps + [False, False]   # then it is driven instead
+    assert out.key in m.unkept and "driven instead" in m.events[-1]
+    other = Goal("button", ("running",), ">=", (0.5,))
+    m.begin_step()
+    assert m.expects(other)                   # another goal has its own count
+
+
+def test_a_wait_broken_off_starts_its_count_again():
+    m = monitor()
+    out = Goal("button", ("depression",), "<=", (1.5,))
+    for _ in range(m.settings.passive_steps):
+        m.begin_step()
+        assert m.expects(out)
+    m.begin_step()                            # a step doing something else
+    for _ in range(m.settings.passive_steps):
+        m.begin_step()
+        assert m.expects(out)
+
