@@ -69,3 +69,15 @@ def learned_car_store(tmp_path_factory) -> Path:
     result = CliRunner().invoke(app, ["learn", "car_game", "--store", str(store)])
     assert result.exit_code == 0, result.output
     return store
+
+
+# Fixtures that learn a model store: a test that uses one is end to end, and slow (`pytest -m "not slow"`
+# leaves it out; CI runs everything).
+STORE_FIXTURES = {"learned_car_store", "learned_store", "car_store", "slider_store", "water_store", "microwave_store",
+                  "corner_plan"}
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    for item in items:
+        if STORE_FIXTURES & set(getattr(item, "fixturenames", ())):
+            item.add_marker(pytest.mark.slow)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any, Literal
@@ -31,6 +32,18 @@ class Demonstration:
     objects: tuple[str, ...] | None = None
     log_command: bool = True
     steps: int = 100
+
+
+class DemonstrationsOf:
+    """A simulator class's `demonstrations`, read from the `DEMONSTRATIONS` of the module its scripted
+    demonstrators live in, imported when first asked for: the demonstrators import the simulator, so the
+    simulator's own module cannot import them."""
+
+    def __init__(self, module: str) -> None:
+        self.module = module
+
+    def __get__(self, obj: object, owner: type | None = None) -> tuple[Demonstration, ...]:
+        return importlib.import_module(self.module).DEMONSTRATIONS
 
 
 def rollout(env: gym.Env, policy: Policy, *, seed: int, steps: int,

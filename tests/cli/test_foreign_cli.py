@@ -20,6 +20,8 @@ from ichain_cli.spec import load_pipeline
 pytest.importorskip("mcap_ros2")
 from fixtures import ros2_real  # noqa: E402  (after the skip: it imports mcap_ros2)
 
+pytestmark = pytest.mark.slow   # learns stores and runs tasks end to end
+
 runner = CliRunner()
 BAGS = data_dir("sample_logs") / "water_dispenser_ros2"
 NATIVE = data_dir("sample_logs") / "water_dispenser"

@@ -44,6 +44,7 @@ def test_a_log_and_a_folder_of_logs(tmp_path):
     assert shown.exit_code == 0 and json.loads(shown.stdout)["files"][0]["recordings"][0]["entities"]["/world/cup"] == n
 
 
+@pytest.mark.slow
 def test_a_store_shows_fits_sweeps_and_accept_regions(tmp_path):
     store = tmp_path / "store"
     logs = [WATER / "carry_cup-000.mcap", WATER / "carry_cup-001.mcap"]

@@ -12,6 +12,8 @@ from typer.testing import CliRunner
 from conftest import SEC, foreign_log
 from ichain_cli.cli import app
 
+pytestmark = pytest.mark.slow   # learns stores and runs tasks end to end
+
 runner = CliRunner()
 
 

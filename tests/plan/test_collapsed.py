@@ -28,6 +28,8 @@ from ichain_cli.plan.follow import build_levels, chain_to
 from ichain_cli.spec import load_pipeline, pipeline_from_dict
 from ichain_cli.store.store import open_store
 
+pytestmark = pytest.mark.slow   # learns stores and runs tasks end to end
+
 runner = CliRunner()
 
 

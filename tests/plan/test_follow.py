@@ -182,6 +182,7 @@ def test_plan_then_execute_and_refuse_changed_models(tmp_path, car_store):
     assert "the models of edge joystick/car changed since the plan was made" in refused.stderr
 
 
+@pytest.mark.slow
 def test_bad_goals_are_one_line_exit_2_and_user_simulators_run_like_built_ins(tmp_path, monkeypatch, car_store):
     monkeypatch.syspath_prepend(str(FIXTURES))
     store = car_store
@@ -203,6 +204,7 @@ def test_bad_goals_are_one_line_exit_2_and_user_simulators_run_like_built_ins(tm
     assert json.loads(user.stdout)["success"]
 
 
+@pytest.mark.slow
 def test_demo_runs_every_bundled_track(tmp_path):
     import rerun as rr
 

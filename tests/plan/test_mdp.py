@@ -122,6 +122,7 @@ def test_sparse_levels_stay_sparse_and_give_the_dense_answer():
     np.testing.assert_allclose(flat_value_iteration(P, R, 0.9, tol=1e-10)[0], V.ravel(), atol=1e-6)
 
 
+@pytest.mark.slow
 def test_a_sparse_level_too_big_to_hold_densely():
     """S = 2000 per level: dense, the second level alone would be 2000^3 floats (64 GB)."""
     import scipy.sparse as sp

@@ -21,6 +21,8 @@ from ichain_cli.sim.water_dispenser import WaterDispenser
 from ichain_cli.spec import load_pipeline, parse_condition
 from ichain_cli.store.store import Store, save_store
 
+pytestmark = pytest.mark.slow   # learns stores and runs tasks end to end
+
 
 def learn_store(p, logs, root) -> Store:
     result = learn(p, segment(p, iter_episodes(logs, p)))

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import pytest
+
 import numpy as np
 
 from ichain_cli.plan.skills import find_switch
@@ -65,6 +67,7 @@ def run_skill(env, p, controller, obs, info, edge, want, target, max_steps):
     return bool(info["interactions"][edge]) == want, obs, info
 
 
+@pytest.mark.slow
 def test_skills_learned_from_unordered_demonstrations_press_the_button_and_grasp_the_cup(tmp_path):
     """End to end: classifiers and support learned from the hold_power_button and carry_cup logs, the
     robot level's controller, the water dispenser simulator from resets the demonstrations never

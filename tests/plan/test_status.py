@@ -26,6 +26,7 @@ def water_store(tmp_path_factory) -> Store:
     return save_store(tmp_path_factory.mktemp("water") / "store", result.manifest, result.blobs)
 
 
+@pytest.mark.slow
 def test_the_filter_reads_held_out_demonstrations_as_their_labels_say(water, tmp_path):
     """Learned from one log of each kind, the filter replays the other log of each kind from its states
     alone: its status agrees with the hand labels at >= 95 % of (step, edge), the hand's edges nearly always."""
@@ -61,6 +62,7 @@ def _held(water, store: Store, obs: dict[str, dict[str, float]], steps: int = 6)
     return status
 
 
+@pytest.mark.slow
 def test_evidence_comes_only_from_what_an_edge_moves(water, water_store):
     """Under the spout the cup's pose jitters with the camera whether water runs or not: dispensing is
     read off the cup's water alone; pouring off the tank's."""
@@ -140,6 +142,7 @@ class Guarded(gym.Wrapper):
         return obs, reward, terminated, truncated, Untouchable(info)
 
 
+@pytest.mark.slow
 def test_hot_water_on_a_simulator_without_labels(water, water_store, tmp_path):
     """The labels come from the filter: the run reaches the goal (seed 0, as measured), and its recording
     carries the estimated labels and says so."""

@@ -236,6 +236,7 @@ def test_unknown_controllers_are_named_with_the_closest():
         check_controller("mcp", "--controller")
 
 
+@pytest.mark.slow
 def test_a_member_of_the_car_game_family_is_learned_and_followed_end_to_end(tmp_path, car):
     """A car game drawn from the benchmark's family (bench/car_family.py), demonstrated on itself as much as
     the sample logs (5 self-play, 5 human-driving logs of 100 steps), learned, and followed on a random

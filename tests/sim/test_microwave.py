@@ -368,6 +368,7 @@ def test_heat_food_is_solvable_well_within_its_step_budget() -> None:
 
 
 # -- learning from the sample logs ----------------------------------------------------------------
+@pytest.mark.slow
 def test_learned_classifiers_score_on_logs_recorded_with_another_seed(tmp_path: Path) -> None:
     """`ichain learn microwave` on the sample logs, scored by `ichain evaluate` on logs of seed 2."""
     runner = CliRunner()

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from ichain_cli.sim import microwave as mw
+from ichain_cli.sim import microwave_demos as mw_demos
 from ichain_cli.sim import water_dispenser as wd
 
 
@@ -54,8 +55,8 @@ def test_the_demonstrators_press_a_moved_button_on_an_oven_that_heats_at_its_own
     temps = np.array([s.obs["food"]["temp"] for s in steps])
     rises = np.diff(temps)[np.diff(temps) > 0]
     # its own rate at the demonstration's level (less only where the food reaches 1)
-    assert len(rises) >= 5 and rises.max() == pytest.approx(mw.HEAT_LEVEL / 150)
-    assert np.all((np.isclose(rises, mw.HEAT_LEVEL / 150)) | (temps[1:][np.diff(temps) > 0] == 1.0))
+    assert len(rises) >= 5 and rises.max() == pytest.approx(mw_demos.HEAT_LEVEL / 150)
+    assert np.all((np.isclose(rises, mw_demos.HEAT_LEVEL / 150)) | (temps[1:][np.diff(temps) > 0] == 1.0))
 
 
 def test_the_demonstrators_turn_a_moved_knob_with_its_own_detents():

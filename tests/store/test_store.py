@@ -235,6 +235,7 @@ def _learn(store, *logs):
                              str(store), "--json"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
 
 
+@pytest.mark.slow
 def test_a_learn_killed_at_any_moment_leaves_the_old_store_or_the_new(tmp_path):
     """Issue #8: kill `ichain learn` midway (SIGKILL, no cleanup) at several moments; the store then loads,
     verifies, and is the one from before or the one after, never a mix."""
@@ -256,6 +257,7 @@ def test_a_learn_killed_at_any_moment_leaves_the_old_store_or_the_new(tmp_path):
         assert st.manifest.checksum in (old, new), delay
 
 
+@pytest.mark.slow
 def test_two_learns_on_one_store_at_once_both_finish_and_it_loads(tmp_path):
     logs = sorted((data_dir("sample_logs") / "car_game").glob("*.mcap"))
     store = tmp_path / "store"
