@@ -81,6 +81,11 @@ def test_the_data_layers_import_nothing_above_them():
     assert wrong == []
 
 
+def test_plan_files_are_plain_data():
+    """The plan file format (plan/planfile.py) depends on no runtime object of the planner: plans are data."""
+    assert import_graph()["ichain_cli.plan.planfile"] <= {"ichain_cli.errors"}
+
+
 def test_the_walk_sees_imports_inside_functions():
     """The checker can fail: a cycle put together from a function-level import is found."""
     graph = {"ichain_cli.a": {"ichain_cli.b"}, "ichain_cli.b": {"ichain_cli.a"}, "ichain_cli.c": set()}

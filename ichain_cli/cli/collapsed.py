@@ -22,16 +22,8 @@ from ichain_cli.plan.collapsed import (
     solve,
 )
 from ichain_cli.plan.discretize import Grid
-from ichain_cli.plan.follow import ChainController, Level
-from ichain_cli.plan.planfile import (
-    CollapsedPlan,
-    PlanGrid,
-    PolicyFile,
-    RemovedLevel,
-    check_plan_models,
-    plan_levels,
-    save_plan,
-)
+from ichain_cli.plan.follow import ChainController, Level, check_plan_models, plan_levels
+from ichain_cli.plan.planfile import CollapsedPlan, PlanGrid, PolicyFile, RemovedLevel, save_plan
 from ichain_cli.spec import Pipeline
 from ichain_cli.store.store import Store
 

@@ -13,7 +13,8 @@ from ichain_cli.cli.sim import simulator_for
 from ichain_cli.errors import EXIT_FAILED
 from ichain_cli.execute import load_track
 from ichain_cli.plan.collapsed import TensorCache
-from ichain_cli.plan.planfile import Plan, plan_levels, save_plan
+from ichain_cli.plan.follow import plan_levels
+from ichain_cli.plan.planfile import Plan, save_plan
 from ichain_cli.plan.track_control import MARGIN, ChainModel, build_track_controller, check_controller
 from ichain_cli.spec import DEFAULT_MAX_STEPS, load_pipeline
 from ichain_cli.trace.target import RerunTarget

@@ -26,8 +26,8 @@ from ichain_cli.cli.sim import simulator_for
 from ichain_cli.errors import PlanError, UsageError
 from ichain_cli.execute import GoalPolicy, RunResult, load_track
 from ichain_cli.plan.collapsed import TensorCache
-from ichain_cli.plan.follow import Level
-from ichain_cli.plan.planfile import CollapsedPlan, SequencePlan, check_plan_models, load_plan
+from ichain_cli.plan.follow import Level, check_plan_models
+from ichain_cli.plan.planfile import CollapsedPlan, SequencePlan, load_plan
 from ichain_cli.plan.status import InteractionFilter
 from ichain_cli.plan.track_control import build_track_controller, check_controller
 from ichain_cli.spec import DEFAULT_MAX_STEPS, Pipeline, load_pipeline

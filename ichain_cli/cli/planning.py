@@ -13,7 +13,8 @@ from ichain_cli.cli.runs import StoreOption, TaskOption, TrackOption, open_chain
 from ichain_cli.cli.sim import simulator_for
 from ichain_cli.errors import UsageError, did_you_mean
 from ichain_cli.execute import load_track, outline_goal_task
-from ichain_cli.plan.planfile import Plan, PlanStep, SequencePlan, plan_levels, save_plan
+from ichain_cli.plan.follow import plan_levels
+from ichain_cli.plan.planfile import Plan, PlanStep, SequencePlan, save_plan
 from ichain_cli.plan.track_control import MARGIN
 from ichain_cli.spec import Pipeline, load_pipeline
 from ichain_cli.store.store import Store, open_store

@@ -11,6 +11,7 @@ import numpy as np
 from ichain_cli.errors import PlanError, SpecError, did_you_mean
 from ichain_cli.learn.fit import predict
 from ichain_cli.learn.segment import robot_edge
+from ichain_cli.plan.planfile import CollapsedPlan, Plan, PlanLevel
 from ichain_cli.spec import Pipeline
 from ichain_cli.store.manifest import Manifest, ModelEntry
 
@@ -197,3 +198,19 @@ def tracking_error(executed: np.ndarray, path: np.ndarray) -> tuple[float, float
     discretised commanded path."""
     d = np.linalg.norm(executed[:, None, :] - path[None, :, :], axis=2).min(axis=1)
     return float(d.mean()), float(d.max())
+
+
+def plan_levels(levels: list[Level]) -> list[PlanLevel]:
+    """The levels as a plan file records them: edge, one-step limits and the fingerprints of their models."""
+    return [PlanLevel(object=lv.obj, edge=lv.edge,
+                      step_limits={v: float(x) for v, x in zip(lv.variables, lv.limits)},
+                      forward_sha256=lv.forward.sha256,
+                      inverse_sha256=lv.inverse.sha256 if lv.inverse is not None else None) for lv in levels]
+
+
+def check_plan_models(plan: Plan | CollapsedPlan, levels: list[Level], shown: str) -> None:
+    """Refuse a plan whose models have changed since it was made."""
+    for old, new in zip(plan.levels, plan_levels(levels)):
+        if (old.forward_sha256, old.inverse_sha256) != (new.forward_sha256, new.inverse_sha256):
+            raise PlanError(f"the models of edge {old.edge} changed since the plan was made", file=shown,
+                            hint="make the plan again with ichain plan")

@@ -13,7 +13,6 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
 
 from ichain_cli.errors import PlanError
-from ichain_cli.plan.follow import Level
 
 FORMAT = "ichain-plan/1"
 
@@ -127,21 +126,6 @@ class SequencePlan(BaseModel):
 
 AnyPlan = Annotated[Plan | CollapsedPlan | SequencePlan, Field(discriminator="method")]
 _ANY = TypeAdapter(AnyPlan)
-
-
-def plan_levels(levels: list[Level]) -> list[PlanLevel]:
-    return [PlanLevel(object=lv.obj, edge=lv.edge,
-                      step_limits={v: float(x) for v, x in zip(lv.variables, lv.limits)},
-                      forward_sha256=lv.forward.sha256,
-                      inverse_sha256=lv.inverse.sha256 if lv.inverse is not None else None) for lv in levels]
-
-
-def check_plan_models(plan: Plan | CollapsedPlan, levels: list[Level], shown: str) -> None:
-    """Refuse a plan whose models have changed since it was made."""
-    for old, new in zip(plan.levels, plan_levels(levels)):
-        if (old.forward_sha256, old.inverse_sha256) != (new.forward_sha256, new.inverse_sha256):
-            raise PlanError(f"the models of edge {old.edge} changed since the plan was made", file=shown,
-                            hint="make the plan again with ichain plan")
 
 
 def save_plan(path: str | Path, plan: Plan | CollapsedPlan | SequencePlan) -> None:
