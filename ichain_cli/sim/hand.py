@@ -29,6 +29,12 @@ class HandEnv(InteractionEnv):
     noise_scale: float
     _obs: dict[str, dict[str, Any]]
     _active: dict[str, bool]
+    _state: Any    # the subclass's world state (a dataclass with `copy`)
+
+    @property
+    def true_state(self) -> Any:
+        """A copy of the true world state (robot frame, no observation noise): for tests and debugging."""
+        return self._state.copy()
 
     def _observe(self) -> dict[str, dict[str, Any]]:
         # drawn once per state, so observing twice agrees and does not disturb the random stream

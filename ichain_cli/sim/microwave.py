@@ -245,11 +245,6 @@ class Microwave(HandEnv):
         self._active = interaction_rules(self._state, self.params)
         self._obs: Obs = {}
 
-    @property
-    def true_state(self) -> WorldState:
-        """A copy of the true world state (no observation noise): for tests and debugging."""
-        return self._state.copy()
-
     # -- InteractionEnv ----------------------------------------------------------------------
     def _reset_state(self, overrides: dict[str, dict[str, Any]]) -> None:
         s = self._default_state()
