@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any, Protocol
 
 import numpy as np
@@ -22,7 +23,7 @@ class HandState(Protocol):
 
 class HandEnv(InteractionEnv):
     """The frame of the graph simulators: an InteractionEnv whose robot is `hand` (x, y, z, theta, closed
-    in its pipeline), commanded by a target position, roll and grip. Subclasses call `_init_hand` once
+    in its pipeline), commanded by a target position, roll and grip. Subclasses call `_start_world` once
     the spec is loaded, and keep `_obs` (the observation, drawn once per state in reset and step) and
     `_active` (the status of every edge that drove the step just taken)."""
 
@@ -43,8 +44,13 @@ class HandEnv(InteractionEnv):
     def _interactions(self) -> dict[str, bool]:
         return {name: bool(self._active[name]) for name in self.pipeline_spec.edges}
 
-    def _init_hand(self) -> None:
+    def _start_world(self, rules: Callable[[Any, Any], dict[str, bool]]) -> None:
+        """The end of a subclass's __init__: the hand's ranges, the default world (`_default_state`) and the
+        status its interaction `rules(state, params)` give that world."""
         self._hand_ranges = {v: self.pipeline_spec.objects["hand"].variables[v].range for v in ("x", "y", "z", "theta")}
+        self._state = self._default_state()  # type: ignore[attr-defined]
+        self._active = rules(self._state, self.params)  # type: ignore[attr-defined]
+        self._obs = {}
 
     def _clip_hand(self, p: np.ndarray) -> np.ndarray:
         r = self._hand_ranges

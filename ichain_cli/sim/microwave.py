@@ -239,11 +239,8 @@ class Microwave(HandEnv):
         super().__init__()
         self.noise_scale = noise_scale
         self.params = make_params(MicrowaveParams, params, "microwave")
-        self._init_hand()
         self._food_ranges = {v: self.pipeline_spec.objects["food"].variables[v].range for v in ("x", "y", "z")}
-        self._state = self._default_state()
-        self._active = interaction_rules(self._state, self.params)
-        self._obs: Obs = {}
+        self._start_world(interaction_rules)
 
     # -- InteractionEnv ----------------------------------------------------------------------
     def _reset_state(self, overrides: dict[str, dict[str, Any]]) -> None:

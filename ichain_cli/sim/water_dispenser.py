@@ -214,11 +214,8 @@ class WaterDispenser(HandEnv):
         self.params = make_params(DispenserParams, params, "dispenser")
         super().__init__()
         self.noise_scale = noise_scale
-        self._init_hand()
         self._cup_ranges = {v: self.pipeline_spec.objects["cup"].variables[v].range for v in ("x", "y", "z", "theta")}
-        self._state = self._default_state()
-        self._active = interaction_rules(self._state, self.params)
-        self._obs: Obs = {}
+        self._start_world(interaction_rules)
 
     # -- InteractionEnv ----------------------------------------------------------------------
     def _reset_state(self, overrides: dict[str, dict[str, Any]]) -> None:
