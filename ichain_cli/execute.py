@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -15,7 +15,6 @@ import pandas as pd
 
 from ichain_cli.errors import EXIT_FAILED, SimulatorError, TrackError
 from ichain_cli.logs.frames import Step
-from ichain_cli.logs.writer import write_steps
 from ichain_cli.plan.follow import ChainController, build_levels, tracking_error
 from ichain_cli.plan.goals import Goal, NoPlanError, task_goals
 from ichain_cli.plan.sequence import Sequencer
@@ -129,7 +128,8 @@ def run(env: gym.Env, p: Pipeline, policy: Policy, obs: Obs, info: dict[str, Any
     recorded and shown to the observer, the simulator stepped (within `step_timeout` seconds) and its
     answer checked. Stops when the policy is done, after `max_steps`, or where nothing learned goes on or
     the simulator fails: the steps so far are kept, with the failure. The simulator's info is kept as it
-    came (`infos`), for a recording to take ground-truth labels from; nothing here reads them."""
+    came (`infos`), for a recording to take ground-truth labels from (record.record_run); nothing here
+    reads them."""
     status = status if status is not None else ChainLabels(p)
     steps: list[Step] = []
     infos: list[dict[str, Any]] = []
@@ -233,16 +233,6 @@ def follow_track(env: gym.Env, p: Pipeline, controller: TrackController, *, seed
     obs, info = reset(env, p, seed)
     return run(env, p, TrackPolicy(controller), obs, info, status=status, max_steps=max_steps, observer=observer,
                step_timeout=step_timeout)
-
-
-def record_run(path: str | Path, p: Pipeline, result: RunResult, seed: int, description: str) -> None:
-    """The run as ichain-log/1, so it can be learned from: with the simulator's ground-truth labels where it
-    reports them at every step, else with the labels the run estimated (and the log's metadata says so)."""
-    truth = len(result.infos) == len(result.steps) and all("interactions" in i for i in result.infos)
-    steps = [replace(s, interactions=dict(i["interactions"])) for s, i in zip(result.steps, result.infos)] \
-        if truth else result.steps
-    write_steps(path, p, steps, source="sim", seed=seed, description=description,
-                labels=None if truth else "estimated")
 
 
 class GoalPolicy:

@@ -1,15 +1,20 @@
-"""Recording demonstrations: a simulator's scripted demonstrators written out as ichain-log/1 logs."""
+"""Recording: a simulator's scripted demonstrators, or a run of ichain's own, written out as ichain-log/1 logs.
+
+The only place outside the simulators that reads their ground-truth labels (`info["interactions"]`), to
+write them into a log; planning and execution never do."""
 
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
 from ichain_cli.errors import IchainError, SimulatorError, UsageError, did_you_mean
+from ichain_cli.logs.frames import Step
 from ichain_cli.logs.writer import EPOCH_NS, write_steps
 from ichain_cli.sim.demos import Demonstration, babbling
 from ichain_cli.spec import Pipeline
@@ -64,3 +69,15 @@ def record_demonstrations(env: gym.Env, p: Pipeline, out: Path, *, episodes: int
             if progress:
                 progress(written[-1])
     return written
+
+
+def record_run(path: str | Path, p: Pipeline, steps: list[Step], infos: list[dict[str, Any]], seed: int,
+               description: str) -> None:
+    """A run (execute.run's steps, and the simulator's info at each) as ichain-log/1, so it can be learned
+    from: with the simulator's ground-truth labels where it reports them at every step, else with the
+    labels the run estimated (and the log's metadata says so)."""
+    truth = len(infos) == len(steps) and all("interactions" in i for i in infos)
+    if truth:
+        steps = [replace(s, interactions=dict(i["interactions"])) for s, i in zip(steps, infos)]
+    write_steps(path, p, steps, source="sim", seed=seed, description=description,
+                labels=None if truth else "estimated")

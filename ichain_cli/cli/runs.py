@@ -15,10 +15,11 @@ import typer
 
 from ichain_cli.cli.common import emit_json, err_console, serve_until_interrupted
 from ichain_cli.errors import EXIT_FAILED, UsageError, did_you_mean
-from ichain_cli.execute import Policy, RunResult, TrackPolicy, record_run, reset, run
+from ichain_cli.execute import Policy, RunResult, TrackPolicy, reset, run
 from ichain_cli.plan.follow import Level, build_levels, chain_to, chain_top
 from ichain_cli.plan.status import LabelSource
 from ichain_cli.plan.track_control import CONTROLLERS, DEFAULT_CONTROLLER, TrackController
+from ichain_cli.record import record_run
 from ichain_cli.spec import Pipeline, Task
 from ichain_cli.store.store import Store, open_store
 from ichain_cli.trace.target import RerunTarget, check_display, check_listening, parse_target
@@ -141,7 +142,7 @@ def run_job(spec: Pipeline, st: Store, job: Job, env: gym.Env, *, seed: int, rec
         if trace is not None:
             trace.finish(result.metrics)
     if record is not None:
-        record_run(record, spec, result, seed, job.description)
+        record_run(record, spec, result.steps, result.infos, seed, job.description)
     return result, trace
 
 

@@ -9,11 +9,12 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from ichain_cli.execute import record_run, run_goal_task
+from ichain_cli.execute import run_goal_task
 from ichain_cli.learn.fit import learn
 from ichain_cli.learn.segment import segment
 from ichain_cli.logs.reader import iter_episodes, read_episode
 from ichain_cli.plan.status import InteractionFilter
+from ichain_cli.record import record_run
 from ichain_cli.sim.registry import make_simulator
 from ichain_cli.spec import load_pipeline
 from ichain_cli.store.store import Store, save_store
@@ -151,7 +152,7 @@ def test_hot_water_on_a_simulator_without_labels(water, water_store, tmp_path):
                            seed=0)
     assert result.failure is None and result.metrics["success"], result.metrics["goals"]
     assert any(s.interactions["hand/cup"] for s in result.steps) and any(s.interactions["tank/cup"] for s in result.steps)
-    record_run(tmp_path / "run.mcap", water, result, 0, "estimated labels")
+    record_run(tmp_path / "run.mcap", water, result.steps, result.infos, 0, "estimated labels")
     episode = read_episode(tmp_path / "run.mcap", water)
     assert episode.metadata["labels"] == "estimated"
     held = episode.frame["hand/cup"].to_numpy(bool)
