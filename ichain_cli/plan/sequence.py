@@ -167,19 +167,22 @@ class Sequencer:
         failures = []
         for eff in options:
             try:
-                yield from self.use(eff, goal, obs, depth, why)
+                yield from self.use(eff, goal, obs, depth, why, force)
                 return
             except NoPlanError as err:
                 failures.append(err)
         raise failures[0]
 
-    def use(self, eff: Effect, goal: Goal, obs: Obs, depth: int, why: list[str]) -> Iterator[Leaf]:
+    def use(self, eff: Effect, goal: Goal, obs: Obs, depth: int, why: list[str], force: bool = False) -> Iterator[Leaf]:
         """Produce `goal` by the effect: its lasting needs, the successor's, the switches, then drive it."""
         robot = self.p.robot
         why = why + [f"{'raise' if eff.direction > 0 else 'lower'} {goal.obj}.{eff.var} by {eff.name}"]
         needs = self.models.predecessor_goals(eff, obs)
-        working = self.monitor.under_way(goal, eff.direction, obs)
-        if not working:  # an effect at work goes on where it is: only its drive matters
+        # an effect at work goes on where it is: only its drive matters. At work is moving the goal the
+        # wanted way, or holding a drive that holds (a tank dispensing at its rate is not moving its
+        # flow, and emptying below every tank the demonstrations dispensed from is what it is for)
+        working = self.monitor.under_way(goal, eff.direction, obs) or (force and self.monitor.holds(goal, obs))
+        if not working:
             for need, lasts in needs:
                 if lasts and not self.monitor.holds(need, obs) and not self._after_letting_go(need, obs):
                     yield from self._need(eff, need, obs, depth, why)

@@ -68,7 +68,8 @@ class StatusSettings:
     # The box around the states the demonstrations switched an edge in (`seen_region`), each continuous
     # input's span widened by this share of it on either side (a dozen switches show part of where an
     # edge switches: half their spread again is what they let one say about the rest): the planner places
-    # an object inside it before it switches an edge by moving the other.
+    # an object inside it before it switches an edge by moving the other, and the filter believes an edge
+    # between two objects switched only inside it (`_switch_region`).
     region_slack: float = 0.5
     # Predictions of the edge and of the passive dynamics closer than this (in noise units, over the outputs)
     # say nothing about which drove the step. A model fitted on a few demonstrations extrapolates along
@@ -132,26 +133,33 @@ class InteractionFilter:
                          outputs, self._noise(manifest, e.to, outputs, forward, passive),
                          self._constant(forward, support), _spacing(forward, support),
                          _spacing(models.get("activation"), support),
-                         self._switch_region(models.get("activation"), support),
+                         self._switch_region(models.get("activation"), support, e.from_ != p.robot),
                          exact_relations(forward, support, self.settings.exact), frozenset(outputs))
             self.edges.append(self._separated(edge, support))
         self.belief: dict[str, float] = {}
         self._previous: Obs | None = None
 
-    def _switch_region(self, entry: ModelEntry | None, support: Callable[[ModelEntry], np.ndarray | None] | None
-                       ) -> tuple[np.ndarray, np.ndarray] | None:
-        """The span of each discrete input over the states a classifier was seen switching in: a knob at 0
-        was never seen to set food heating, however near the food's place is to where it did — a tree
-        fitted to switches that all came with the knob already turned splits on the food alone, and a
-        distance over every input lets one unit of knob pass."""
+    def _switch_region(self, entry: ModelEntry | None, support: Callable[[ModelEntry], np.ndarray | None] | None,
+                       placed: bool = False) -> tuple[np.ndarray, np.ndarray] | None:
+        """The box a classifier is believed in: the span of each discrete input over the states it was seen
+        switching in (a knob at 0 was never seen to set food heating, however near the food's place is to
+        where it did — a tree fitted to switches that all came with the knob already turned splits on the
+        food alone, and a distance over every input lets one unit of knob pass); for an edge between two
+        objects (`placed`: not the robot's), every input's, continuous ones widened by `region_slack`."""
         rows = support(entry) if entry is not None and support is not None else None
         if rows is None or not len(rows):
             return None
         discrete = np.array([self.p.objects[n.split(".", 1)[0]].variables[n.split(".", 1)[1].rsplit("[", 1)[0]].type
                              in ("int", "bool") for n in entry.inputs])
-        # only the discrete inputs: a box around a dozen poses is narrower than where the edges switch (a
-        # cup taken a little outside every demonstrated grasp is still taken), and the distance test
-        # (`unseen_reach`) already keeps a switch near the poses demonstrated
+        # An object the robot placed switches its edge where the demonstrations placed it, the box the
+        # planner places it in (SwitchSearch.switch_by_moving): the distance test alone, over every input,
+        # lets a cup let go 3 cm off every place under the spout "fill" once the tank heats toward the hot
+        # full tank one demonstration dispensed from, and the water runs past it. The robot's own edges
+        # keep the discrete inputs only: a box around a dozen poses is narrower than where the robot
+        # switches them (a cup taken a little outside every demonstrated grasp is still taken), and the
+        # distance test (`unseen_reach`) already keeps a switch near the poses demonstrated.
+        if placed:
+            return seen_region(rows, discrete, self.settings.region_slack)
         return (np.where(discrete, rows.min(axis=0), -np.inf).astype(float),
                 np.where(discrete, rows.max(axis=0), np.inf).astype(float))
 

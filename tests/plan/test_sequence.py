@@ -11,7 +11,7 @@ import pytest
 from ichain_cli.execute import run_goal_task
 from ichain_cli.learn.fit import learn
 from ichain_cli.learn.segment import segment
-from ichain_cli.logs.reader import expand_log_paths, iter_episodes
+from ichain_cli.logs.reader import expand_log_paths, iter_episodes, read_episode
 from ichain_cli.plan.goals import Goal, NoPlanError, goal_from_condition, task_goals
 from ichain_cli.plan.sequence import Sequencer
 from ichain_cli.record import record_demonstrations
@@ -164,6 +164,30 @@ def test_failures_are_noticed_and_put_right(water, water_store):
     # the cup taken again after the slip (without mishaps seed 3 takes two grasps: for the pour, where the
     # cup let go above the tank drops under the spout, and to bring it back); the button pressed again
     assert grasps >= 3 and presses >= 2
+
+
+def test_dispensing_at_work_goes_on_from_a_tank_unlike_any_demonstrated(water, water_store):
+    """Every demonstration dispensed from a tank at temperature 1.0. Hot water running into the cup from
+    a tank at 0.9 goes on: the drive holds, and the state the demonstrations dispensed in is not asked of
+    an effect at work (asked, the robot left the button to heat a tank it cannot refill)."""
+    path = expand_log_paths([water.resolve(water.sample_logs[0])])
+    frame = read_episode(next(f for f in path if f.name == "press_dispense-001.mcap"), water).frame
+    t = int(np.flatnonzero(frame["dispense_button/tank"].to_numpy(bool) & (frame["tank.water"] < 0.5))[0])
+
+    def state(k: int) -> dict[str, dict[str, float]]:
+        obs = {o: {v: float(frame[f"{o}.{v}"].iloc[k]) for v in water.objects[o].variables} for o in water.objects}
+        obs["tank"]["temp"] = obs["cup"]["temp"] = 0.9
+        return obs
+
+    seq = Sequencer(water, water_store.manifest, water_store.model, water_store.support,
+                    [goal_from_condition(parse_condition("cup.water >= 0.9"), water)])
+    seq.monitor.previous = state(t - 1)
+    obs = state(t)
+    assert obs["cup"]["water"] > seq.monitor.previous["cup"]["water"] and obs["cup"]["water"] < 0.9
+    leaf = seq.decide(obs, {e: bool(frame[e].iloc[t]) for e in water.labelled_edges})
+    assert leaf.why[-2:] == ["lower tank.dwater by dispense_button/tank", "wait"], leaf.why
+    hand = np.array([obs["hand"][v] for v in water.objects["hand"].variables])
+    assert np.allclose(leaf.target, hand), (leaf.target, hand)   # held where it is, on the button
 
 
 def test_leaving_out_a_skill_the_task_needs_is_no_plan(water, tmp_path):

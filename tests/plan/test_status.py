@@ -96,6 +96,25 @@ def test_a_cup_let_go_off_every_demonstrated_place_is_not_under_the_spout(water,
     assert not _held(water, water_store, obs).status["tank/cup"]
 
 
+def test_a_cup_let_go_2cm_off_is_not_under_the_spout_as_the_tank_heats(water, water_store):
+    """The cup was only seen dispensed into from a hot full tank. Let go 2 cm beyond every place the
+    demonstrations left it under the spout, it is not believed there as the tank heats toward that state
+    (the distance over every input, the tank's included, would let it); where they left it, it is."""
+    path = Path(water.resolve(water.sample_logs[0])) / "press_dispense-000.mcap"
+    start = _state(water, path, 0)
+    for dy, believed in ((0.0, True), (0.02, False)):
+        obs = {o: dict(v) for o, v in start.items()}
+        obs["cup"]["y"] += dy
+        obs["tank"].update(water=0.96, temp=0.0)
+        status = InteractionFilter(water, water_store.manifest, water_store.model, water_store.support)
+        status.reset(obs)
+        on = []
+        for temp in np.linspace(0.0, 1.0, 40):
+            obs["tank"]["temp"] = float(temp)
+            on.append(status.update(obs)["tank/cup"])
+        assert on[-1] is believed and (believed or not any(on)), (dy, on)
+
+
 class Unlabelled(gym.Wrapper):
     """The dispenser as a robot sees it: its info has no ground-truth "interactions"."""
 
