@@ -6,6 +6,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from ichain_cli.plan.status import StatusSettings, seen_region
 from ichain_cli.spec import Variable
 
 Classify = Callable[[np.ndarray], np.ndarray]  # (n, |s_i| + |s_j|) -> (n,) bool: the edge switches (on, or off) at t+1
@@ -107,7 +108,9 @@ def typical_switch(support: np.ndarray, s_j: np.ndarray, n_i: int, successor_sca
     a local linear fit, over the `k` support rows whose successor state is nearest `s_j`, of the
     predecessor's state on the successor's. A button: where the hand pressed it. A cup: where the hand
     took it — at a cup position between demonstrated ones too, as the fit carries the relation between
-    the two objects' frames. None when `s_j` is far (more than 0.2 of the ranges) from every one.
+    the two objects' frames. None when `s_j` is far (more than 0.2 of the ranges) from every one and
+    outside the box around them (`seen_region`): food heated where the cavity was never demonstrated
+    is taken out by the relation all the grasps around it kept.
     `relevant` (a mask over the successor's variables) restricts the fit to those: a hot dish is
     taken where a cold one was, by where it stands. Without `k`, the neighbourhood is the one that
     predicts the demonstrations' own switching states best, left out one at a time (`neighbourhood`):
@@ -119,7 +122,9 @@ def typical_switch(support: np.ndarray, s_j: np.ndarray, n_i: int, successor_sca
     succ = _relation_inputs(S, s_j, n_i, successor_scale, relevant)
     dist = np.sqrt((succ ** 2).sum(axis=1))
     if dist.min() > 0.2:
-        return None
+        lo, hi = seen_region(succ, np.zeros(succ.shape[1], dtype=bool), StatusSettings.region_slack)
+        if np.any(lo > 0.0) or np.any(hi < 0.0):   # succ is relative to s_j: s_j itself is at 0
+            return None
     if k is None:
         k = neighbourhood(S, n_i, successor_scale, relevant)
     hood = np.argsort(dist)[: min(k, len(S))]

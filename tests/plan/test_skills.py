@@ -121,3 +121,15 @@ def test_the_typical_switch_follows_the_successor_between_demonstrations():
     hand = typical_switch(support, np.array([0.3, 0.11]), 3, np.array([1.0, 1.0]))
     np.testing.assert_allclose(hand, [0.6, 0.06, 1.0], atol=1e-9)
     assert typical_switch(support, np.array([0.9, 0.9]), 3, np.array([1.0, 1.0])) is None  # nowhere near
+
+
+def test_the_typical_switch_carries_the_relation_across_the_span_of_the_demonstrations():
+    """Food heated where no demonstration had it, 0.25 of the ranges from every grasp but inside the span
+    of them all, is taken by the relation the grasps kept; as far outside that span, nothing is proposed."""
+    from ichain_cli.plan.skills import typical_switch
+
+    food = np.array([[0.3, 0.1], [0.3, 0.15], [0.8, 0.1], [0.8, 0.15], [0.3, 0.6], [0.8, 0.6]])
+    support = np.column_stack([food[:, 0] - 0.01, food[:, 1] + 0.02, np.ones(len(food)), food])
+    hand = typical_switch(support, np.array([0.55, 0.35]), 3, np.array([1.0, 1.0]))
+    np.testing.assert_allclose(hand, [0.54, 0.37, 1.0], atol=1e-9)
+    assert typical_switch(support, np.array([0.55, 1.3]), 3, np.array([1.0, 1.0])) is None
