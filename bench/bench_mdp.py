@@ -1,9 +1,13 @@
 """Factored value iteration on a collapsed chain against flat solvers, side by side in one run:
-time and peak memory (tracemalloc) of `solve_chain`, dense value iteration on `collapse_chain`'s flat
-MDP, and pymdptoolbox's `ValueIteration` (if installed: pip install pymdptoolbox), at joint sizes
-from 10^3 up; the flat ones stop where their (A, S*, S*) matrices would not fit in --flat-limit-gb.
+time and peak memory (tracemalloc) of `solve_chain`, of the same factored backups contracted as they
+were before issue #18 (einsum for dense levels, a Python loop of sparse products per leading index for
+sparse ones: the baseline, measured in the same run, with the speed-up over it), dense value iteration
+on `collapse_chain`'s flat MDP, and pymdptoolbox's `ValueIteration` (if installed: pip install
+pymdptoolbox), at joint sizes from 10^3 up; the flat ones stop where their (A, S*, S*) matrices would
+not fit in --flat-limit-gb. Dense three-level chains, then sparse banded ones (--band states either
+side of the diagonal possible, scipy.sparse levels).
 
-Run: .venv/bin/python bench/bench_mdp.py [--max 1e7] [--actions 5] [--gamma 0.9] [--tol 1e-4]
+Run: .venv/bin/python bench/bench_mdp.py [--max 1e7] [--sparse-max 1e6] [--actions 5] [--gamma 0.9] [--tol 1e-4]
 """
 
 from __future__ import annotations
@@ -15,8 +19,9 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+import scipy.sparse as sp
 
-from ichain_cli.plan.mdp import ChainMDP, collapse_chain, flat_value_iteration, solve_chain
+from ichain_cli.plan.mdp import ChainMDP, _iterate, collapse_chain, flat_value_iteration, solve_chain
 
 
 def random_chain(rng: np.random.Generator, actions: int, sizes: list[int]) -> ChainMDP:
@@ -27,6 +32,45 @@ def random_chain(rng: np.random.Generator, actions: int, sizes: list[int]) -> Ch
         T.append(t / t.sum(axis=2, keepdims=True))
         R.append(rng.normal(size=(lead, size, size)))
     return ChainMDP(T=T, R=R)
+
+
+def banded_chain(rng: np.random.Generator, actions: int, sizes: list[int], band: int) -> ChainMDP:
+    """Levels whose next state lies within `band` states of the current one, as scipy.sparse matrices."""
+    T, R = [], []
+    for i, size in enumerate(sizes):
+        lead = actions if i == 0 else sizes[i - 1]
+        mats = []
+        for _ in range(lead):
+            m = sp.diags([rng.random(size) for _ in range(2 * band + 1)], list(range(-band, band + 1)),
+                         shape=(size, size), format="csr")
+            mats.append(sp.csr_array(sp.diags(1.0 / np.asarray(m.sum(axis=1)).ravel()) @ m))
+        T.append(mats)
+        R.append(rng.normal(size=(lead, size, size)))
+    return ChainMDP(T=T, R=R)
+
+
+def baseline_q_values(chain: ChainMDP, V: np.ndarray, gamma: float) -> np.ndarray:
+    """The factored backup as `q_values` did it before issue #18: einsum per dense level, one sparse
+    product per leading index in a Python loop."""
+    def contract(T, u: np.ndarray) -> np.ndarray:
+        if isinstance(T, np.ndarray):
+            return np.einsum("apks,pjk->apjs", u, T, optimize=True)
+        pre, lead, size, post = u.shape
+        out = np.empty((pre, lead, T[0].shape[0], post))
+        for p, m in enumerate(T):
+            block = u[:, p].transpose(1, 0, 2).reshape(size, pre * post)
+            out[:, p] = (m @ block).reshape(-1, pre, post).transpose(1, 0, 2)
+        return out
+
+    sizes = chain.sizes
+    U = gamma * np.asarray(V, dtype=np.float64).reshape(sizes)
+    for i in range(len(sizes) - 1, 0, -1):
+        pre, post = int(np.prod(sizes[: i - 1])), int(np.prod(sizes[i + 1:]))
+        u = U.reshape(pre, sizes[i - 1], sizes[i], post)
+        U = (contract(chain.T[i], u) + chain.expected[i][None, :, :, None]).reshape(sizes)
+    u = U.reshape(1, 1, sizes[0], -1)
+    Q = contract(chain.T[0], np.broadcast_to(u, (1, chain.actions, sizes[0], u.shape[3])))[0]
+    return (Q + chain.expected[0][:, :, None]).reshape((chain.actions, *sizes))
 
 
 def measured(fn: Callable[[], Any]) -> tuple[Any, float, float]:
@@ -47,6 +91,8 @@ def main() -> None:
     parser.add_argument("--gamma", type=float, default=0.9)
     parser.add_argument("--tol", type=float, default=1e-4)
     parser.add_argument("--flat-limit-gb", type=float, default=4.0)
+    parser.add_argument("--sparse-max", type=float, default=1e6, help="largest joint state count, banded chains")
+    parser.add_argument("--band", type=int, default=5, help="banded chains: next states within this many either side")
     args = parser.parse_args()
     try:
         import mdptoolbox.mdp as toolbox
@@ -55,35 +101,43 @@ def main() -> None:
         print("pymdptoolbox not installed (pip install pymdptoolbox): its column is skipped")
     rng = np.random.default_rng(0)
     print(f"3-level chains, {args.actions} actions, gamma {args.gamma}, tol {args.tol}")
-    print(f"{'joint S*':>10} {'levels':>14} | {'solve_chain':>20} | {'flat dense VI':>20} | {'pymdptoolbox VI':>20}")
-    target = 1e3
-    while target <= args.max * 1.0001:
-        side = int(np.ceil(target ** (1 / 3) - 1e-9))  # at least the target
-        sizes = [side, side, side]
-        chain = random_chain(rng, args.actions, sizes)
-        (V, _), t_chain, m_chain = measured(lambda: solve_chain(chain, gamma=args.gamma, tol=args.tol))
-        cells = [f"{t_chain:8.2f} s {m_chain:8.1f} MiB"]
-        flat_bytes = 2 * args.actions * chain.joint_size ** 2 * 8
-        if flat_bytes / 2**30 <= args.flat_limit_gb:
-            (P, R), t_collapse, m_collapse = measured(lambda: collapse_chain(chain))
-            (flat_V, _), t_flat, m_flat = measured(lambda: flat_value_iteration(P, R, args.gamma, tol=args.tol))
-            agree = float(np.abs(flat_V - V.ravel()).max())
-            cells.append(f"{t_collapse + t_flat:8.2f} s {max(m_collapse, m_flat):8.1f} MiB")
-            if toolbox is not None:
-                def run_toolbox():
-                    vi = toolbox.ValueIteration(P, R, args.gamma, epsilon=args.tol)
-                    vi.run()
-                    return vi
-                _, t_tb, m_tb = measured(run_toolbox)
-                cells.append(f"{t_collapse + t_tb:8.2f} s {max(m_collapse, m_tb):8.1f} MiB")
-            else:
-                cells.append(f"{'-':>20}")
-            note = f"  (max |V - V_flat| {agree:.1e})"
+    print(f"{'joint S*':>10} {'levels':>14} | {'solve_chain':>20} | {'before #18':>20} {'speed-up':>8} | "
+          f"{'flat dense VI':>20} | {'pymdptoolbox VI':>20}")
+    for kind, largest in (("dense", args.max), (f"banded {args.band}", args.sparse_max)):
+        target = 1e3
+        while target <= largest * 1.0001:
+            side = int(np.ceil(target ** (1 / 3) - 1e-9))  # at least the target
+            row(args, toolbox, kind, rng, [side, side, side])
+            target *= np.sqrt(10)
+
+
+def row(args: argparse.Namespace, toolbox: Any, kind: str, rng: np.random.Generator, sizes: list[int]) -> None:
+    chain = random_chain(rng, args.actions, sizes) if kind == "dense" else \
+        banded_chain(rng, args.actions, sizes, args.band)
+    (V, _), t_chain, m_chain = measured(lambda: solve_chain(chain, gamma=args.gamma, tol=args.tol))
+    (V0, _), t_base, m_base = measured(lambda: _iterate(lambda v: baseline_q_values(chain, v, args.gamma),
+                                                        chain.sizes, args.gamma, args.tol, 100_000, None))
+    cells = [f"{t_chain:8.2f} s {m_chain:8.1f} MiB", f"{t_base:8.2f} s {m_base:8.1f} MiB {t_base / t_chain:7.1f}x"]
+    notes = [f"max |V - V_before| {float(np.abs(V - V0).max()):.1e}"]
+    flat_bytes = 2 * args.actions * chain.joint_size ** 2 * 8
+    if flat_bytes / 2**30 <= args.flat_limit_gb:
+        (P, R), t_collapse, m_collapse = measured(lambda: collapse_chain(chain))
+        (flat_V, _), t_flat, m_flat = measured(lambda: flat_value_iteration(P, R, args.gamma, tol=args.tol))
+        notes.append(f"max |V - V_flat| {float(np.abs(flat_V - V.ravel()).max()):.1e}")
+        cells.append(f"{t_collapse + t_flat:8.2f} s {max(m_collapse, m_flat):8.1f} MiB")
+        if toolbox is not None:
+            def run_toolbox():
+                vi = toolbox.ValueIteration(P, R, args.gamma, epsilon=args.tol)
+                vi.run()
+                return vi
+            _, t_tb, m_tb = measured(run_toolbox)
+            cells.append(f"{t_collapse + t_tb:8.2f} s {max(m_collapse, m_tb):8.1f} MiB")
         else:
-            cells += [f"{'needs %.0f GB' % (flat_bytes / 2**30):>20}"] * 2
-            note = ""
-        print(f"{chain.joint_size:>10,} {'x'.join(map(str, sizes)):>14} | " + " | ".join(cells) + note, flush=True)
-        target *= np.sqrt(10)
+            cells.append(f"{'-':>20}")
+    else:
+        cells += [f"{'needs %.0f GB' % (flat_bytes / 2**30):>20}"] * 2
+    print(f"{chain.joint_size:>10,} {kind + ' ' + 'x'.join(map(str, sizes)):>14} | " + " | ".join(cells)
+          + f"  ({'; '.join(notes)})", flush=True)
 
 
 if __name__ == "__main__":

@@ -88,15 +88,26 @@ def _dense(x: Level) -> np.ndarray:
 
 
 def _contract(T: Level, u: np.ndarray) -> np.ndarray:
-    """sum_k T[p, j, k] u[a, p, k, s] -> (a, p, j, s): the level's next state replaced by its state."""
-    if isinstance(T, np.ndarray):
-        return np.einsum("apks,pjk->apjs", u, T, optimize=True)
+    """sum_k T[p, j, k] u[a, p, k, s] -> (a, p, j, s): the level's next state replaced by its state.
+    A dense level is contracted without transposing an operand or the result in memory (strided
+    passes over 10^7 states cost more than the products): with nothing before it (a = 1: the robot's
+    level, the one above it) T[p] @ u[0, p] batched through BLAS; with nothing after it (s = 1: the
+    top level) u[:, p] @ T[p]^T written into the result's own layout; between them einsum. A sparse
+    level: one sparse product per leading index."""
     pre, lead, size, post = u.shape
-    out = np.empty((pre, lead, T[0].shape[0], post))
-    for p, m in enumerate(T):  # one sparse product per leading index
-        block = u[:, p].transpose(1, 0, 2).reshape(size, pre * post)
-        out[:, p] = (m @ block).reshape(-1, pre, post).transpose(1, 0, 2)
-    return out
+    if not isinstance(T, np.ndarray):
+        out = np.empty((pre, lead, T[0].shape[0], post))
+        for p, m in enumerate(T):
+            block = u[:, p].transpose(1, 0, 2).reshape(size, pre * post)
+            out[:, p] = (m @ block).reshape(-1, pre, post).transpose(1, 0, 2)
+        return out
+    if pre == 1:
+        return np.matmul(T, u[0])[None]
+    if post == 1:
+        out = np.empty((pre, lead, T.shape[1], 1))
+        np.matmul(u[..., 0].transpose(1, 0, 2), T.transpose(0, 2, 1), out=out[..., 0].transpose(1, 0, 2))
+        return out
+    return np.einsum("apks,pjk->apjs", u, T, optimize=True)
 
 
 def q_values(chain: ChainMDP, V: np.ndarray, gamma: float) -> np.ndarray:
@@ -114,11 +125,12 @@ def q_values(chain: ChainMDP, V: np.ndarray, gamma: float) -> np.ndarray:
         pre = int(np.prod(sizes[: i - 1]))
         post = int(np.prod(sizes[i + 1:]))
         u = U.reshape(pre, sizes[i - 1], sizes[i], post)            # axes: s'_<i-1, s'_{i-1}, s'_i, s_>i
-        out = _contract(chain.T[i], u) + chain.expected[i][None, :, :, None]
+        out = _contract(chain.T[i], u)
+        out += chain.expected[i][None, :, :, None]   # in place: a fresh 10^7-state array costs more than the add
         U = out.reshape(sizes)                                      # s'_i is now s_i
     u = U.reshape(1, 1, sizes[0], -1)                               # the robot's level: lead axis = action
     Q = _contract(chain.T[0], np.broadcast_to(u, (1, chain.actions, sizes[0], u.shape[3])))[0]
-    Q = Q + chain.expected[0][:, :, None]
+    Q += chain.expected[0][:, :, None]
     return Q.reshape((chain.actions, *sizes))
 
 
