@@ -14,6 +14,7 @@ from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, ValidationError,
 
 from ichain_cli.errors import SpecError, did_you_mean
 from ichain_cli.resources import builtin_pipelines
+from ichain_cli.yamlio import load_yaml
 
 NAME = r"^[a-z][a-z0-9_]*$"
 RESERVED_OBJECTS = frozenset({"command", "interaction"})
@@ -539,7 +540,7 @@ def load_pipeline(arg: str | Path) -> Pipeline:
     except OSError as err:
         raise SpecError(f"cannot read: {err.strerror}", file=str(path)) from err
     try:
-        data = yaml.safe_load(text)
+        data = load_yaml(text)
     except yaml.MarkedYAMLError as err:
         mark = err.problem_mark or err.context_mark
         where = f"line {mark.line + 1}, column {mark.column + 1}" if mark else None

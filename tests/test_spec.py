@@ -110,6 +110,21 @@ def test_yaml_syntax_error_has_line(tmp_path):
         load_pipeline(path)
 
 
+def test_aliases_that_expand_past_any_spec_are_refused(tmp_path, car):
+    """A "billion laughs" (10^9 nodes from 9 lines of anchors and aliases) is refused at load,
+    before anything expands it; the same spec with its few aliases written plainly loads."""
+    text = Path(car.source).read_text(encoding="utf-8")
+    laughs = "x0: &l0 [1, 1, 1, 1, 1, 1, 1, 1, 1, 1]\n" + "".join(
+        f"x{k}: &l{k} [{', '.join([f'*l{k - 1}'] * 10)}]\n" for k in range(1, 9))
+    path = tmp_path / "bomb.yaml"
+    path.write_text(laughs + text.replace("interactions:", "laughs: *l8\ninteractions:", 1))
+    with pytest.raises(SpecError, match=r"^bomb.yaml: YAML error: its aliases expand to more than 100,000 nodes"):
+        load_pipeline(path)
+    from ichain_cli.yamlio import load_yaml
+    assert load_yaml("a: &x [1, 2]\nb: *x\nc: *x\n") == {"a": [1, 2], "b": [1, 2], "c": [1, 2]}
+    assert load_yaml("") is None
+
+
 def test_not_a_mapping(tmp_path):
     path = tmp_path / "list.yaml"
     path.write_text("- 1\n- 2\n")

@@ -12,6 +12,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from ichain_cli.errors import LogError
+from ichain_cli.yamlio import load_yaml
 
 LABELS_FORMAT = "ichain-labels/1"
 SUFFIX = ".labels.yaml"
@@ -86,7 +87,7 @@ def load_labels(log: str | Path) -> LabelFile | None:
     except OSError as err:
         raise LogError(f"cannot read: {err.strerror}", file=str(path)) from err
     try:
-        data = yaml.safe_load(text)
+        data = load_yaml(text)
     except yaml.YAMLError as err:
         mark = getattr(err, "problem_mark", None)
         raise LogError("YAML syntax error", file=str(path),
