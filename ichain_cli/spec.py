@@ -173,6 +173,10 @@ class Task(_Strict):
     step_cost: float = Field(default=1.0, ge=0, description="collapsed MDP: cost of each step outside the region")
     goal_reward: float = Field(default=0.0, description="collapsed MDP: reward of each step that lands in the region")
     discount: float = Field(default=0.95, ge=0, lt=1, description="collapsed MDP: the discount factor gamma")
+    subgraph: list[Name] | None = Field(
+        default=None, description="collapsed MDP of a graph: the objects it is solved over (the robot always "
+                                  "among them; edges from objects left out count as inactive); default: the "
+                                  "goal's objects and every object that drives them")
     bins: dict[str, int] = Field(
         default_factory=dict, description="collapsed MDP grid: cells per variable, 'object.variable' (or "
                                           "'command.variable') -> count; 10 for any variable not named")
@@ -341,6 +345,8 @@ def _check_references(p: Pipeline) -> list[tuple[str, str]]:
                 known_variable(f"{where}.region.{obj}.{var}", f"{obj}.{var}")
                 if not low < high:
                     problems.append((f"{where}.region.{obj}.{var}", f"low {low:g} must be below high {high:g}"))
+        for k, obj in enumerate(task.subgraph or []):
+            known(f"{where}.subgraph[{k}]", obj)
         for qualified, count in task.bins.items():
             if qualified.partition(".")[0] == "command":
                 if qualified.partition(".")[2] not in p.command:

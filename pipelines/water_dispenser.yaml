@@ -79,3 +79,19 @@ tasks:
     return_to_start: [cup.x, cup.y, cup.z]
     tolerance: 0.01
     max_steps: 1000
+  heat_tank:
+    description: a tank full of cold water heated by holding the power button; the hand off both buttons at the end
+    initial:
+      tank: {water: 1.0, temp: 0.0}
+    randomise:   # per seed: where the hand starts, away from the buttons (robot frame, m)
+      hand: {x: [0.30, 0.45], y: [-0.20, 0.10], z: [0.25, 0.40]}
+    goal:
+      - tank.temp >= 0.9
+      - power_button.depression == 0
+      - dispense_button.depression == 0
+    max_steps: 400
+    # --method collapsed: solved over hand -> power_button -> tank (the dispense button, the cup and their
+    # edges left out: nothing moves them), on these grids
+    subgraph: [hand, power_button, tank]
+    bins: {tank.water: 4, tank.temp: 20, tank.dwater: 1}
+    discount: 0.98

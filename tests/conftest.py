@@ -71,6 +71,18 @@ def learned_car_store(tmp_path_factory) -> Path:
     return store
 
 
+@pytest.fixture(scope="session")
+def water_store(tmp_path_factory):
+    """A store learned once per session from the water dispenser's sample logs; copy it before changing it."""
+    from ichain_cli.learn.fit import learn
+    from ichain_cli.learn.segment import segment
+    from ichain_cli.logs.reader import iter_episodes
+    from ichain_cli.store.store import save_store
+    p = load_pipeline("water_dispenser")
+    result = learn(p, segment(p, iter_episodes([p.resolve(p.sample_logs[0])], p)))
+    return save_store(tmp_path_factory.mktemp("water") / "store", result.manifest, result.blobs)
+
+
 # Fixtures that learn a model store: a test that uses one is end to end, and slow (`pytest -m "not slow"`
 # leaves it out; CI runs everything).
 STORE_FIXTURES = {"learned_car_store", "learned_store", "car_store", "slider_store", "water_store", "microwave_store",

@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
+import math
 import os
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import numpy as np
@@ -45,7 +48,7 @@ def _grid(obj: str, g: Grid) -> PlanGrid:
     return PlanGrid(object=obj, variables=list(g.variables), edges=[e.tolist() for e in g.edges])
 
 
-def _save_policy(out: Path, policy: np.ndarray) -> PolicyFile:
+def save_policy(out: Path, policy: np.ndarray) -> PolicyFile:
     side = out.with_name(out.stem + ".policy.npy")
     side.parent.mkdir(parents=True, exist_ok=True)
     tmp = side.with_name(f".{side.name}.{os.getpid()}.tmp")
@@ -55,25 +58,30 @@ def _save_policy(out: Path, policy: np.ndarray) -> PolicyFile:
     return PolicyFile(file=side.name, sha256=hashlib.sha256(side.read_bytes()).hexdigest(), shape=list(policy.shape))
 
 
-def load_policy(plan: CollapsedPlan, plan_file: Path) -> np.ndarray:
-    side = plan_file.parent / plan.policy.file
+def load_policy(policy: PolicyFile, plan_file: Path, actions: int) -> np.ndarray:
+    """A plan's policy array, checked: its sha256, a plain array of the shape the plan says, every entry an
+    action index in 0..actions-1."""
+    side = plan_file.parent / policy.file
     shown = str(side)
     try:
         data = side.read_bytes()
     except OSError as err:
         raise PlanError(f"cannot read the plan's policy: {err.strerror}", file=shown,
                         hint="keep the .policy.npy beside its plan, or make the plan again") from err
-    if hashlib.sha256(data).hexdigest() != plan.policy.sha256:
+    if hashlib.sha256(data).hexdigest() != policy.sha256:
         raise PlanError("the policy file does not match its plan (sha256 mismatch)", file=shown,
                         hint="make the plan again with ichain plan --method collapsed")
     import io
     try:
-        policy = np.load(io.BytesIO(data), allow_pickle=False)
+        array = np.load(io.BytesIO(data), allow_pickle=False)
     except (ValueError, OSError, EOFError) as err:
         raise PlanError(f"not a plain numpy array ({err})", file=shown) from err
-    if list(policy.shape) != plan.policy.shape:
-        raise PlanError(f"policy has shape {list(policy.shape)}, the plan says {plan.policy.shape}", file=shown)
-    return policy
+    if list(array.shape) != policy.shape:
+        raise PlanError(f"policy has shape {list(array.shape)}, the plan says {policy.shape}", file=shown)
+    if array.dtype.kind not in "iu" or (array.size and (array.min() < 0 or array.max() >= actions)):
+        raise PlanError(f"policy entries must be action indices 0..{actions - 1} ({array.dtype} array)", file=shown,
+                        hint="make the plan again with ichain plan --method collapsed")
+    return array
 
 
 def plan_collapsed(spec: Pipeline, task: str | None, st: Store, levels: list[Level], store: Path, *,
@@ -87,19 +95,7 @@ def plan_collapsed(spec: Pipeline, task: str | None, st: Store, levels: list[Lev
     cache_dir = cache if cache is not None else store / "cache" / "levels"
     tables = level_tables(levels, commands, grids,
                           lambda lv: (lambda X, e=lv.forward: predict(st.model(e), e, X)), TensorCache(cache_dir))
-    quiet = json_out
-    live = err_console.is_terminal and not quiet
-
-    def progress(k: int, residual: float, seconds: float) -> None:
-        if quiet:
-            return
-        text = f"sweep {k}: residual {residual:.3g}, {seconds:.2f} s"
-        if live:
-            status.update(text)
-        else:
-            err_console.print(text)
-
-    with err_console.status("solving the collapsed MDP", spinner="dots") if live else _null() as status:
+    with sweep_progress(json_out) as progress:
         made = solve(spec, name, tables, collapse_top=collapse_top, progress=progress)
     task_spec = spec.tasks[name]
     follow = [] if made.action_object == "command" else [lv.obj for lv in levels][: [lv.obj for lv in levels]
@@ -110,17 +106,28 @@ def plan_collapsed(spec: Pipeline, task: str | None, st: Store, levels: list[Lev
         collapse_top=len(made.solved), solved=[_grid(t.obj, t.grid) for t in made.solved],
         action=_grid(made.action_object, made.action_grid), follow=follow, margin=margin,
         gamma=task_spec.discount, tol=TOL, sweeps=made.sweeps, residual=made.residual,
-        policy=_save_policy(out, made.policy))
+        policy=save_policy(out, made.policy))
     save_plan(out, plan)
     _report(plan, made, out, cache_dir, json_out)
 
 
-class _null:
-    def __enter__(self) -> None:
-        return None
-
-    def __exit__(self, *exc: object) -> None:
-        return None
+@contextlib.contextmanager
+def sweep_progress(quiet: bool) -> Iterator[Callable[[int, float, float], None]]:
+    """A callback for value iteration's sweeps: a spinner with the residual in a terminal, the first sweep and
+    then a line every two seconds when piped, nothing under --json."""
+    live = err_console.is_terminal and not quiet
+    shown = [-math.inf]
+    with err_console.status("solving the collapsed MDP", spinner="dots") if live else contextlib.nullcontext() as status:
+        def progress(k: int, residual: float, seconds: float) -> None:
+            if quiet:
+                return
+            text = f"sweep {k}: residual {residual:.3g}, {seconds:.2f} s"
+            if live:
+                status.update(text)  # type: ignore[union-attr]
+            elif k == 1 or seconds - shown[0] >= 2.0:
+                shown[0] = seconds
+                err_console.print(text)
+        yield progress
 
 
 def _report(plan: CollapsedPlan, made: Collapsed, out: Path, cache_dir: Path, json_out: bool) -> None:
@@ -159,5 +166,5 @@ def collapsed_policy(spec: Pipeline, plan: CollapsedPlan, plan_file: Path, st: S
     grids = [Grid(tuple(g.variables), tuple(np.array(e) for e in g.edges)) for g in plan.solved]
     action = Grid(tuple(plan.action.variables), tuple(np.array(e) for e in plan.action.edges))
     controller = ChainController(spec, levels[: len(plan.follow)], st.model, margin=plan.margin) if plan.follow else None
-    return CollapsedPolicy(spec, spec.tasks[plan.task], load_policy(plan, plan_file), grids,
+    return CollapsedPolicy(spec, spec.tasks[plan.task], load_policy(plan.policy, plan_file, action.size), grids,
                            [g.object for g in plan.solved], action, plan.action.object, controller)

@@ -8,6 +8,7 @@ import numpy as np
 import typer
 
 from ichain_cli.cli.collapsed import collapsed_policy
+from ichain_cli.cli.collapsed_graph import graph_job
 from ichain_cli.cli.common import JsonOption, handles_errors, out_console
 from ichain_cli.cli.runs import (
     ControllerOption,
@@ -27,7 +28,7 @@ from ichain_cli.errors import PlanError, UsageError
 from ichain_cli.execute import GoalPolicy, RunResult, load_track
 from ichain_cli.plan.collapsed import TensorCache
 from ichain_cli.plan.follow import Level, check_plan_models
-from ichain_cli.plan.planfile import CollapsedPlan, SequencePlan, load_plan
+from ichain_cli.plan.planfile import CollapsedPlan, GraphCollapsedPlan, SequencePlan, load_plan
 from ichain_cli.plan.status import InteractionFilter
 from ichain_cli.plan.track_control import build_track_controller, check_controller
 from ichain_cli.spec import DEFAULT_MAX_STEPS, Pipeline, load_pipeline
@@ -93,7 +94,10 @@ def execute(
             raise UsageError("give --plan or --track/--task, not both", where="--plan")
         if made.pipeline != spec.name:
             raise UsageError(f"plan is for pipeline '{made.pipeline}', not '{spec.name}'", where=str(plan_file))
-    if isinstance(made, SequencePlan) or (made is None and task in spec.tasks and spec.tasks[task].goal):
+    if isinstance(made, GraphCollapsedPlan):
+        st = open_store(store, spec.name)
+        job = graph_job(spec, made, plan_file, st, seed, steps)
+    elif isinstance(made, SequencePlan) or (made is None and task in spec.tasks and spec.tasks[task].goal):
         if track is not None:
             raise UsageError("give --track or --task, not both", where="--track/--task")
         st = open_store(store, spec.name)

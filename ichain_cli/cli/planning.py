@@ -8,6 +8,7 @@ from pathlib import Path
 import typer
 
 from ichain_cli.cli.collapsed import plan_collapsed
+from ichain_cli.cli.collapsed_graph import is_graph, plan_collapsed_graph
 from ichain_cli.cli.common import JsonOption, emit_json, handles_errors, out_console
 from ichain_cli.cli.runs import StoreOption, TaskOption, TrackOption, open_chain, resolve_track
 from ichain_cli.cli.sim import simulator_for
@@ -35,7 +36,11 @@ def plan(
                                                       "(command.x for the robot command; default: the task's, else 10)."),
     collapse_top: int = typer.Option(None, "--collapse-top", min=1, help="collapsed: solve only the top K levels and "
                                      "follow the policy with the trajectory follower below them (Algorithm 2)."),
-    cache: Path = typer.Option(None, "--cache", help="collapsed: level-tensor cache (default: STORE/cache/levels)."),
+    cache: Path = typer.Option(None, "--cache", help="collapsed: table cache (default: STORE/cache/levels, "
+                                                     "STORE/cache/graph for graphs)."),
+    objects: list[str] = typer.Option([], "--objects", help="collapsed, graphs: the sub-graph to solve over, e.g. "
+                                      "hand,power_button,tank (default: the task's subgraph, else the goal's objects "
+                                      "and all that drive them)."),
     json_out: bool = JsonOption,
 ) -> None:
     """Make a trajectory-following plan file for a track.
@@ -59,6 +64,14 @@ def plan(
 
     Example: ichain plan car_game --task reach_corner --store stores/car --method collapsed --out plans/corner.json
 
+    On a graph (switching edges) `--method collapsed` solves the collapsed MDP of Sect. 4.2.1 over a
+    sub-graph (`--objects`, or the task's `subgraph:`): every object's cell and every edge's activation
+    bit, transitions from the forward and passive models, the bits' moves from the classifiers'
+    probabilities; the robot's actions are the states its edges were demonstrated in. The joint state
+    count is printed before solving, and a problem too large for memory is refused.
+
+    Example: ichain plan water_dispenser --task heat_tank --store stores/water --method collapsed --out plans/heat.json
+
     Example: ichain plan water_dispenser --task hot_water --store stores/water --out plans/hot_water.json
     """
     spec = load_pipeline(pipeline)
@@ -70,6 +83,10 @@ def plan(
     if method == "collapsed":
         if track is not None:
             raise UsageError("--method collapsed plans for a --task with a goal region, not a --track", where="--track")
+        if is_graph(spec):
+            plan_collapsed_graph(spec, task, open_store(store, spec.name), store, bins=bins, objects=objects,
+                                 collapse_top=collapse_top, cache=cache, out=out, json_out=json_out)
+            return
         st, levels = open_chain(spec, store)
         plan_collapsed(spec, task, st, levels, store, bins=bins, collapse_top=collapse_top, cache=cache, out=out,
                        json_out=json_out, margin=MARGIN)

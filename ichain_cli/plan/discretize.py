@@ -12,6 +12,7 @@ from scipy.special import erf
 from ichain_cli.spec import Pipeline
 
 Predict = Callable[[np.ndarray], np.ndarray]   # (n, inputs) -> (n, outputs), a learned forward model's means
+CHUNK = 1 << 22   # transition rows are built this many numbers at a time at most (32 MB a temporary)
 
 
 @dataclass(frozen=True)
@@ -74,15 +75,67 @@ def level_tensor(forward: Predict, predecessor: Grid, successor: Grid, noise_sd:
     probability that the successor lands in cell k — the learned forward model's mean at the cells'
     centres (inputs s_j(t) then s_i(t+1), as the store orders them) with its Gaussian noise per
     variable (the residual covariance's diagonal), integrated over each cell."""
-    P, J = predecessor.size, successor.size
-    pc, jc = predecessor.centres(), successor.centres()
-    X = np.hstack([np.repeat(jc[None, :, :], P, 0).reshape(P * J, -1), np.repeat(pc, J, axis=0)])
-    mean = np.asarray(forward(X), dtype=float).reshape(P * J, -1)
-    T = np.ones((P * J, 1))
-    for v, edges in enumerate(successor.edges):  # independent per variable: an outer product of masses
-        T = (T[:, :, None] * _mass(edges, mean[:, v], float(noise_sd[v]))[:, None, :]).reshape(P * J, -1)
-    T /= T.sum(axis=1, keepdims=True)
-    return T.reshape(P, J, successor.size)
+    return transition_tensor(forward, predecessor.centres(), successor, noise_sd)
+
+
+def cell_samples(grid: Grid, within: int = 1, seed: int = 0) -> np.ndarray:
+    """(cells, within, variables): states spread over each cell, for tensors that average over a cell
+    rather than read its centre — a cell wider than one step's move (a tank warming 1/80 a step in
+    cells of 1/20) would otherwise never be left. A Latin hypercube per cell (each continuous variable
+    stratified into `within` equal slices, seeded), over the continuous variables split into two or more
+    cells; the others at the cell's centre (an integer's or a boolean's cell is one value; a variable
+    left in one cell has nothing to tell apart). `within` = 1: the centres."""
+    centres = grid.centres()
+    if within <= 1:
+        return centres[:, None, :]
+    rng = np.random.default_rng(seed)
+    out = np.repeat(centres[:, None, :], within, axis=1)
+    index = np.stack(np.unravel_index(np.arange(grid.size), grid.shape), axis=1) if grid.size else np.zeros((0, 0))
+    for v, edges in enumerate(grid.edges):
+        width = np.diff(edges)
+        integral = np.allclose(edges, np.round(edges - 0.5) + 0.5) and np.allclose(width, 1.0)
+        if len(width) < 2 or integral:
+            continue
+        frac = (rng.permuted(np.tile(np.arange(within), (grid.size, 1)), axis=1) + 0.5) / within
+        low = edges[:-1][index[:, v]]
+        out[:, :, v] = low[:, None] + frac * width[index[:, v]][:, None]
+    return out
+
+
+def transition_tensor(forward: Predict, sources: np.ndarray, successor: Grid, noise_sd: np.ndarray,
+                      within: int = 1) -> np.ndarray:
+    """T[p, j, k]: the successor's move from its cell j to cell k with its driver at `sources[p]` (a
+    predecessor's next state, one row per cell or point; zero columns for passive dynamics) — the forward
+    model's mean at (s_j(t), source) with Gaussian noise per variable, averaged over `within` states of
+    cell j (`cell_samples`) and integrated over cell k. Built one source row at a time, so memory is
+    that of T plus a chunk of rows of at most CHUNK (cells x within x cells) numbers."""
+    sources = np.asarray(sources, dtype=float).reshape(len(sources), -1)
+    samples = cell_samples(successor, within).reshape(-1, len(successor.edges))
+    J, K = successor.size, successor.size
+    M = len(samples) // max(J, 1)
+    T = np.empty((len(sources), J, K))
+    chunk = max(1, CHUNK // max(J * M * K, 1))
+    for start in range(0, len(sources), chunk):
+        src = sources[start:start + chunk]
+        n = len(src) * J * M
+        X = np.hstack([np.tile(samples, (len(src), 1)), np.repeat(src, J * M, axis=0)])
+        mean = np.asarray(forward(X), dtype=float).reshape(n, -1)
+        mass = np.ones((n, 1))
+        for v, edges in enumerate(successor.edges):  # independent per variable: an outer product of masses
+            mass = (mass[:, :, None] * _mass(edges, mean[:, v], float(noise_sd[v]))[:, None, :]).reshape(n, -1)
+        rows = mass.reshape(len(src), J, M, K).mean(axis=2)
+        T[start:start + chunk] = rows / rows.sum(axis=2, keepdims=True)
+    return T
+
+
+def switch_table(proba: Predict, sources: np.ndarray, successor: Grid, within: int = 1) -> np.ndarray:
+    """P[p, j]: a classifier's probability (inputs s_i(t), s_j(t)) with the predecessor at `sources[p]`
+    and the successor in cell j, averaged over `within` states of the cell (`cell_samples`)."""
+    sources = np.asarray(sources, dtype=float).reshape(len(sources), -1)
+    samples = cell_samples(successor, within)
+    J, M = samples.shape[:2]
+    X = np.hstack([np.repeat(sources, J * M, axis=0), np.tile(samples.reshape(J * M, -1), (len(sources), 1))])
+    return np.clip(np.asarray(proba(X), dtype=float).reshape(len(sources), J, M).mean(axis=2), 0.0, 1.0)
 
 
 def removable(T: np.ndarray, R: np.ndarray | None = None, tol: float = 0.05) -> bool:

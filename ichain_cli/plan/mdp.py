@@ -206,13 +206,16 @@ class GraphMDP:
     order. An edge from a lower-numbered object is driven by that object's NEXT state (the timing
     convention of chains), one from a higher-numbered object by its current state (it has not moved
     yet this step) — so cycles such as cup -> tank -> cup are allowed. The reward is the sum of
-    the rewards of the transitions taken. With at most one active edge per object this is the
-    paper's T_* = prod T_true_ij Q_ij.
+    the rewards of the transitions taken, plus `landing[s']` where given: a reward of the joint next
+    state of all objects (shaped `objects`), for goals that are a conjunction over several objects
+    (the tank hot AND the button let go), which no sum of per-object rewards expresses. With at most
+    one active edge per object this is the paper's T_* = prod T_true_ij Q_ij.
     """
 
     T: list[np.ndarray]
     R: list[np.ndarray]
     edges: list[GraphEdge]
+    landing: np.ndarray | None = None
     objects: tuple[int, ...] = field(init=False)
     actions: int = field(init=False)
     expected: list[np.ndarray] = field(init=False, repr=False)       # per object: (A, S0) or (S_j,)
@@ -241,6 +244,10 @@ class GraphMDP:
                     raise ValueError(f"edge {k} {name}: shape {x.shape}, expected "
                                      f"{(self.objects[e.src], self.objects[e.dst])} with values in [0, 1]")
                 setattr(e, name, x)
+        if self.landing is not None:
+            self.landing = np.asarray(self.landing, dtype=np.float64)
+            if self.landing.shape != self.objects:
+                raise ValueError(f"landing has shape {self.landing.shape}, expected the objects' {self.objects}")
         self.expected = [(t * r).sum(axis=-1) for t, r in zip(self.T, self.R)]
         self.edge_expected = [(e.T * e.R).sum(axis=-1) for e in self.edges]
 
@@ -331,7 +338,8 @@ def graph_q_values(graph: GraphMDP, V: np.ndarray, gamma: float) -> np.ndarray:
     V = np.asarray(V, dtype=np.float64).reshape(graph.sizes)
     Q = np.zeros((graph.actions, *graph.sizes))
     for bits in np.ndindex(*(2,) * E):
-        W = _graph_backup(graph, gamma * V[(Ellipsis, *bits)], bits)
+        U = gamma * V[(Ellipsis, *bits)]
+        W = _graph_backup(graph, U if graph.landing is None else U + graph.landing, bits)
         Q += W.reshape(W.shape + (1,) * E) * _bit_factor(graph, bits)[None]
     return Q
 
@@ -385,6 +393,8 @@ def collapse_graph(graph: GraphMDP) -> tuple[np.ndarray, np.ndarray]:
                     row, rew = _object_row(graph, bits, j, s)   # (sources.., S_j) over the next states it needs
                     D = D[..., None] * row
                     gain += float((D.sum(axis=-1) * rew).sum()) if rew.ndim else float(D.sum() * rew)
+                if graph.landing is not None:
+                    gain += float((D * graph.landing).sum())
                 target = np.arange(D.size) * 2 ** E + (int(np.ravel_multi_index(bits, (2,) * E)) if E else 0)
                 np.add.at(P[a, x], target, q * D.ravel())
                 r[a, x] += q * gain

@@ -1,7 +1,8 @@
 """Plan files (schemas/plan.schema.json): a goal, the method, per-level step limits and model fingerprints.
 
-Two kinds, told apart by `method`: `follow` (a track for Algorithm 1) and `collapsed` (a policy of the
-collapsed MDP, Sect. 3.2.1 and Algorithm 2, its array in a sidecar .npy whose sha256 the plan holds)."""
+Told apart by `method`: `follow` (a track for Algorithm 1), `collapsed` (a policy of a chain's collapsed
+MDP, Sect. 3.2.1 and Algorithm 2), `collapsed_graph` (a policy of a graph's, Sect. 4.2.1) — a policy's
+array in a sidecar .npy whose sha256 the plan holds — and `sequence` (a goal task's interaction sequence)."""
 
 from __future__ import annotations
 
@@ -97,6 +98,41 @@ class CollapsedPlan(BaseModel):
     policy: PolicyFile
 
 
+class PlanPoints(BaseModel):
+    """The robot's states of a collapsed graph plan (`plan.collapsed_graph.PointSet`): a state's cell is its
+    nearest point, distances in shares of each variable's range."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    object: str
+    variables: list[str]
+    points: list[list[float]]
+
+
+class GraphCollapsedPlan(BaseModel):
+    """A policy of an interaction graph's collapsed MDP (Sect. 4.2.1): (the robot's point, each object's cell,
+    each edge's activation bit) -> the robot point to go to, reached by trajectory following."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    format: Literal["ichain-plan/1"] = FORMAT
+    pipeline: str
+    method: Literal["collapsed_graph"] = "collapsed_graph"
+    task: str
+    store: str
+    objects: list[str] = Field(description="the sub-graph's objects, the robot first: the policy's first axes")
+    edges: list[str] = Field(description="the sub-graph's edges: the policy's last axes, one activation bit each")
+    robot: PlanPoints
+    grids: list[PlanGrid] = Field(description="one per object after the robot")
+    models: dict[str, str] = Field(description="'EDGE ROLE' or 'passive OBJECT' -> sha256 of the models used")
+    within: int = Field(description="states per cell the tables averaged over")
+    gamma: float
+    tol: float
+    sweeps: int
+    residual: float
+    policy: PolicyFile
+
+
 class PlanStep(BaseModel):
     """One step of a goal task's interaction sequence, with the regression that asks for it."""
 
@@ -124,11 +160,11 @@ class SequencePlan(BaseModel):
     steps: list[PlanStep]
 
 
-AnyPlan = Annotated[Plan | CollapsedPlan | SequencePlan, Field(discriminator="method")]
+AnyPlan = Annotated[Plan | CollapsedPlan | GraphCollapsedPlan | SequencePlan, Field(discriminator="method")]
 _ANY = TypeAdapter(AnyPlan)
 
 
-def save_plan(path: str | Path, plan: Plan | CollapsedPlan | SequencePlan) -> None:
+def save_plan(path: str | Path, plan: Plan | CollapsedPlan | GraphCollapsedPlan | SequencePlan) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
@@ -136,7 +172,7 @@ def save_plan(path: str | Path, plan: Plan | CollapsedPlan | SequencePlan) -> No
     os.replace(tmp, path)
 
 
-def load_plan(path: str | Path) -> Plan | CollapsedPlan | SequencePlan:
+def load_plan(path: str | Path) -> Plan | CollapsedPlan | GraphCollapsedPlan | SequencePlan:
     path = Path(path)
     try:
         return _ANY.validate_python(json.loads(path.read_text(encoding="utf-8")))

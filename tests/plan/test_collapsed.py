@@ -111,9 +111,10 @@ def test_a_changed_level_recomputes_alone(car, learned_car_store, tmp_path):
     commands, grids = grids_for(car, [lv.obj for lv in levels], dict(car.tasks["reach_corner"].bins))
     calls: list[str] = []
 
-    def forward(level):
+    def forward(level):   # records each level once, however many chunks its tensor is built in
         def f(X, e=level.forward):
-            calls.append(level.obj)
+            if not calls or calls[-1] != level.obj:
+                calls.append(level.obj)
             return predict(st.model(e), e, X)
         return f
 

@@ -29,12 +29,6 @@ def learn_store(p, logs, root) -> Store:
     return save_store(root, result.manifest, result.blobs)
 
 
-@pytest.fixture(scope="module")
-def water_store(tmp_path_factory) -> Store:
-    p = load_pipeline("water_dispenser")
-    return learn_store(p, [p.resolve(p.sample_logs[0])], tmp_path_factory.mktemp("water") / "store")
-
-
 def start(p, seed=0):
     env = make_simulator("water_dispenser")
     obs, info = env.reset(seed=seed, options={"state": p.tasks["hot_water"].reset_state(seed)})

@@ -16,15 +16,7 @@ from ichain_cli.logs.reader import iter_episodes, read_episode
 from ichain_cli.plan.status import InteractionFilter
 from ichain_cli.record import record_run
 from ichain_cli.sim.registry import make_simulator
-from ichain_cli.spec import load_pipeline
 from ichain_cli.store.store import Store, save_store
-
-
-@pytest.fixture(scope="module")
-def water_store(tmp_path_factory) -> Store:
-    p = load_pipeline("water_dispenser")
-    result = learn(p, segment(p, iter_episodes([p.resolve(p.sample_logs[0])], p)))
-    return save_store(tmp_path_factory.mktemp("water") / "store", result.manifest, result.blobs)
 
 
 @pytest.mark.slow

@@ -1,0 +1,219 @@
+"""The collapsed graph MDP from a store (Sect. 4.2.1): a tiny hand-built pipeline with known dynamics, learned
+into a store, against the GraphMDP built by hand; the classifiers' probabilities as Q_ij; sizes refused."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+from typer.testing import CliRunner
+
+from conftest import FIXTURES
+from ichain_cli.cli import app
+from ichain_cli.errors import PlanError
+from ichain_cli.learn.fit import learn, predict_proba
+from ichain_cli.learn.segment import segment
+from ichain_cli.logs.frames import Episode
+from ichain_cli.plan.collapsed import TensorCache
+from ichain_cli.plan.collapsed_graph import (
+    PointSet,
+    build_graph,
+    check_size,
+    grids_for_graph,
+    robot_points,
+    subgraph,
+)
+from ichain_cli.plan.discretize import Grid
+from ichain_cli.plan.mdp import GraphEdge, GraphMDP, collapse_graph, solve_graph
+from ichain_cli.spec import load_pipeline
+from ichain_cli.store.store import save_store
+
+SEC = 10**9
+
+
+@pytest.fixture(scope="module")
+def lamp():
+    return load_pipeline(FIXTURES / "lamp.yaml")
+
+
+def _episodes(p, seed: int = 0) -> list[Episode]:
+    """The lamp's dynamics, by the timing convention of docs/log-format.md: the label at t+1 says whether the
+    edge drove t -> t+1, decided by the states at t. The hand at x >= 0.5 holds the switch at 1 (let go, it is
+    0); the switch at 1 warms the lamp by 0.25. Each episode ends when the lamp is fully warm."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(12):
+        n = 60
+        cmd = rng.choice([0.1, 0.3, 0.7, 0.9], size=n) + rng.uniform(-0.05, 0.05, size=n)
+        hand, level, heat = np.zeros(n), np.zeros(n, dtype=int), np.zeros(n)
+        on_switch, on_lamp = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
+        hand[0] = 0.2
+        for t in range(n - 1):
+            hand[t + 1] = cmd[t]
+            on_switch[t + 1] = hand[t] >= 0.5
+            level[t + 1] = int(on_switch[t + 1])
+            on_lamp[t + 1] = level[t] == 1
+            heat[t + 1] = min(heat[t] + 0.25, 1.0) if on_lamp[t + 1] else heat[t]
+        end = int(np.argmax(heat >= 1.0)) if (heat >= 1.0).any() else n - 1
+        frame = pd.DataFrame({"hand.x": hand, "switch.level": level, "lamp.heat": heat, "command.x": cmd,
+                              "hand/switch": on_switch, "switch/lamp": on_lamp}).iloc[: end + 1]
+        frame.index = pd.Index(np.arange(len(frame)) * SEC, name="time_ns")
+        out.append(Episode(None, p.name, "sim", {}, frame, ("hand", "switch", "lamp"), ("hand/switch", "switch/lamp"),
+                           True, SEC, ()))
+    return out
+
+
+@pytest.fixture(scope="module")
+def lamp_store(lamp, tmp_path_factory):
+    result = learn(lamp, segment(lamp, _episodes(lamp)))
+    return save_store(tmp_path_factory.mktemp("lamp") / "store", result.manifest, result.blobs)
+
+
+def _cells(lamp, points=(0.2, 0.5, 0.8)):
+    scale = np.ones(1)
+    return [PointSet(("x",), np.array(points)[:, None], scale),
+            *grids_for_graph(lamp, ["switch", "lamp"], dict(lamp.tasks["warm"].bins))]
+
+
+def _by_hand(lamp, lamp_store, cells) -> GraphMDP:
+    """The lamp's GraphMDP from its definition: the switch held at 1 when its edge is active and back at 0
+    when not, the lamp 0.25 (one cell) warmer a step with its edge active, else as it was; the bits' moves
+    from the stored classifiers' probabilities; -1 a step until the lamp is warm and the switch let go."""
+    points, switch, heat = cells
+    A = points.size
+    T0 = np.zeros((A, A, A))
+    for a in range(A):
+        T0[a, :, a] = 1.0
+    passive_switch = np.zeros((2, 2))
+    passive_switch[:, 0] = 1.0
+    press = np.zeros((A, 2, 2))
+    press[:, :, 1] = 1.0
+    warm = np.zeros((2, 4, 4))
+    for j in range(4):
+        warm[:, j, min(j + 1, 3)] = 1.0
+    manifest = lamp_store.manifest
+
+    def proba(edge: str, role: str, sources: np.ndarray, values: np.ndarray) -> np.ndarray:
+        entry = manifest.edges[edge].models[role]
+        X = np.array([[*s, v] for s in sources for v in values])
+        return predict_proba(lamp_store.model(entry), entry, X).reshape(len(sources), len(values))
+
+    edges = [GraphEdge(0, 1, press, np.zeros(press.shape),
+                       proba("hand/switch", "activation", points.points, np.array([0, 1])),
+                       proba("hand/switch", "deactivation", points.points, np.array([0, 1]))),
+             GraphEdge(1, 2, warm, np.zeros(warm.shape),
+                       proba("switch/lamp", "activation", np.array([[0], [1]]), heat.centres()[:, 0]),
+                       proba("switch/lamp", "deactivation", np.array([[0], [1]]), heat.centres()[:, 0]))]
+    landing = -np.ones((A, 2, 4))
+    landing[:, 0, 3] = 0.0
+    return GraphMDP(T=[T0, passive_switch, np.eye(4)], R=[np.zeros((A, A, A)), np.zeros((2, 2)), np.zeros((4, 4))],
+                    edges=edges, landing=landing)
+
+
+def test_a_graph_mdp_from_a_store_matches_the_one_built_by_hand(lamp, lamp_store, tmp_path):
+    objects, edges = subgraph(lamp, "warm")
+    assert objects == ["hand", "switch", "lamp"] and [e.name for e in edges] == ["hand/switch", "switch/lamp"]
+    cells = _cells(lamp)
+    built = build_graph(lamp, "warm", objects, edges, lamp_store.manifest, lamp_store.model, cells,
+                        TensorCache(tmp_path / "cache"), within=1)
+    hand = _by_hand(lamp, lamp_store, cells)
+    for got, want in zip(built.mdp.T, hand.T):
+        np.testing.assert_allclose(got, want, atol=1e-6)
+    for got, want in zip(built.mdp.edges, hand.edges):
+        assert (got.src, got.dst) == (want.src, want.dst)
+        np.testing.assert_allclose(got.T, want.T, atol=1e-6)
+        np.testing.assert_allclose(got.activate, want.activate, atol=1e-9)
+        np.testing.assert_allclose(got.deactivate, want.deactivate, atol=1e-9)
+    np.testing.assert_array_equal(built.mdp.landing, hand.landing)
+    V, policy = solve_graph(built.mdp, gamma=0.9, tol=1e-9)
+    V_hand, policy_hand = solve_graph(hand, gamma=0.9, tol=1e-9)
+    np.testing.assert_allclose(V, V_hand, atol=1e-6)
+    np.testing.assert_array_equal(policy, policy_hand)
+    # known answers: from the hand away (x 0.2), the switch up, the lamp cold, no edge on: go press (x 0.8);
+    # the lamp warm, the switch held: let go (x 0.2)
+    assert policy[0, 0, 0, 0, 0] == 2
+    assert policy[2, 1, 3, 1, 1] == 0
+    # the tables came through the cache: a second build computes nothing
+    again = build_graph(lamp, "warm", objects, edges, lamp_store.manifest, lamp_store.model, cells,
+                        TensorCache(tmp_path / "cache"), within=1)
+    assert (built.misses, again.misses, again.hits) == (8, 0, 8)
+
+
+def test_the_classifiers_probabilities_enter_as_q_ij(lamp, lamp_store, tmp_path):
+    """Sect. 4.2.1: the bits move with the classifiers' probabilities (calibrated, not hard labels): in the flat
+    MDP, from the hand on the border (x 0.5) with the switch up, the chance the hand/switch bit is on next is
+    the activation classifier's probability there, whatever the action."""
+    objects, edges = subgraph(lamp, "warm")
+    cells = _cells(lamp)
+    mdp = build_graph(lamp, "warm", objects, edges, lamp_store.manifest, lamp_store.model, cells,
+                      TensorCache(None), within=1).mdp
+    entry = lamp_store.manifest.edges["hand/switch"].models["activation"]
+    q = float(predict_proba(lamp_store.model(entry), entry, np.array([[0.5, 0]]))[0])
+    assert 0.2 < q < 0.8                                 # a probability, not a label
+    P, _ = collapse_graph(mdp)
+    sizes = mdp.sizes                                    # (hand 3, switch 2, lamp 4, bit 2, bit 2)
+    x = int(np.ravel_multi_index((1, 0, 0, 0, 0), sizes))
+    nxt = P[:, x].reshape(mdp.actions, *sizes)
+    np.testing.assert_allclose(nxt[..., 1, :].sum(axis=(1, 2, 3, 4)), q, atol=1e-9)
+    # and an inactive bit the classifier gives no chance stays off: the hand far away
+    far = float(predict_proba(lamp_store.model(entry), entry, np.array([[0.2, 0]]))[0])
+    y = int(np.ravel_multi_index((0, 0, 0, 0, 0), sizes))
+    np.testing.assert_allclose(P[:, y].reshape(mdp.actions, *sizes)[..., 1, :].sum(axis=(1, 2, 3, 4)), far, atol=1e-9)
+
+
+def test_the_robot_points_are_where_its_edges_were_demonstrated(lamp, lamp_store):
+    _, edges = subgraph(lamp, "warm")
+    points = robot_points(lamp, lamp_store.manifest, lamp_store.support, edges)
+    xs = points.points[:, 0]
+    assert (xs >= 0.5).any() and (xs < 0.5).any()      # somewhere that presses the switch, and somewhere that does not
+    assert points.cell(np.array([0.95])) == int(np.argmax(xs))
+
+
+def test_a_problem_too_large_is_refused_with_its_size_before_anything_is_built(lamp):
+    cells = [PointSet(("x",), np.zeros((40, 1)), np.ones(1)), Grid(("level",), (np.arange(-0.5, 2.0),)),
+             Grid(("heat",), (np.linspace(0, 1, 10**6 + 1),))]
+    with pytest.raises(PlanError) as err:
+        check_size(cells, ["hand", "switch", "lamp"], 2, where="--bins")
+    assert "320,000,000 joint states" in str(err.value) and "40 actions" in str(err.value)
+
+
+def test_a_subgraph_names_its_objects_and_keeps_their_edges(water):
+    objects, edges = subgraph(water, "heat_tank")
+    assert objects == ["hand", "power_button", "tank"]
+    assert [e.name for e in edges] == ["hand/power_button", "power_button/tank"]
+    every, all_edges = subgraph(water, "hot_water")          # the goal's objects and all that drive them
+    assert set(every) == set(water.objects) and len(all_edges) == len(water.interactions)
+    with pytest.raises(Exception, match="did you mean 'tank'"):
+        subgraph(water, "heat_tank", ["hand", "tnak"])
+
+
+def test_heat_tank_planned_collapsed_and_executed(water_store, tmp_path):
+    """The issue's line, on the sample logs' store: the plan, then the run judged from its recorded log."""
+    runner = CliRunner()
+    plan = tmp_path / "heat.json"
+    made = runner.invoke(app, ["plan", "water_dispenser", "--task", "heat_tank", "--method", "collapsed",
+                               "--store", str(water_store.root), "--out", str(plan), "--json",
+                               "--cache", str(tmp_path / "cache")])
+    assert made.exit_code == 0, made.output
+    report = json.loads(made.stdout)
+    assert report["method"] == "collapsed_graph" and report["objects"] == ["hand", "power_button", "tank"]
+    assert report["joint_states"] == report["robot_points"] * 7 * 80 * 4
+    run = tmp_path / "run.mcap"
+    done = runner.invoke(app, ["execute", "water_dispenser", "--plan", str(plan), "--store", str(water_store.root),
+                               "--seed", "3", "--record", str(run), "--json"])
+    assert done.exit_code == 0, done.output
+    from ichain_cli.logs.reader import read_episode
+    from ichain_cli.spec import load_pipeline as load
+    p = load("water_dispenser")
+    last = read_episode(run, p).frame.iloc[-1]
+    assert last["tank.temp"] >= 0.9 and last["power_button.depression"] == 0 and last["dispense_button.depression"] == 0
+    assert json.loads(done.stdout)["steps"] < 120
+
+
+def test_collapse_top_on_a_graph_says_what_to_do_instead(water_store, tmp_path):
+    result = CliRunner().invoke(app, ["plan", "water_dispenser", "--task", "heat_tank", "--method", "collapsed",
+                                      "--store", str(water_store.root), "--collapse-top", "1",
+                                      "--out", str(tmp_path / "p.json")])
+    assert result.exit_code == 2 and "--objects" in result.output
