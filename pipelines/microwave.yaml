@@ -88,3 +88,17 @@ tasks:
     return_to_start: [food.x, food.y, food.z]
     tolerance: 0.03
     max_steps: 1000
+  set_power:
+    description: the power level knob turned from 0 to at least 3, the hand open at the end
+    initial:
+      knob: {level: 0}
+      door: {angle: 0.0}
+      button: {running: false}
+    randomise:   # per seed: where the hand starts (robot frame, m)
+      hand: {x: [0.30, 0.42], y: [-0.15, 0.05], z: [0.20, 0.30]}
+    goal:
+      - knob.level >= 3
+      - hand.closed == false
+    max_steps: 200
+    subgraph: [hand, knob]   # --method collapsed: solved over hand -> knob
+    discount: 0.95

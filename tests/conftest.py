@@ -71,16 +71,26 @@ def learned_car_store(tmp_path_factory) -> Path:
     return store
 
 
-@pytest.fixture(scope="session")
-def water_store(tmp_path_factory):
-    """A store learned once per session from the water dispenser's sample logs; copy it before changing it."""
+def _sample_store(name: str, root: Path):
     from ichain_cli.learn.fit import learn
     from ichain_cli.learn.segment import segment
     from ichain_cli.logs.reader import iter_episodes
     from ichain_cli.store.store import save_store
-    p = load_pipeline("water_dispenser")
+    p = load_pipeline(name)
     result = learn(p, segment(p, iter_episodes([p.resolve(p.sample_logs[0])], p)))
-    return save_store(tmp_path_factory.mktemp("water") / "store", result.manifest, result.blobs)
+    return save_store(root, result.manifest, result.blobs)
+
+
+@pytest.fixture(scope="session")
+def water_store(tmp_path_factory):
+    """A store learned once per session from the water dispenser's sample logs; copy it before changing it."""
+    return _sample_store("water_dispenser", tmp_path_factory.mktemp("water") / "store")
+
+
+@pytest.fixture(scope="session")
+def microwave_store(tmp_path_factory):
+    """A store learned once per session from the microwave's sample logs; copy it before changing it."""
+    return _sample_store("microwave", tmp_path_factory.mktemp("microwave") / "store")
 
 
 # Fixtures that learn a model store: a test that uses one is end to end, and slow (`pytest -m "not slow"`

@@ -72,7 +72,7 @@ def plan_collapsed_graph(spec: Pipeline, task: str | None, st: Store, store: Pat
         out_console.print(f"collapsing {', '.join(objs)} with edges {', '.join(e.name for e in edges)}: "
                           f"{sizes} x 2^{len(edges)} bits = {joint:,} joint states x {actions} actions", markup=False)
     cache_dir = cache if cache is not None else store / "cache" / "graph"
-    built = build_graph(spec, name, objs, edges, st.manifest, st.model, cells, TensorCache(cache_dir))
+    built = build_graph(spec, name, objs, edges, st.manifest, st.model, st.support, cells, TensorCache(cache_dir))
     gamma = spec.tasks[name].discount
     with sweep_progress(json_out) as progress:
         solved = solve(built, gamma, progress=progress)

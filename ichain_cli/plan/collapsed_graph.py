@@ -33,10 +33,11 @@ import numpy as np
 from ichain_cli.errors import PlanError, SpecError, did_you_mean
 from ichain_cli.learn.fit import predict, predict_proba
 from ichain_cli.plan.collapsed import TensorCache
-from ichain_cli.plan.discretize import Grid, switch_table, transition_tensor
+from ichain_cli.plan.discretize import Grid, cell_average, integral, switch_table, transition_tensor
 from ichain_cli.plan.follow import ChainController, build_levels
 from ichain_cli.plan.goals import Goal, goal_from_condition
 from ichain_cli.plan.mdp import GraphEdge, GraphMDP, solve_graph
+from ichain_cli.plan.status import InteractionFilter
 from ichain_cli.spec import Interaction, Pipeline, Task, parse_condition
 from ichain_cli.store.manifest import Manifest, ModelEntry
 
@@ -202,7 +203,10 @@ def goal_cells(goals: list[Goal], obj: str, cells: Grid | PointSet) -> np.ndarra
     for g in mine:
         v = cells.variables.index(g.vars[0])
         edges = cells.edges[v]
-        if g.op == ">=":
+        if integral(edges):   # a cell per value: the value is what holds or not
+            centres = (edges[:-1] + edges[1:]) / 2
+            ok = np.array([g.holds({obj: {g.vars[0]: x}}) for x in centres])
+        elif g.op == ">=":
             ok = edges[:-1] >= g.values[0] - 1e-9
         elif g.op == "<=":
             ok = edges[1:] <= g.values[0] + 1e-9
@@ -240,7 +244,7 @@ def check_size(cells: list[Grid | PointSet], objects: list[str], n_edges: int, w
     if need > MAX_BYTES:
         sizes = " x ".join(f"{o} {c.size}" for o, c in zip(objects, cells))
         raise PlanError(f"the collapsed MDP has {joint:,} joint states ({sizes} x 2^{n_edges} activation bits) and "
-                        f"{actions} actions: value iteration would hold about {need / 2**30:.1f} GiB "
+                        f"{actions} actions: value iteration would hold about {need / 2**30:,.1f} GiB "
                         f"(at most {MAX_BYTES / 2**30:.0f} GiB)", where=where,
                         hint="coarser --bins, fewer --objects (a sub-graph), or --method sequence")
     return joint, actions
@@ -287,25 +291,73 @@ class _Tables:
             return lambda X: predict_proba(model, entry, X[:, cols])
         return lambda X: predict(model, entry, X[:, cols])
 
-    def transition(self, entry: ModelEntry, src: str | None, sources: np.ndarray, dst: str, grid: Grid) -> np.ndarray:
-        """T[p, j, k] of `dst` driven by `src`'s next state at `sources[p]` (passive: src None, one row)."""
+    def transition(self, entry: ModelEntry, src: str | None, sources: np.ndarray, dst: str, grid: Grid,
+                   gate: Callable[[np.ndarray], np.ndarray] | None = None, passive: np.ndarray | None = None
+                   ) -> np.ndarray:
+        """T[p, j, k] of `dst` driven by `src`'s next state at `sources[p]` (passive: src None, one row); where
+        `gate` (over the model's inputs) says the edge was never seen working, `passive[j]` instead."""
         names = [f"{dst}.{v}[t]" for v in grid.variables]
         if src is not None:
             names += [f"{src}.{v}[t+1]" for v in self.p.objects[src].variables]
         sd = _sd(entry, len(grid.variables))
-        key = _key(entry, "transition", sources, grid, sd, self.within)
+        gated = "gated by support " + (entry.support.sha256 if entry.support else "none") if gate else "ungated"
+        key = _key(entry, f"transition, {gated}", sources, grid, sd, self.within)
         forward = self._model(entry, names, proba=False)
-        return self._through(key, (len(sources), grid.size, grid.size),
-                             lambda: transition_tensor(forward, sources, grid, sd, self.within))
 
-    def switch(self, entry: ModelEntry | None, src: str, sources: np.ndarray, dst: str, grid: Grid) -> np.ndarray:
-        """P[p, j] that the classifier says switch, with `src` at `sources[p]` and `dst` in cell j (0 without one)."""
+        def make() -> np.ndarray:
+            T = transition_tensor(forward, sources, grid, sd, self.within)
+            if gate is None or passive is None:
+                return T
+            cols = [names.index(n) for n in entry.inputs]
+            w = cell_average(lambda X: gate(X[:, cols]), sources, grid, self.within, source_first=False)[..., None]
+            return w * T + (1.0 - w) * passive[None]
+        return self._through(key, (len(sources), grid.size, grid.size), make)
+
+    def switch(self, entry: ModelEntry | None, src: str, sources: np.ndarray, dst: str, grid: Grid,
+               believed: InteractionFilter | None = None) -> np.ndarray:
+        """P[p, j] that the classifier says switch, with `src` at `sources[p]` and `dst` in cell j (0 without one);
+        0 too where the filter (`believed`, for an activation) believes no switch in the cell (`cell_switch_gate`)."""
         if entry is None:
             return np.zeros((len(sources), grid.size))
         names = [f"{src}.{v}[t]" for v in self.p.objects[src].variables] + [f"{dst}.{v}[t]" for v in grid.variables]
-        key = _key(entry, "switch", sources, grid, np.zeros(0), self.within)
+        gated = "gated by support " + (entry.support.sha256 if entry.support else "none") if believed else "ungated"
+        key = _key(entry, f"switch, {gated}", sources, grid, np.zeros(0), self.within)
         proba = self._model(entry, names, proba=True)
-        return self._through(key, (len(sources), grid.size), lambda: switch_table(proba, sources, grid, self.within))
+
+        def make() -> np.ndarray:
+            P = switch_table(proba, sources, grid, self.within)
+            if believed is None:
+                return P
+            return P * cell_switch_gate(believed, f"{src}/{dst}", entry.inputs, names, sources, grid)
+        return self._through(key, (len(sources), grid.size), make)
+
+
+def cell_switch_gate(believed: InteractionFilter, edge: str, inputs: list[str], layout: list[str],
+                     sources: np.ndarray, grid: Grid) -> np.ndarray:
+    """G[p, j]: whether the successor's cell j holds a state at which, with the predecessor at `sources[p]`,
+    the status filter believes the edge switches on (`InteractionFilter.seen_switching`: near a state the
+    demonstrations switched it on in, inside the box around them). Tested at the state of the cell nearest
+    each demonstrated switch, not at the cell's centre: a lamp seen switched on at 0, 0.25 and 0.5 switches on
+    in the cells between them too."""
+    seen, region, reach = believed.switching_support(edge)
+    cols = [inputs.index(n) for n in layout]              # layout = the predecessor's inputs, then the successor's
+    n_src = sources.shape[1]
+    index = np.stack(np.unravel_index(np.arange(grid.size), grid.shape), axis=1)
+    lo = np.stack([np.where(integral(e), (e[:-1] + e[1:]) / 2, e[:-1])[index[:, v]] for v, e in enumerate(grid.edges)], 1)
+    hi = np.stack([np.where(integral(e), (e[:-1] + e[1:]) / 2, e[1:])[index[:, v]] for v, e in enumerate(grid.edges)], 1)
+    gate = np.ones((len(sources), grid.size), dtype=bool)
+    if region is not None:
+        low, high = region[0][cols], region[1][cols]
+        gate &= ((sources >= low[:n_src]) & (sources <= high[:n_src])).all(axis=1)[:, None]
+        gate &= ((hi >= low[n_src:]) & (lo <= high[n_src:])).all(axis=1)[None, :]
+    if seen is not None:
+        rows, scale, gap = seen[0][:, cols], seen[1][cols], seen[2]
+        src = (((sources[:, None, :] - rows[None, :, :n_src]) / scale[:n_src]) ** 2).sum(axis=2)   # (P, R)
+        out = np.maximum(np.maximum(lo[:, None, :] - rows[None, :, n_src:], rows[None, :, n_src:] - hi[:, None, :]), 0)
+        dst = ((out / scale[n_src:]) ** 2).sum(axis=2)                                              # (J, R)
+        for p in range(len(sources)):
+            gate[p] &= (src[p][None, :] + dst).min(axis=1) <= (reach * gap) ** 2
+    return gate
 
 
 def grids_for_graph(p: Pipeline, objects: list[str], bins: dict[str, int]) -> list[Grid]:
@@ -315,16 +367,23 @@ def grids_for_graph(p: Pipeline, objects: list[str], bins: dict[str, int]) -> li
 
 
 def build_graph(p: Pipeline, task_name: str, objects: list[str], edges: list[Interaction], manifest: Manifest,
-                load: Load, cells: list[Grid | PointSet], cache: TensorCache, within: int = WITHIN) -> GraphBuild:
+                load: Load, support: Support, cells: list[Grid | PointSet], cache: TensorCache,
+                within: int = WITHIN) -> GraphBuild:
     """The GraphMDP of a sub-graph (Sect. 4.2.1) from the store: object 0 the robot on its points, moved to
     the action's point (its next state, reached by trajectory following); each other object's passive
     dynamics from its passive model (none: it keeps its state); each edge's active transition from its
     forward model and its bits' moves from its activation and deactivation classifiers (an always-active
-    edge: on, and never off). The reward, from the task: `goal_reward` for a step that lands every object in
+    edge: on, and never off), an activation only where the status filter believes it (near a state the
+    demonstrations switched the edge on in: `cell_switch_gate` — a classifier's border drawn
+    from a dozen switches says "grip" 10 cm from the knob, and the policy would send the hand there), an
+    active transition only with discrete inputs the edge was seen working with (`seen_working`; elsewhere
+    the successor moves passively: a knob's model fitted on a closed hand says an open hand turns it, and
+    the policy would open the hand to turn it). The reward, from the task: `goal_reward` for a step that lands every object in
     a cell wholly inside its goals, `-step_cost` for any other (`GraphMDP.landing`: the goal is a
     conjunction — costs per object would make holding a button down to heat the tank cost double)."""
     task = p.tasks[task_name]
     tables = _Tables(p, load, cache, within)
+    believed = InteractionFilter(p, manifest, load, support)
     index = {obj: k for k, obj in enumerate(objects)}
     goals = task_conditions(p, task)
     inside = np.ones([c.size for c in cells], dtype=bool)
@@ -362,13 +421,14 @@ def build_graph(p: Pipeline, task_name: str, objects: list[str], edges: list[Int
                             hint="learn it from logs that cover both objects, or leave it out (--objects)")
         src, dst = index[e.from_], index[e.to]
         sources, grid = cells[src].centres(), cells[dst]
-        active = tables.transition(forward, e.from_, sources, e.to, grid)  # type: ignore[arg-type]
+        active = tables.transition(forward, e.from_, sources, e.to, grid,  # type: ignore[arg-type]
+                                   gate=lambda X, name=e.name: believed.seen_working(name, X), passive=T[dst])
         models[f"{e.name} forward"] = forward.sha256
         if e.always_active:
             on, off = np.ones((len(sources), grid.size)), np.zeros((len(sources), grid.size))
         else:
             roles = {r: got.models.get(r) for r in ("activation", "deactivation")}  # type: ignore[union-attr]
-            on = tables.switch(roles["activation"], e.from_, sources, e.to, grid)  # type: ignore[arg-type]
+            on = tables.switch(roles["activation"], e.from_, sources, e.to, grid, believed)  # type: ignore[arg-type]
             off = tables.switch(roles["deactivation"], e.from_, sources, e.to, grid)  # type: ignore[arg-type]
             models.update({f"{e.name} {r}": x.sha256 for r, x in roles.items() if x is not None})
         graph_edges.append(GraphEdge(src, dst, active, np.zeros(active.shape), on, off))

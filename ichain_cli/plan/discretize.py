@@ -78,6 +78,11 @@ def level_tensor(forward: Predict, predecessor: Grid, successor: Grid, noise_sd:
     return transition_tensor(forward, predecessor.centres(), successor, noise_sd)
 
 
+def integral(edges: np.ndarray) -> bool:
+    """Whether bin edges cut a variable into one cell per integer (an int's or a bool's grid)."""
+    return bool(np.allclose(edges, np.round(edges - 0.5) + 0.5) and np.allclose(np.diff(edges), 1.0))
+
+
 def cell_samples(grid: Grid, within: int = 1, seed: int = 0) -> np.ndarray:
     """(cells, within, variables): states spread over each cell, for tensors that average over a cell
     rather than read its centre — a cell wider than one step's move (a tank warming 1/80 a step in
@@ -93,8 +98,7 @@ def cell_samples(grid: Grid, within: int = 1, seed: int = 0) -> np.ndarray:
     index = np.stack(np.unravel_index(np.arange(grid.size), grid.shape), axis=1) if grid.size else np.zeros((0, 0))
     for v, edges in enumerate(grid.edges):
         width = np.diff(edges)
-        integral = np.allclose(edges, np.round(edges - 0.5) + 0.5) and np.allclose(width, 1.0)
-        if len(width) < 2 or integral:
+        if len(width) < 2 or integral(edges):
             continue
         frac = (rng.permuted(np.tile(np.arange(within), (grid.size, 1)), axis=1) + 0.5) / within
         low = edges[:-1][index[:, v]]
@@ -128,14 +132,25 @@ def transition_tensor(forward: Predict, sources: np.ndarray, successor: Grid, no
     return T
 
 
-def switch_table(proba: Predict, sources: np.ndarray, successor: Grid, within: int = 1) -> np.ndarray:
-    """P[p, j]: a classifier's probability (inputs s_i(t), s_j(t)) with the predecessor at `sources[p]`
-    and the successor in cell j, averaged over `within` states of the cell (`cell_samples`)."""
+def cell_average(f: Predict, sources: np.ndarray, successor: Grid, within: int = 1, source_first: bool = True
+                 ) -> np.ndarray:
+    """A[p, j]: the mean of a per-row function (a classifier's probability, a share believed) over `within`
+    states of the successor's cell j (`cell_samples`), with the predecessor at `sources[p]`; its inputs are
+    (source, successor state) when `source_first` (a classifier's order), else (successor state, source)
+    (a forward model's)."""
     sources = np.asarray(sources, dtype=float).reshape(len(sources), -1)
     samples = cell_samples(successor, within)
     J, M = samples.shape[:2]
-    X = np.hstack([np.repeat(sources, J * M, axis=0), np.tile(samples.reshape(J * M, -1), (len(sources), 1))])
-    return np.clip(np.asarray(proba(X), dtype=float).reshape(len(sources), J, M).mean(axis=2), 0.0, 1.0)
+    flat = np.tile(samples.reshape(J * M, -1), (len(sources), 1))
+    src = np.repeat(sources, J * M, axis=0)
+    X = np.hstack([src, flat] if source_first else [flat, src])
+    return np.asarray(f(X), dtype=float).reshape(len(sources), J, M).mean(axis=2)
+
+
+def switch_table(proba: Predict, sources: np.ndarray, successor: Grid, within: int = 1) -> np.ndarray:
+    """P[p, j]: a classifier's probability (inputs s_i(t), s_j(t)) with the predecessor at `sources[p]`
+    and the successor in cell j, averaged over `within` states of the cell (`cell_samples`)."""
+    return np.clip(cell_average(proba, sources, successor, within), 0.0, 1.0)
 
 
 def removable(T: np.ndarray, R: np.ndarray | None = None, tol: float = 0.05) -> bool:

@@ -139,6 +139,48 @@ class InteractionFilter:
         self.belief: dict[str, float] = {}
         self._previous: Obs | None = None
 
+    def switching_support(self, edge: str) -> tuple[tuple[np.ndarray, np.ndarray, float] | None,
+                                                   tuple[np.ndarray, np.ndarray] | None, float]:
+        """What `seen_switching` tests against: (the states the demonstrations switched `edge` on in, with their
+        scale and spacing; the box around them; the reach in spacings), in the activation classifier's inputs."""
+        e = next((x for x in self.edges if x.name == edge), None)
+        return (e.switched, e.region, self.settings.unseen_reach) if e else (None, None, self.settings.unseen_reach)
+
+    def seen_switching(self, edge: str, X: np.ndarray) -> np.ndarray:
+        """Per row of an edge's activation-classifier inputs (its `inputs` order): whether the filter believes
+        the classifier there — within `unseen_reach` spacings of a state the demonstrations switched the edge
+        on in, inside the box around them (`_switch`). Where the collapsed MDP lets the edge switch on."""
+        e = next((x for x in self.edges if x.name == edge), None)
+        ok = _within(e.switched if e else None, X, self.settings.unseen_reach)
+        if e is not None and e.region is not None:
+            ok &= ~((X < e.region[0]) | (X > e.region[1])).any(axis=1)
+        return ok
+
+    def seen_working(self, edge: str, X: np.ndarray) -> np.ndarray:
+        """Per row of an edge's forward-model inputs: whether the predecessor's next state (its `[t+1]` inputs)
+        lies within `unseen_reach` spacings of one the edge was seen working with — a knob's model fitted on
+        a closed hand turning it says nothing of an open hand at another roll, and the collapsed MDP moves
+        the successor passively there. The successor's own state is not held to its span: the dynamics go
+        on from states never seen (a tank seen heated to 0.5 heats on), as the filter's evidence lets them."""
+        X = np.asarray(X, dtype=float)
+        e = next((x for x in self.edges if x.name == edge), None)
+        if e is None or e.seen is None or e.forward is None:
+            return np.ones(len(X), dtype=bool)
+        cols = [i for i, n in enumerate(e.forward.inputs) if n.endswith("[t+1]")]
+        rows = np.unique(e.seen[0][:, cols], axis=0)
+        spread = rows.std(axis=0)
+        scale = np.where(spread > 1e-9, spread, np.inf)
+        if len(rows) < 2:
+            return np.ones(len(X), dtype=bool)
+        d = np.linalg.norm((rows[:, None, :] - rows[None, :, :]) / scale, axis=2)   # distinct rows: a gap > 0
+        np.fill_diagonal(d, np.inf)
+        return _within((rows, scale, float(np.quantile(d.min(axis=1), 0.95))), X[:, cols], self.settings.unseen_reach)
+
+    def _discrete(self, entry: ModelEntry) -> np.ndarray:
+        """Which of a model's inputs are integers or booleans."""
+        return np.array([self.p.objects[n.split(".", 1)[0]].variables[n.split(".", 1)[1].rsplit("[", 1)[0]].type
+                         in ("int", "bool") for n in entry.inputs])
+
     def _switch_region(self, entry: ModelEntry | None, support: Callable[[ModelEntry], np.ndarray | None] | None,
                        placed: bool = False) -> tuple[np.ndarray, np.ndarray] | None:
         """The box a classifier is believed in: the span of each discrete input over the states it was seen
@@ -149,8 +191,7 @@ class InteractionFilter:
         rows = support(entry) if entry is not None and support is not None else None
         if rows is None or not len(rows):
             return None
-        discrete = np.array([self.p.objects[n.split(".", 1)[0]].variables[n.split(".", 1)[1].rsplit("[", 1)[0]].type
-                             in ("int", "bool") for n in entry.inputs])
+        discrete = self._discrete(entry)
         # An object the robot placed switches its edge where the demonstrations placed it, the box the
         # planner places it in (SwitchSearch.switch_by_moving): the distance test alone, over every input,
         # lets a cup let go 3 cm off every place under the spout "fill" once the tank heats toward the hot
@@ -329,12 +370,22 @@ def largest_step(manifest: Manifest, obj: str, var: str) -> float:
                default=0.0)
 
 
+def _within(seen: tuple[np.ndarray, np.ndarray, float] | None, X: np.ndarray, reach: float) -> np.ndarray:
+    """Per row of X: within `reach` spacings of a row of `seen` (`_spacing`); all True without rows."""
+    X = np.asarray(X, dtype=float)
+    ok = np.ones(len(X), dtype=bool)
+    if seen is None:
+        return ok
+    rows, scale, gap = seen
+    for start in range(0, len(X), 4096):   # (chunk x support x inputs) at a time
+        d = np.linalg.norm((X[start:start + 4096, None, :] - rows[None, :, :]) / scale, axis=2).min(axis=1)
+        ok[start:start + 4096] = d <= reach * gap
+    return ok
+
+
 def _near(seen: tuple[np.ndarray, np.ndarray, float] | None, x: np.ndarray, settings: StatusSettings) -> bool:
     """Whether `x` lies within `unseen_reach` spacings of a row of `seen` (`_spacing`); True without rows."""
-    if seen is None:
-        return True
-    rows, scale, gap = seen
-    return float(np.min(np.linalg.norm((rows - x) / scale, axis=1))) <= settings.unseen_reach * gap
+    return bool(_within(seen, np.asarray(x, dtype=float)[None, :], settings.unseen_reach)[0])
 
 
 def seen_region(rows: np.ndarray, discrete: np.ndarray, slack: float) -> tuple[np.ndarray, np.ndarray]:

@@ -27,6 +27,7 @@ from ichain_cli.plan.collapsed_graph import (
 )
 from ichain_cli.plan.discretize import Grid
 from ichain_cli.plan.mdp import GraphEdge, GraphMDP, collapse_graph, solve_graph
+from ichain_cli.plan.status import InteractionFilter
 from ichain_cli.spec import load_pipeline
 from ichain_cli.store.store import save_store
 
@@ -41,7 +42,8 @@ def lamp():
 def _episodes(p, seed: int = 0) -> list[Episode]:
     """The lamp's dynamics, by the timing convention of docs/log-format.md: the label at t+1 says whether the
     edge drove t -> t+1, decided by the states at t. The hand at x >= 0.5 holds the switch at 1 (let go, it is
-    0); the switch at 1 warms the lamp by 0.25. Each episode ends when the lamp is fully warm."""
+    0); the switch at 1 warms the lamp by 0.25 (read with a little noise). Each episode ends when the lamp is
+    fully warm."""
     rng = np.random.default_rng(seed)
     out = []
     for _ in range(12):
@@ -55,7 +57,7 @@ def _episodes(p, seed: int = 0) -> list[Episode]:
             on_switch[t + 1] = hand[t] >= 0.5
             level[t + 1] = int(on_switch[t + 1])
             on_lamp[t + 1] = level[t] == 1
-            heat[t + 1] = min(heat[t] + 0.25, 1.0) if on_lamp[t + 1] else heat[t]
+            heat[t + 1] = min(heat[t] + 0.25 + rng.normal(0.0, 0.01), 1.0) if on_lamp[t + 1] else heat[t]
         end = int(np.argmax(heat >= 1.0)) if (heat >= 1.0).any() else n - 1
         frame = pd.DataFrame({"hand.x": hand, "switch.level": level, "lamp.heat": heat, "command.x": cmd,
                               "hand/switch": on_switch, "switch/lamp": on_lamp}).iloc[: end + 1]
@@ -71,7 +73,7 @@ def lamp_store(lamp, tmp_path_factory):
     return save_store(tmp_path_factory.mktemp("lamp") / "store", result.manifest, result.blobs)
 
 
-def _cells(lamp, points=(0.2, 0.5, 0.8)):
+def _cells(lamp, points=(0.2, 0.65, 0.9)):
     scale = np.ones(1)
     return [PointSet(("x",), np.array(points)[:, None], scale),
             *grids_for_graph(lamp, ["switch", "lamp"], dict(lamp.tasks["warm"].bins))]
@@ -79,8 +81,10 @@ def _cells(lamp, points=(0.2, 0.5, 0.8)):
 
 def _by_hand(lamp, lamp_store, cells) -> GraphMDP:
     """The lamp's GraphMDP from its definition: the switch held at 1 when its edge is active and back at 0
-    when not, the lamp 0.25 (one cell) warmer a step with its edge active, else as it was; the bits' moves
-    from the stored classifiers' probabilities; -1 a step until the lamp is warm and the switch let go."""
+    when not, the lamp 0.25 (one cell) warmer a step with its edge active, else as it was — each active
+    transition passive where the status filter does not believe the edge working (`seen_working`); the bits'
+    moves from the stored classifiers' probabilities, an activation only where the filter believes it
+    (`seen_switching`); -1 a step until the lamp is warm and the switch let go."""
     points, switch, heat = cells
     A = points.size
     T0 = np.zeros((A, A, A))
@@ -94,18 +98,34 @@ def _by_hand(lamp, lamp_store, cells) -> GraphMDP:
     for j in range(4):
         warm[:, j, min(j + 1, 3)] = 1.0
     manifest = lamp_store.manifest
+    believed = InteractionFilter(lamp, manifest, lamp_store.model, lamp_store.support)
 
-    def proba(edge: str, role: str, sources: np.ndarray, values: np.ndarray) -> np.ndarray:
+    def proba(edge: str, role: str, sources: np.ndarray, values: np.ndarray, cells: list[np.ndarray]) -> np.ndarray:
+        """The classifier at each (source, cell value); an activation 0 unless some state of the cell (`cells`:
+        a fine sweep of each) is one the filter believes the edge switches on at."""
         entry = manifest.edges[edge].models[role]
         X = np.array([[*s, v] for s in sources for v in values])
-        return predict_proba(lamp_store.model(entry), entry, X).reshape(len(sources), len(values))
+        p = predict_proba(lamp_store.model(entry), entry, X).reshape(len(sources), len(values))
+        if role == "activation":
+            p = p * np.array([[believed.seen_switching(edge, np.array([[*s, v] for v in c])).any() for c in cells]
+                              for s in sources])
+        return p
 
-    edges = [GraphEdge(0, 1, press, np.zeros(press.shape),
-                       proba("hand/switch", "activation", points.points, np.array([0, 1])),
-                       proba("hand/switch", "deactivation", points.points, np.array([0, 1]))),
-             GraphEdge(1, 2, warm, np.zeros(warm.shape),
-                       proba("switch/lamp", "activation", np.array([[0], [1]]), heat.centres()[:, 0]),
-                       proba("switch/lamp", "deactivation", np.array([[0], [1]]), heat.centres()[:, 0]))]
+    def working(edge: str, sources: np.ndarray, values: np.ndarray, active: np.ndarray, passive: np.ndarray
+                ) -> np.ndarray:
+        w = believed.seen_working(edge, np.array([[v, *s] for s in sources for v in values]))
+        w = w.reshape(len(sources), len(values))[..., None]
+        return w * active + (1 - w) * passive[None]
+
+    levels, heats = np.array([[0], [1]]), heat.centres()[:, 0]
+    level_cells = [np.array([0.0]), np.array([1.0])]
+    heat_cells = [np.linspace(lo, hi, 401) for lo, hi in zip(heat.edges[0][:-1], heat.edges[0][1:])]
+    edges = [GraphEdge(0, 1, working("hand/switch", points.points, levels[:, 0], press, passive_switch),
+                       np.zeros(press.shape), proba("hand/switch", "activation", points.points, levels[:, 0], level_cells),
+                       proba("hand/switch", "deactivation", points.points, levels[:, 0], level_cells)),
+             GraphEdge(1, 2, working("switch/lamp", levels, heats, warm, np.eye(4)), np.zeros(warm.shape),
+                       proba("switch/lamp", "activation", levels, heats, heat_cells),
+                       proba("switch/lamp", "deactivation", levels, heats, heat_cells))]
     landing = -np.ones((A, 2, 4))
     landing[:, 0, 3] = 0.0
     return GraphMDP(T=[T0, passive_switch, np.eye(4)], R=[np.zeros((A, A, A)), np.zeros((2, 2)), np.zeros((4, 4))],
@@ -116,7 +136,7 @@ def test_a_graph_mdp_from_a_store_matches_the_one_built_by_hand(lamp, lamp_store
     objects, edges = subgraph(lamp, "warm")
     assert objects == ["hand", "switch", "lamp"] and [e.name for e in edges] == ["hand/switch", "switch/lamp"]
     cells = _cells(lamp)
-    built = build_graph(lamp, "warm", objects, edges, lamp_store.manifest, lamp_store.model, cells,
+    built = build_graph(lamp, "warm", objects, edges, lamp_store.manifest, lamp_store.model, lamp_store.support, cells,
                         TensorCache(tmp_path / "cache"), within=1)
     hand = _by_hand(lamp, lamp_store, cells)
     for got, want in zip(built.mdp.T, hand.T):
@@ -131,36 +151,37 @@ def test_a_graph_mdp_from_a_store_matches_the_one_built_by_hand(lamp, lamp_store
     V_hand, policy_hand = solve_graph(hand, gamma=0.9, tol=1e-9)
     np.testing.assert_allclose(V, V_hand, atol=1e-6)
     np.testing.assert_array_equal(policy, policy_hand)
-    # known answers: from the hand away (x 0.2), the switch up, the lamp cold, no edge on: go press (x 0.8);
+    # known answers: from the hand away (x 0.2), the switch up, the lamp cold, no edge on: go press (x 0.9);
     # the lamp warm, the switch held: let go (x 0.2)
     assert policy[0, 0, 0, 0, 0] == 2
     assert policy[2, 1, 3, 1, 1] == 0
     # the tables came through the cache: a second build computes nothing
-    again = build_graph(lamp, "warm", objects, edges, lamp_store.manifest, lamp_store.model, cells,
+    again = build_graph(lamp, "warm", objects, edges, lamp_store.manifest, lamp_store.model, lamp_store.support, cells,
                         TensorCache(tmp_path / "cache"), within=1)
     assert (built.misses, again.misses, again.hits) == (8, 0, 8)
 
 
 def test_the_classifiers_probabilities_enter_as_q_ij(lamp, lamp_store, tmp_path):
     """Sect. 4.2.1: the bits move with the classifiers' probabilities (calibrated, not hard labels): in the flat
-    MDP, from the hand on the border (x 0.5) with the switch up, the chance the hand/switch bit is on next is
-    the activation classifier's probability there, whatever the action."""
+    MDP, from the hand near the border (x 0.65) with the switch up, the chance the hand/switch bit is on next
+    is the activation classifier's probability there, whatever the action; far from every demonstrated
+    switch (x 0.2), none, whatever the classifier says."""
     objects, edges = subgraph(lamp, "warm")
     cells = _cells(lamp)
-    mdp = build_graph(lamp, "warm", objects, edges, lamp_store.manifest, lamp_store.model, cells,
+    mdp = build_graph(lamp, "warm", objects, edges, lamp_store.manifest, lamp_store.model, lamp_store.support, cells,
                       TensorCache(None), within=1).mdp
     entry = lamp_store.manifest.edges["hand/switch"].models["activation"]
-    q = float(predict_proba(lamp_store.model(entry), entry, np.array([[0.5, 0]]))[0])
-    assert 0.2 < q < 0.8                                 # a probability, not a label
+    q = float(predict_proba(lamp_store.model(entry), entry, np.array([[0.65, 0]]))[0])
+    assert 0.5 < q < 0.95                                # a probability, not a label
     P, _ = collapse_graph(mdp)
     sizes = mdp.sizes                                    # (hand 3, switch 2, lamp 4, bit 2, bit 2)
     x = int(np.ravel_multi_index((1, 0, 0, 0, 0), sizes))
     nxt = P[:, x].reshape(mdp.actions, *sizes)
     np.testing.assert_allclose(nxt[..., 1, :].sum(axis=(1, 2, 3, 4)), q, atol=1e-9)
-    # and an inactive bit the classifier gives no chance stays off: the hand far away
     far = float(predict_proba(lamp_store.model(entry), entry, np.array([[0.2, 0]]))[0])
+    assert far > 0.01                                    # the logistic classifier's tail ...
     y = int(np.ravel_multi_index((0, 0, 0, 0, 0), sizes))
-    np.testing.assert_allclose(P[:, y].reshape(mdp.actions, *sizes)[..., 1, :].sum(axis=(1, 2, 3, 4)), far, atol=1e-9)
+    assert P[:, y].reshape(mdp.actions, *sizes)[..., 1, :].sum() == 0.0   # ... no demonstration switched near
 
 
 def test_the_robot_points_are_where_its_edges_were_demonstrated(lamp, lamp_store):
@@ -189,27 +210,39 @@ def test_a_subgraph_names_its_objects_and_keeps_their_edges(water):
         subgraph(water, "heat_tank", ["hand", "tnak"])
 
 
-def test_heat_tank_planned_collapsed_and_executed(water_store, tmp_path):
-    """The issue's line, on the sample logs' store: the plan, then the run judged from its recorded log."""
+@pytest.mark.parametrize(("pipeline", "task", "fixture", "goal", "steps"), [
+    ("water_dispenser", "heat_tank", "water_store",
+     lambda last: last["tank.temp"] >= 0.9 and last["power_button.depression"] == 0
+     and last["dispense_button.depression"] == 0, 120),
+    ("microwave", "set_power", "microwave_store", lambda last: last["knob.level"] >= 3 and not last["hand.closed"], 40),
+])
+def test_a_graph_task_planned_collapsed_and_executed(pipeline, task, fixture, goal, steps, request, tmp_path):
+    """The issue's line, on the sample logs' stores: the plan, then the run judged from its recorded log."""
+    store = request.getfixturevalue(fixture)
     runner = CliRunner()
-    plan = tmp_path / "heat.json"
-    made = runner.invoke(app, ["plan", "water_dispenser", "--task", "heat_tank", "--method", "collapsed",
-                               "--store", str(water_store.root), "--out", str(plan), "--json",
-                               "--cache", str(tmp_path / "cache")])
+    plan = tmp_path / "plan.json"
+    made = runner.invoke(app, ["plan", pipeline, "--task", task, "--method", "collapsed", "--store", str(store.root),
+                               "--out", str(plan), "--json", "--cache", str(tmp_path / "cache")])
     assert made.exit_code == 0, made.output
     report = json.loads(made.stdout)
-    assert report["method"] == "collapsed_graph" and report["objects"] == ["hand", "power_button", "tank"]
-    assert report["joint_states"] == report["robot_points"] * 7 * 80 * 4
+    objects, _ = subgraph(load_pipeline(pipeline), task)
+    assert report["method"] == "collapsed_graph" and report["objects"] == objects
     run = tmp_path / "run.mcap"
-    done = runner.invoke(app, ["execute", "water_dispenser", "--plan", str(plan), "--store", str(water_store.root),
-                               "--seed", "3", "--record", str(run), "--json"])
+    done = runner.invoke(app, ["execute", pipeline, "--plan", str(plan), "--store", str(store.root), "--seed", "3",
+                               "--record", str(run), "--json"])
     assert done.exit_code == 0, done.output
     from ichain_cli.logs.reader import read_episode
-    from ichain_cli.spec import load_pipeline as load
-    p = load("water_dispenser")
-    last = read_episode(run, p).frame.iloc[-1]
-    assert last["tank.temp"] >= 0.9 and last["power_button.depression"] == 0 and last["dispense_button.depression"] == 0
-    assert json.loads(done.stdout)["steps"] < 120
+    assert goal(read_episode(run, load_pipeline(pipeline)).frame.iloc[-1])
+    assert json.loads(done.stdout)["steps"] < steps
+
+
+def test_the_joint_state_count_is_that_of_the_grids(water_store, tmp_path):
+    made = CliRunner().invoke(app, ["plan", "water_dispenser", "--task", "heat_tank", "--method", "collapsed",
+                                    "--store", str(water_store.root), "--out", str(tmp_path / "p.json"), "--json",
+                                    "--cache", str(tmp_path / "cache")])
+    report = json.loads(made.stdout)
+    assert report["joint_states"] == report["robot_points"] * 7 * 80 * 4    # hand x button x tank x 2 bits
+    assert json.loads((tmp_path / "p.json").read_text())["policy"]["shape"] == [report["robot_points"], 7, 80, 2, 2]
 
 
 def test_collapse_top_on_a_graph_says_what_to_do_instead(water_store, tmp_path):

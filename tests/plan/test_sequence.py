@@ -240,12 +240,6 @@ def test_plan_then_execute_a_goal_task_and_no_plan_is_exit_1(water, water_store,
     assert "Traceback" not in none.output and not (tmp_path / "none.json").exists()
 
 
-@pytest.fixture(scope="module")
-def microwave_store(tmp_path_factory) -> Store:
-    p = load_pipeline("microwave")
-    return learn_store(p, [p.resolve(p.sample_logs[0])], tmp_path_factory.mktemp("microwave") / "store")
-
-
 @pytest.mark.parametrize("seed", range(5))
 def test_the_same_planner_heats_food_in_the_microwave(microwave_store, seed):
     """Issue #6's third domain, from its own unordered demonstrations: the food heats only with the door
