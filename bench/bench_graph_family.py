@@ -10,6 +10,10 @@ demonstrators (`logs/`), the store learned from them (`store/`) and `member.json
 seeds: the cache key; logs and store are reused while it matches, `--refresh` relearns). Each
 (member, seed) run resets to the task's start for that seed, as `ichain execute --task` does.
 
+`--task` picks another task of the pipeline (heat_tank, set_power) and `--method collapsed` plans it
+with the graph's collapsed MDP (issue #18: `plan.collapsed_graph`, built and solved per member from its
+store) instead of the sequencer.
+
 hot_water is judged as issue #16 states it, from the true state at the end: cup temp >= 0.9, at least
 90 % of the water the cup started with, the cup within 2 cm of its start (robot frame), hand open.
 heat_food likewise: food temp >= 0.8, the door shut, the oven off, the food within the task's 3 cm
@@ -27,6 +31,7 @@ import sys
 import time
 import traceback
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -38,7 +43,18 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))   # graph_family, besid
 from bench_family import THREAD_VARS, _fmt, _limit_threads, cached_store, log_stderr, record_seed, write_json  # noqa: E402
 from graph_family import FAMILIES, describe, draw  # noqa: E402
 
-from ichain_cli.execute import run_goal_task  # noqa: E402
+from ichain_cli.execute import reset, run, run_goal_task  # noqa: E402
+from ichain_cli.plan.collapsed import TensorCache  # noqa: E402
+from ichain_cli.plan.collapsed_graph import (  # noqa: E402
+    build_graph,
+    check_size,
+    graph_policy,
+    grids_for_graph,
+    robot_points,
+    solve,
+    subgraph,
+)
+from ichain_cli.plan.status import InteractionFilter  # noqa: E402
 from ichain_cli.record import record_demonstrations  # noqa: E402
 from ichain_cli.sim.microwave import DOOR_SHUT_RAD, Microwave  # noqa: E402
 from ichain_cli.sim.water_dispenser import WaterDispenser  # noqa: E402
@@ -60,11 +76,14 @@ class MemberJob:
     work: Path
     seeds: tuple[int, ...]
     refresh: bool
+    task: str = ""
+    method: str = "sequence"
 
 
 def member_key(job: MemberJob) -> dict[str, Any]:
-    """What a member folder's logs and store depend on (the pipeline too: a changed spec relearns)."""
-    spec = load_pipeline(job.sim).model_dump_json(by_alias=True)
+    """What a member folder's logs and store depend on (the pipeline too, but its tasks: a changed spec
+    relearns, a new task does not)."""
+    spec = load_pipeline(job.sim).model_dump_json(by_alias=True, exclude={"tasks"})
     return {"format": CACHE_FORMAT, "sim": job.sim, "index": job.index, "seed": job.seed, "params": job.params,
             "record_seed": record_seed(job.seed, job.index), "episodes": EPISODES,
             "pipeline": hashlib.sha256(spec.encode()).hexdigest()}
@@ -96,14 +115,49 @@ def judge_heat_food(start: Any, end: Any) -> dict[str, Any]:
     return {"judged": all(checks.values()), "checks": checks, "food_temp": end.temp, "food_moved_m": moved}
 
 
-JUDGES = {"hot_water": judge_hot_water, "heat_food": judge_heat_food}
+def judge_heat_tank(start: Any, end: Any) -> dict[str, Any]:
+    """heat_tank from the dispenser's true state at the end: the tank hot, both buttons let go."""
+    checks = {"hot": end.tank_temp >= 0.9, "power off": end.power == 0, "dispense off": end.dispense == 0}
+    return {"judged": all(checks.values()), "checks": checks, "tank_temp": end.tank_temp}
+
+
+def judge_set_power(start: Any, end: Any) -> dict[str, Any]:
+    """set_power from the oven's true state at the end: the knob at 3 or more, the hand open."""
+    checks = {"level": end.level >= 3, "open": not end.hand_closed}
+    return {"judged": all(checks.values()), "checks": checks, "level": end.level}
+
+
+JUDGES = {"hot_water": judge_hot_water, "heat_food": judge_heat_food, "heat_tank": judge_heat_tank,
+          "set_power": judge_set_power}
+
+
+def collapsed_policy(p: Pipeline, task: str, st: Store) -> tuple[Callable[[], Any], dict[str, Any]]:
+    """The task's collapsed graph MDP from the member's store, solved: a maker of its policy, and the sizes."""
+    objects, edges = subgraph(p, task)
+    cells = [robot_points(p, st.manifest, st.support, edges), *grids_for_graph(p, objects[1:], dict(p.tasks[task].bins))]
+    joint, actions = check_size(cells, objects, len(edges), where="bench")
+    start = time.perf_counter()
+    built = build_graph(p, task, objects, edges, st.manifest, st.model, st.support, cells, TensorCache(None))
+    solved = solve(built, p.tasks[task].discount)
+    info = {"joint_states": joint, "actions": actions, "sweeps": solved.sweeps, "plan_s": time.perf_counter() - start}
+    return (lambda: graph_policy(p, task, st.manifest, st.model, objects, built.edges, cells, solved.policy)), info
+
+
+def run_task(env: Any, p: Pipeline, task: str, st: Store, seed: int, make: Callable[[], Any] | None) -> Any:
+    """One run from the task's start for `seed`: the sequencer, or the collapsed policy `make` gives."""
+    if make is None:
+        return run_goal_task(env, p, task, st.manifest, st.model, st.support, seed=seed)
+    spec = p.tasks[task]
+    obs, info = reset(env, p, seed, spec)
+    return run(env, p, make(), obs, info, status=InteractionFilter(p, st.manifest, st.model, st.support),
+               max_steps=spec.step_limit())
 
 
 def run_member(job: MemberJob) -> dict[str, Any]:
     """Prepare one member and run the task from every seed; the rows and the member's own record."""
     p = load_pipeline(job.sim)
-    task = TASKS[job.sim]
-    member: dict[str, Any] = {"sim": job.sim, "member": job.index, "params": job.params}
+    task = job.task
+    member: dict[str, Any] = {"sim": job.sim, "member": job.index, "params": job.params, "method": job.method}
     rows: list[dict[str, Any]] = []
     start = time.perf_counter()
     try:
@@ -111,6 +165,10 @@ def run_member(job: MemberJob) -> dict[str, Any]:
         member.update(cached=cached, prepare_s=prepare_s)
         log_stderr(f"{job.sim} {job.index:02d}: {'store reused' if cached else 'recorded and learned'} in "
                    f"{prepare_s:.1f} s ({describe(job.sim, job.params)})")
+        make = None
+        if job.method == "collapsed":
+            make, sizes = collapsed_policy(p, task, st)
+            member.update(sizes)
     except Exception as err:  # one broken member is reported, the others go on
         member["error"] = f"{type(err).__name__}: {err}"
         member["traceback"] = traceback.format_exc()
@@ -120,7 +178,7 @@ def run_member(job: MemberJob) -> dict[str, Any]:
         run_start = time.perf_counter()
         try:
             env = SIMULATORS[job.sim](**job.params)
-            result = run_goal_task(env, p, task, st.manifest, st.model, st.support, seed=seed)
+            result = run_task(env, p, task, st, seed, make)
             begin = SIMULATORS[job.sim](**job.params)   # the same reset again, for the true start state
             begin.reset(seed=seed, options={"state": p.tasks[task].reset_state(seed)})
             row.update(steps=result.metrics["steps"], success_observed=bool(result.metrics["success"]),
@@ -160,12 +218,19 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--jobs", type=int, default=2, help="members run in parallel processes (default 2)")
     parser.add_argument("--refresh", action="store_true", help="record and learn again even where member.json matches")
     parser.add_argument("--json", type=Path, dest="json_out", help="write every run's row to this JSON file")
+    parser.add_argument("--task", help="the task to run (default: hot_water, heat_food)")
+    parser.add_argument("--method", choices=("sequence", "collapsed"), default="sequence",
+                        help="the graph planner (default), or the collapsed MDP of the task's sub-graph")
     args = parser.parse_args(argv)
+    task = args.task or TASKS[args.sim]
+    if task not in JUDGES or task not in load_pipeline(args.sim).tasks:
+        parser.error(f"--task: {args.sim} tasks judged here: "
+                     + ", ".join(t for t in JUDGES if t in load_pipeline(args.sim).tasks))
     if args.members < 1 or args.seeds < 1 or args.jobs < 1 or args.seed < 0:
         parser.error("--members, --seeds and --jobs must be >= 1, --seed >= 0")
     args.work.mkdir(parents=True, exist_ok=True)
     jobs = [MemberJob(args.sim, i, args.seed, draw(args.sim, np.random.default_rng([args.seed, i, 0])),
-                      args.work.resolve(), tuple(range(args.seeds)), args.refresh)
+                      args.work.resolve(), tuple(range(args.seeds)), args.refresh, task, args.method)
             for i in range(args.members)]
     for var in THREAD_VARS:
         os.environ[var] = "1"
@@ -187,7 +252,7 @@ def main(argv: list[str] | None = None) -> int:
     results.sort(key=lambda r: r["member"]["member"])
     rows = [row for r in results for row in r["rows"]]
     s = summarise(rows)
-    print(f"{args.sim} family: {args.members} members x {args.seeds} seeds, seed {args.seed}, "
+    print(f"{args.sim} family, {task} by {args.method}: {args.members} members x {args.seeds} seeds, seed {args.seed}, "
           f"{wall:.1f} s wall ({args.jobs} jobs)\n")
     print("| runs | success | rate | errors | steps median (successes) | steps max | ms/step p50 | p99 | mean |")
     print("|---|---|---|---|---|---|---|---|---|")
@@ -200,7 +265,8 @@ def main(argv: list[str] | None = None) -> int:
     for r in failed:
         what = r.get("error") or r.get("failure") or ", ".join(k for k, v in r.get("checks", {}).items() if not v)
         end = "; ".join(f"{k.replace('_', ' ')} {_fmt(r[k], 2)}" for k in ("cup_temp", "cup_water", "food_temp",
-                                                                             "food_moved_m") if k in r)
+                                                                             "food_moved_m", "tank_temp", "level")
+                        if k in r)
         print(f"- {r['sim']} {r['member']:02d} seed {r['seed']}: {what} ({r.get('steps', '-')} steps"
               f"{'; ' + end if end else ''})\n    {describe(r['sim'], results[r['member']]['member']['params'])}")
     broken = [r["member"] for r in results if "error" in r["member"]]

@@ -316,7 +316,8 @@ class _Tables:
     def switch(self, entry: ModelEntry | None, src: str, sources: np.ndarray, dst: str, grid: Grid,
                believed: InteractionFilter | None = None) -> np.ndarray:
         """P[p, j] that the classifier says switch, with `src` at `sources[p]` and `dst` in cell j (0 without one);
-        0 too where the filter (`believed`, for an activation) believes no switch in the cell (`cell_switch_gate`)."""
+        0 too where the filter (`believed`, for an activation) believes no switch from `sources[p]`
+        (`InteractionFilter.seen_switching`)."""
         if entry is None:
             return np.zeros((len(sources), grid.size))
         names = [f"{src}.{v}[t]" for v in self.p.objects[src].variables] + [f"{dst}.{v}[t]" for v in grid.variables]
@@ -328,36 +329,10 @@ class _Tables:
             P = switch_table(proba, sources, grid, self.within)
             if believed is None:
                 return P
-            return P * cell_switch_gate(believed, f"{src}/{dst}", entry.inputs, names, sources, grid)
+            cols = [names.index(n) for n in entry.inputs]
+            gate = cell_average(lambda X: believed.seen_switching(f"{src}/{dst}", X[:, cols]), sources, grid)
+            return P * gate   # at the cells' centres: the successor's discrete values count, its continuous ones not
         return self._through(key, (len(sources), grid.size), make)
-
-
-def cell_switch_gate(believed: InteractionFilter, edge: str, inputs: list[str], layout: list[str],
-                     sources: np.ndarray, grid: Grid) -> np.ndarray:
-    """G[p, j]: whether the successor's cell j holds a state at which, with the predecessor at `sources[p]`,
-    the status filter believes the edge switches on (`InteractionFilter.seen_switching`: near a state the
-    demonstrations switched it on in, inside the box around them). Tested at the state of the cell nearest
-    each demonstrated switch, not at the cell's centre: a lamp seen switched on at 0, 0.25 and 0.5 switches on
-    in the cells between them too."""
-    seen, region, reach = believed.switching_support(edge)
-    cols = [inputs.index(n) for n in layout]              # layout = the predecessor's inputs, then the successor's
-    n_src = sources.shape[1]
-    index = np.stack(np.unravel_index(np.arange(grid.size), grid.shape), axis=1)
-    lo = np.stack([np.where(integral(e), (e[:-1] + e[1:]) / 2, e[:-1])[index[:, v]] for v, e in enumerate(grid.edges)], 1)
-    hi = np.stack([np.where(integral(e), (e[:-1] + e[1:]) / 2, e[1:])[index[:, v]] for v, e in enumerate(grid.edges)], 1)
-    gate = np.ones((len(sources), grid.size), dtype=bool)
-    if region is not None:
-        low, high = region[0][cols], region[1][cols]
-        gate &= ((sources >= low[:n_src]) & (sources <= high[:n_src])).all(axis=1)[:, None]
-        gate &= ((hi >= low[n_src:]) & (lo <= high[n_src:])).all(axis=1)[None, :]
-    if seen is not None:
-        rows, scale, gap = seen[0][:, cols], seen[1][cols], seen[2]
-        src = (((sources[:, None, :] - rows[None, :, :n_src]) / scale[:n_src]) ** 2).sum(axis=2)   # (P, R)
-        out = np.maximum(np.maximum(lo[:, None, :] - rows[None, :, n_src:], rows[None, :, n_src:] - hi[:, None, :]), 0)
-        dst = ((out / scale[n_src:]) ** 2).sum(axis=2)                                              # (J, R)
-        for p in range(len(sources)):
-            gate[p] &= (src[p][None, :] + dst).min(axis=1) <= (reach * gap) ** 2
-    return gate
 
 
 def grids_for_graph(p: Pipeline, objects: list[str], bins: dict[str, int]) -> list[Grid]:
@@ -373,12 +348,13 @@ def build_graph(p: Pipeline, task_name: str, objects: list[str], edges: list[Int
     the action's point (its next state, reached by trajectory following); each other object's passive
     dynamics from its passive model (none: it keeps its state); each edge's active transition from its
     forward model and its bits' moves from its activation and deactivation classifiers (an always-active
-    edge: on, and never off), an activation only where the status filter believes it (near a state the
-    demonstrations switched the edge on in: `cell_switch_gate` — a classifier's border drawn
-    from a dozen switches says "grip" 10 cm from the knob, and the policy would send the hand there), an
-    active transition only with discrete inputs the edge was seen working with (`seen_working`; elsewhere
-    the successor moves passively: a knob's model fitted on a closed hand says an open hand turns it, and
-    the policy would open the hand to turn it). The reward, from the task: `goal_reward` for a step that lands every object in
+    edge: on, and never off) — an activation only from predecessor states near those the demonstrations
+    switched the edge on from (`InteractionFilter.seen_switching`: a classifier's border drawn from a dozen
+    switches says "grip" 10 cm from the knob, and the policy would send the hand there), an active
+    transition only from predecessor states near those the edge was seen working from (`seen_working`;
+    elsewhere the successor moves passively: a knob's model fitted on a closed hand says an open hand
+    turns it, and the policy would open the hand to turn it). The successor's own state is left to the
+    models: a tank seen switched on and heated below 0.5 switches on and heats above it. The reward, from the task: `goal_reward` for a step that lands every object in
     a cell wholly inside its goals, `-step_cost` for any other (`GraphMDP.landing`: the goal is a
     conjunction — costs per object would make holding a button down to heat the tank cost double)."""
     task = p.tasks[task_name]

@@ -65,6 +65,16 @@ class StatusSettings:
     # there it is taken not to be doing, until an effect shows otherwise.
     unseen: float = 2.0
     unseen_reach: float = 2.0
+    # The collapsed MDP believes a switch, or an edge at work, only within this many spacings of a state the
+    # demonstrations had (`seen_switching`, `seen_working`): unlike the filter, which weighs evidence step
+    # by step, an optimal policy goes wherever a model errs in its favour — a logistic border drawn from nine
+    # knob grips says the wrist at level 4's roll grips a knob at level 0 — so it is held to the spacing of
+    # the demonstrations themselves.
+    plan_reach: float = 1.0
+    # ... in distances whose unit for each variable is its spread over those states, but never less than
+    # this share of its range: switches all demonstrated within 3 mm of one pose spread 3 mm, and a pose
+    # 3 mm off (a cluster's centre) would be a spread away.
+    plan_resolution: float = 0.01
     # The box around the states the demonstrations switched an edge in (`seen_region`), each continuous
     # input's span widened by this share of it on either side (a dozen switches show part of where an
     # edge switches: half their spread again is what they let one say about the rest): the planner places
@@ -139,42 +149,41 @@ class InteractionFilter:
         self.belief: dict[str, float] = {}
         self._previous: Obs | None = None
 
-    def switching_support(self, edge: str) -> tuple[tuple[np.ndarray, np.ndarray, float] | None,
-                                                   tuple[np.ndarray, np.ndarray] | None, float]:
-        """What `seen_switching` tests against: (the states the demonstrations switched `edge` on in, with their
-        scale and spacing; the box around them; the reach in spacings), in the activation classifier's inputs."""
-        e = next((x for x in self.edges if x.name == edge), None)
-        return (e.switched, e.region, self.settings.unseen_reach) if e else (None, None, self.settings.unseen_reach)
-
     def seen_switching(self, edge: str, X: np.ndarray) -> np.ndarray:
-        """Per row of an edge's activation-classifier inputs (its `inputs` order): whether the filter believes
-        the classifier there — within `unseen_reach` spacings of a state the demonstrations switched the edge
-        on in, inside the box around them (`_switch`). Where the collapsed MDP lets the edge switch on."""
+        """Per row of an edge's activation-classifier inputs: whether the predecessor's state lies within
+        `plan_reach` spacings of one the demonstrations switched the edge on from (its discrete variables in
+        their span), with the successor's discrete variables as that switch had them — where the collapsed
+        MDP lets the classifier switch the edge on. A border drawn from a dozen switches says "grip" 10 cm
+        from the knob, or with the wrist at level 4's roll on a knob at 0, and the policy would go there. The
+        successor's continuous state (a tank's temperature) is what the edge changes, left to the classifier."""
         e = next((x for x in self.edges if x.name == edge), None)
-        ok = _within(e.switched if e else None, X, self.settings.unseen_reach)
-        if e is not None and e.region is not None:
-            ok &= ~((X < e.region[0]) | (X > e.region[1])).any(axis=1)
-        return ok
+        if e is None or e.activation is None or e.switched is None:
+            return np.ones(len(X), dtype=bool)
+        discrete = self._discrete(e.activation)
+        mine = np.array([n.startswith(edge.split("/")[0] + ".") for n in e.activation.inputs])
+        return _near_columns(e.switched[0], X, mine, mine & discrete, self.settings.plan_reach,
+                             exact=~mine & discrete, floor=self._resolution(e.activation))
 
     def seen_working(self, edge: str, X: np.ndarray) -> np.ndarray:
         """Per row of an edge's forward-model inputs: whether the predecessor's next state (its `[t+1]` inputs)
-        lies within `unseen_reach` spacings of one the edge was seen working with — a knob's model fitted on
-        a closed hand turning it says nothing of an open hand at another roll, and the collapsed MDP moves
-        the successor passively there. The successor's own state is not held to its span: the dynamics go
-        on from states never seen (a tank seen heated to 0.5 heats on), as the filter's evidence lets them."""
-        X = np.asarray(X, dtype=float)
+        lies within `plan_reach` spacings of one the edge was seen working with, its discrete variables in
+        their span — a knob's model fitted on a closed hand turning it says nothing of an open hand at another
+        roll, and the collapsed MDP moves the successor passively there. The successor's own state is not
+        held to its span: the dynamics go on from states never seen (a tank seen heated to 0.5 heats on)."""
         e = next((x for x in self.edges if x.name == edge), None)
-        if e is None or e.seen is None or e.forward is None:
+        if e is None or e.forward is None or e.seen is None:
             return np.ones(len(X), dtype=bool)
-        cols = [i for i, n in enumerate(e.forward.inputs) if n.endswith("[t+1]")]
-        rows = np.unique(e.seen[0][:, cols], axis=0)
-        spread = rows.std(axis=0)
-        scale = np.where(spread > 1e-9, spread, np.inf)
-        if len(rows) < 2:
-            return np.ones(len(X), dtype=bool)
-        d = np.linalg.norm((rows[:, None, :] - rows[None, :, :]) / scale, axis=2)   # distinct rows: a gap > 0
-        np.fill_diagonal(d, np.inf)
-        return _within((rows, scale, float(np.quantile(d.min(axis=1), 0.95))), X[:, cols], self.settings.unseen_reach)
+        mine = np.array([n.startswith(edge.split("/")[0] + ".") and n.endswith("[t+1]") for n in e.forward.inputs])
+        return _near_columns(e.seen[0], X, mine, mine & self._discrete(e.forward), self.settings.plan_reach,
+                             floor=self._resolution(e.forward))
+
+    def _resolution(self, entry: ModelEntry) -> np.ndarray:
+        """`plan_resolution` of each input's range (of 1 for a boolean or an unbounded one)."""
+        out = []
+        for n in entry.inputs:
+            var = self.p.objects[n.split(".", 1)[0]].variables[n.split(".", 1)[1].rsplit("[", 1)[0]]
+            out.append(float(var.range[1] - var.range[0]) if var.range and var.type != "bool" else 1.0)
+        return self.settings.plan_resolution * np.array(out)
 
     def _discrete(self, entry: ModelEntry) -> np.ndarray:
         """Which of a model's inputs are integers or booleans."""
@@ -368,6 +377,43 @@ def largest_step(manifest: Manifest, obj: str, var: str) -> float:
               manifest.passive.get(obj)]
     return max((m.step_limits.get(f"{obj}.{var}", 0.0) for m in models if m is not None and m.step_limits),
                default=0.0)
+
+
+def _near_columns(rows: np.ndarray, X: np.ndarray, cols: np.ndarray, box: np.ndarray, reach: float,
+                  exact: np.ndarray | None = None, floor: np.ndarray | None = None) -> np.ndarray:
+    """Per row of X: whether its `cols` lie within `reach` spacings of those of a support row (the spacing over
+    distinct rows: repeated states would make it 0), the nearest such row having its `exact` columns (the
+    demonstrations' own answer to which discrete state goes with a predecessor's state: a wrist at level
+    2's roll grips a knob at level 2, not at 0), and its `box` columns within the span of the rows' (a value
+    the support never had — an open hand where every switch came from a closed one — is unseen, however
+    near the rest). Each column's unit is its spread over the rows, at least its `floor`."""
+    X = np.asarray(X, dtype=float)
+    exact = np.zeros(len(cols), dtype=bool) if exact is None else exact
+    ok = ((X[:, box] >= rows[:, box].min(axis=0)) & (X[:, box] <= rows[:, box].max(axis=0))).all(axis=1)
+    ref = np.unique(rows[:, cols], axis=0)
+    if not cols.any() or len(ref) < 2:
+        return ok & _matches(rows[:, exact], X[:, exact])
+    spread = ref.std(axis=0)
+    if floor is not None:
+        spread = np.where(spread > 1e-9, np.maximum(spread, floor[cols]), spread)
+    scale = np.where(spread > 1e-9, spread, np.inf)
+    d = np.linalg.norm((ref[:, None, :] - ref[None, :, :]) / scale, axis=2)
+    np.fill_diagonal(d, np.inf)
+    limit = reach * float(np.quantile(d.min(axis=1), 0.95))
+    for start in range(0, len(X), 4096):   # (chunk x support x inputs) at a time
+        chunk = X[start:start + 4096]
+        d = np.linalg.norm((chunk[:, None, cols] - rows[None, :, cols]) / scale, axis=2)
+        nearest = d <= d.min(axis=1, keepdims=True) + 1e-9
+        same = (np.abs(chunk[:, None, exact] - rows[None, :, exact]) < 1e-6).all(axis=2)
+        ok[start:start + 4096] &= (d.min(axis=1) <= limit) & (nearest & same).any(axis=1)
+    return ok
+
+
+def _matches(rows: np.ndarray, X: np.ndarray) -> np.ndarray:
+    """Per row of X: whether it equals one of `rows` (no columns: always)."""
+    if not rows.shape[1]:
+        return np.ones(len(X), dtype=bool)
+    return (np.abs(X[:, None, :] - rows[None, :, :]) < 1e-6).all(axis=2).any(axis=1)
 
 
 def _within(seen: tuple[np.ndarray, np.ndarray, float] | None, X: np.ndarray, reach: float) -> np.ndarray:

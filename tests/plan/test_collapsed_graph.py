@@ -12,7 +12,7 @@ from typer.testing import CliRunner
 
 from conftest import FIXTURES
 from ichain_cli.cli import app
-from ichain_cli.errors import PlanError
+from ichain_cli.errors import PlanError, SpecError
 from ichain_cli.learn.fit import learn, predict_proba
 from ichain_cli.learn.segment import segment
 from ichain_cli.logs.frames import Episode
@@ -206,7 +206,7 @@ def test_a_subgraph_names_its_objects_and_keeps_their_edges(water):
     assert [e.name for e in edges] == ["hand/power_button", "power_button/tank"]
     every, all_edges = subgraph(water, "hot_water")          # the goal's objects and all that drive them
     assert set(every) == set(water.objects) and len(all_edges) == len(water.interactions)
-    with pytest.raises(Exception, match="did you mean 'tank'"):
+    with pytest.raises(SpecError, match="did you mean .tank."):
         subgraph(water, "heat_tank", ["hand", "tnak"])
 
 
@@ -250,3 +250,22 @@ def test_collapse_top_on_a_graph_says_what_to_do_instead(water_store, tmp_path):
                                       "--store", str(water_store.root), "--collapse-top", "1",
                                       "--out", str(tmp_path / "p.json")])
     assert result.exit_code == 2 and "--objects" in result.output
+
+
+@pytest.mark.parametrize("policy", [np.array([[0, 1], [2, -1]], dtype=np.int32), np.array([[0, 3]], dtype=np.int32),
+                                    np.array([[0.0, 1.0]])])
+def test_a_policy_that_indexes_no_action_is_refused(policy, tmp_path):
+    """A policy entry is an action's index: a negative one would index from the end, a large one past it."""
+    import hashlib
+
+    from ichain_cli.cli.collapsed import load_policy
+    from ichain_cli.plan.planfile import PolicyFile
+    side = tmp_path / "p.policy.npy"
+    np.save(side, policy, allow_pickle=False)
+    entry = PolicyFile(file=side.name, sha256=hashlib.sha256(side.read_bytes()).hexdigest(), shape=list(policy.shape))
+    with pytest.raises(PlanError, match=r"policy entries must be action indices 0\.\.2"):
+        load_policy(entry, tmp_path / "p.json", actions=3)
+    ok = np.array([[0, 2]], dtype=np.int32)
+    np.save(side, ok, allow_pickle=False)
+    good = PolicyFile(file=side.name, sha256=hashlib.sha256(side.read_bytes()).hexdigest(), shape=[1, 2])
+    assert load_policy(good, tmp_path / "p.json", actions=3).tolist() == [[0, 2]]
