@@ -34,27 +34,36 @@ def load_track(path: str | Path, p: Pipeline, obj: str) -> np.ndarray:
         frame = pd.read_csv(path)
     except FileNotFoundError as err:
         raise TrackError("no such track file", file=str(path)) from err
+    except OSError as err:   # a directory, a file it may not read
+        raise TrackError(f"cannot read track: {err.strerror or err}", file=str(path),
+                         hint="a CSV file with a header line x,y") from err
     except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as err:
         raise TrackError(f"not a CSV track ({err})", file=str(path), hint="a header line x,y then one waypoint per row") \
             from err
     if list(frame.columns[:2]) != ["x", "y"]:
         raise TrackError(f"header is {','.join(map(str, frame.columns))}, expected x,y", file=str(path), where="line 1")
-    if len(frame) == 0:
-        raise TrackError("track has no waypoints", file=str(path))
     values = frame[["x", "y"]].apply(pd.to_numeric, errors="coerce")
     bad = values.isna().any(axis=1) | ~np.isfinite(values.to_numpy(dtype=float)).all(axis=1)
     if bad.any():
         row = int(np.flatnonzero(bad.to_numpy())[0])
         raise TrackError(f"waypoint is not two numbers: {frame.iloc[row].tolist()}", file=str(path),
                          where=f"line {row + 2}")
-    points = values.to_numpy(dtype=float)
+    return check_waypoints(values.to_numpy(dtype=float), p, obj, str(path), lambda row: f"line {row + 2}")
+
+
+def check_waypoints(points: np.ndarray, p: Pipeline, obj: str, shown: str, where: Callable[[int], str]) -> np.ndarray:
+    """A path of (x, y) waypoints for `obj`: two at least (one is no path: a run of it takes no step), each
+    within the object's x and y ranges; `where(row)` names a waypoint in the file."""
+    if len(points) < 2:
+        raise TrackError(f"a track needs two waypoints at least, this one has {len(points)}", file=shown,
+                         hint="a header line x,y then one waypoint per row")
     for k, var in enumerate(("x", "y")):
         low, high = p.objects[obj].variables[var].range or (-math.inf, math.inf)
         outside = np.flatnonzero((points[:, k] < low) | (points[:, k] > high))
         if outside.size:
             row = int(outside[0])
             raise TrackError(f"waypoint {var} = {points[row, k]:g} is outside {obj}.{var}'s range [{low:g}, {high:g}]",
-                             file=str(path), where=f"line {row + 2}")
+                             file=shown, where=where(row))
     return points
 
 

@@ -1,4 +1,4 @@
-"""YAML read safely: the safe loader only, and a bound on what its aliases expand to."""
+"""YAML read safely: the safe loader only, a bound on what its aliases expand to, and every key once."""
 
 from __future__ import annotations
 
@@ -16,6 +16,10 @@ class YamlTooLarge(yaml.YAMLError):
     """A document whose aliases expand past MAX_NODES nodes."""
 
 
+class DuplicateKey(yaml.MarkedYAMLError):
+    """A mapping that names one key twice: YAML says keys are unique; the loader would keep the last."""
+
+
 def load_yaml(text: str, max_nodes: int = MAX_NODES) -> Any:
     """`yaml.safe_load(text)`, refusing a document that would hold more than `max_nodes` nodes once its
     aliases are expanded (counted on the composed node graph, without expanding it). Raises
@@ -29,9 +33,32 @@ def load_yaml(text: str, max_nodes: int = MAX_NODES) -> Any:
         if nodes > max_nodes:
             raise YamlTooLarge(f"its aliases expand to more than {max_nodes:,} nodes (line {node.start_mark.line + 1} on); "
                                "a spec is a few hundred: write the values out instead of nesting aliases")
+        _check_unique(node, set())
         return loader.construct_document(node)
     finally:
         loader.dispose()
+
+
+def _check_unique(node: yaml.Node, seen: set[int]) -> None:
+    """Raise DuplicateKey at the second occurrence of a scalar key in any mapping (merge keys `<<` aside:
+    their keys may be overridden, as YAML says)."""
+    if id(node) in seen:
+        return
+    seen.add(id(node))
+    if isinstance(node, yaml.MappingNode):
+        first: dict[str, yaml.Node] = {}
+        for key, value in node.value:
+            if isinstance(key, yaml.ScalarNode) and key.tag != "tag:yaml.org,2002:merge":
+                if key.value in first:
+                    raise DuplicateKey(problem=f"duplicate key {key.value!r} (first at line "
+                                               f"{first[key.value].start_mark.line + 1}): the later one would win",
+                                       problem_mark=key.start_mark)
+                first[key.value] = key
+            _check_unique(key, seen)
+            _check_unique(value, seen)
+    elif isinstance(node, yaml.SequenceNode):
+        for child in node.value:
+            _check_unique(child, seen)
 
 
 def _expanded(node: yaml.Node, seen: dict[int, int], cap: int) -> int:

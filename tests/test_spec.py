@@ -125,6 +125,21 @@ def test_aliases_that_expand_past_any_spec_are_refused(tmp_path, car):
     assert load_yaml("") is None
 
 
+def test_a_key_named_twice_is_refused_at_its_second_line(tmp_path, car):
+    """YAML keys are unique; the loader would keep the last object or variable without a word."""
+    text = Path(car.source).read_text(encoding="utf-8")
+    path = tmp_path / "twice.yaml"
+    path.write_text(text.replace("objects:\n", "objects:\n  car:\n    variables: {x: {type: float}}\n", 1))
+    line = 1 + path.read_text().splitlines().index("  car:", text.splitlines().index("objects:") + 2)
+    with pytest.raises(SpecError, match=rf"^twice.yaml: line {line}, column 3: YAML syntax error: duplicate key 'car' "
+                                        r"\(first at line \d+\)"):
+        load_pipeline(path)
+    from ichain_cli.yamlio import DuplicateKey, load_yaml
+    assert load_yaml("base: &b {x: 1, y: 2}\nmore: {<<: *b, y: 3}\n")["more"] == {"x": 1, "y": 3}   # a merge may override
+    with pytest.raises(DuplicateKey, match="duplicate key 'a'"):
+        load_yaml("a: 1\nb: 2\na: 3\n")
+
+
 def test_not_a_mapping(tmp_path):
     path = tmp_path / "list.yaml"
     path.write_text("- 1\n- 2\n")

@@ -25,7 +25,7 @@ from ichain_cli.cli.runs import (
 )
 from ichain_cli.cli.sim import simulator_for
 from ichain_cli.errors import PlanError, UsageError
-from ichain_cli.execute import GoalPolicy, RunResult, load_track
+from ichain_cli.execute import GoalPolicy, RunResult, check_waypoints, load_track
 from ichain_cli.plan.collapsed import TensorCache
 from ichain_cli.plan.follow import Level, check_plan_models
 from ichain_cli.plan.planfile import CollapsedPlan, GraphCollapsedPlan, SequencePlan, load_plan
@@ -114,7 +114,9 @@ def execute(
         else:
             if made is not None:
                 check_plan_models(made, levels, str(plan_file))
-                waypoints, track_name = np.array(made.waypoints), Path(made.track or plan_file).name  # type: ignore[arg-type]
+                waypoints = check_waypoints(np.array(made.waypoints), spec, levels[-1].obj, str(plan_file),
+                                            lambda row: f"waypoints[{row}]")
+                track_name = Path(made.track or plan_file).name  # type: ignore[arg-type]
             else:
                 track_path = resolve_track(spec, track, task)
                 waypoints, track_name = load_track(track_path, spec, levels[-1].obj), track_path.name

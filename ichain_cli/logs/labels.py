@@ -89,8 +89,8 @@ def load_labels(log: str | Path) -> LabelFile | None:
     try:
         data = load_yaml(text)
     except yaml.YAMLError as err:
-        mark = getattr(err, "problem_mark", None)
-        raise LogError("YAML syntax error", file=str(path),
+        mark, problem = getattr(err, "problem_mark", None), getattr(err, "problem", None)
+        raise LogError("YAML syntax error" + (f": {problem}" if problem else ""), file=str(path),
                        where=f"line {mark.line + 1}" if mark else None) from err
     try:
         return LabelFile.model_validate(data if data is not None else {})

@@ -19,7 +19,7 @@ FORMAT = "ichain-plan/1"
 
 
 class PlanLevel(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
     object: str
     edge: str = Field(description="the edge that drives this level (command/<robot> for the robot)")
@@ -31,14 +31,15 @@ class PlanLevel(BaseModel):
 class Plan(BaseModel):
     """A trajectory-following plan (Algorithm 1): what to follow, with which models."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
     format: Literal["ichain-plan/1"] = FORMAT
     pipeline: str
     method: Literal["follow"] = "follow"
     task: str | None = None
     track: str | None = Field(default=None, description="the track file the waypoints came from")
-    waypoints: list[tuple[float, float]] = Field(description="the commanded path of the chain's last object")
+    waypoints: list[tuple[float, float]] = Field(min_length=2, description="the commanded path of the chain's last "
+                                                                           "object (two waypoints at least)")
     chain: list[str] = Field(description="objects from the robot to the controlled object")
     levels: list[PlanLevel]
     margin: float = Field(description="fraction of a level's step limit the planner uses")
@@ -48,7 +49,7 @@ class Plan(BaseModel):
 class PlanGrid(BaseModel):
     """A grid of `ichain_cli.plan.discretize.Grid`: the bin edges of each variable, cells in C order."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
     object: str = Field(description="a chain object, or 'command' for the robot command")
     variables: list[str]
@@ -56,7 +57,7 @@ class PlanGrid(BaseModel):
 
 
 class PolicyFile(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
     file: str = Field(description="the policy array (.npy, no pickle), relative to the plan file")
     sha256: str
@@ -64,7 +65,7 @@ class PolicyFile(BaseModel):
 
 
 class RemovedLevel(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
     object: str
     dependence: float = Field(description="mean total variation of its transition across its own state")
@@ -75,7 +76,7 @@ class CollapsedPlan(BaseModel):
     a robot command, or — with --collapse-top below the chain's length — the state of the level below,
     realised by trajectory following (Algorithm 2)."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
     format: Literal["ichain-plan/1"] = FORMAT
     pipeline: str
@@ -102,7 +103,7 @@ class PlanPoints(BaseModel):
     """The robot's states of a collapsed graph plan (`plan.collapsed_graph.PointSet`): a state's cell is its
     nearest point, distances in shares of each variable's range."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
     object: str
     variables: list[str]
@@ -113,7 +114,7 @@ class GraphCollapsedPlan(BaseModel):
     """A policy of an interaction graph's collapsed MDP (Sect. 4.2.1): (the robot's point, each object's cell,
     each edge's activation bit) -> the robot point to go to, reached by trajectory following."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
     format: Literal["ichain-plan/1"] = FORMAT
     pipeline: str
@@ -136,7 +137,7 @@ class GraphCollapsedPlan(BaseModel):
 class PlanStep(BaseModel):
     """One step of a goal task's interaction sequence, with the regression that asks for it."""
 
-    model_config = ConfigDict(extra="forbid", populate_by_name=True)
+    model_config = ConfigDict(extra="forbid", populate_by_name=True, allow_inf_nan=False)
 
     do: str = Field(description="what the robot does: switch an edge on or off, move an object, drive an effect")
     for_: str = Field(alias="for", description="the task goal it serves")
@@ -147,7 +148,7 @@ class SequencePlan(BaseModel):
     """A goal task's interaction sequence (Sect. 4.2.2), regressed from its goals through the learned
     effects from the start state; execution re-derives each step from what it observes."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
     format: Literal["ichain-plan/1"] = FORMAT
     pipeline: str
@@ -178,8 +179,12 @@ def load_plan(path: str | Path) -> Plan | CollapsedPlan | GraphCollapsedPlan | S
         return _ANY.validate_python(json.loads(path.read_text(encoding="utf-8")))
     except OSError as err:
         raise PlanError(f"cannot read plan: {err.strerror}", file=str(path)) from err
+    except UnicodeDecodeError as err:
+        raise PlanError(f"plan is not UTF-8 text (byte {err.start})", file=str(path)) from err
     except json.JSONDecodeError as err:
         raise PlanError(f"plan is not JSON ({err})", file=str(path)) from err
+    except RecursionError as err:
+        raise PlanError("plan is nested too deeply to be a plan", file=str(path)) from err
     except ValidationError as err:
         first = err.errors()[0]
         where = ".".join(str(x) for x in first["loc"]) or None

@@ -24,7 +24,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from ichain_cli.learn.fit import predict, predict_proba
-from ichain_cli.spec import Pipeline
+from ichain_cli.spec import Pipeline, Variable
 from ichain_cli.store.manifest import Manifest, ModelEntry
 
 Obs = dict[str, dict[str, Any]]
@@ -177,18 +177,18 @@ class InteractionFilter:
         return _near_columns(e.seen[0], X, mine, mine & self._discrete(e.forward), self.settings.plan_reach,
                              floor=self._resolution(e.forward))
 
+    def _variables(self, entry: ModelEntry) -> list[Variable]:
+        """The spec's variable behind each of a model's inputs (`obj.var[t]`)."""
+        return [self.p.objects[n.split(".", 1)[0]].variables[n.split(".", 1)[1].rsplit("[", 1)[0]] for n in entry.inputs]
+
     def _resolution(self, entry: ModelEntry) -> np.ndarray:
         """`plan_resolution` of each input's range (of 1 for a boolean or an unbounded one)."""
-        out = []
-        for n in entry.inputs:
-            var = self.p.objects[n.split(".", 1)[0]].variables[n.split(".", 1)[1].rsplit("[", 1)[0]]
-            out.append(float(var.range[1] - var.range[0]) if var.range and var.type != "bool" else 1.0)
-        return self.settings.plan_resolution * np.array(out)
+        return self.settings.plan_resolution * np.array([float(v.range[1] - v.range[0]) if v.range and v.type != "bool"
+                                                         else 1.0 for v in self._variables(entry)])
 
     def _discrete(self, entry: ModelEntry) -> np.ndarray:
         """Which of a model's inputs are integers or booleans."""
-        return np.array([self.p.objects[n.split(".", 1)[0]].variables[n.split(".", 1)[1].rsplit("[", 1)[0]].type
-                         in ("int", "bool") for n in entry.inputs])
+        return np.array([v.type in ("int", "bool") for v in self._variables(entry)])
 
     def _switch_region(self, entry: ModelEntry | None, support: Callable[[ModelEntry], np.ndarray | None] | None,
                        placed: bool = False) -> tuple[np.ndarray, np.ndarray] | None:

@@ -8,15 +8,23 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import FIXTURES
 from sklearn.linear_model import LinearRegression
 from typer.testing import CliRunner
 
-from conftest import FIXTURES
 from ichain_cli.cli import app
 from ichain_cli.errors import PlanError, TrackError
 from ichain_cli.execute import load_track
-from ichain_cli.plan.follow import ChainController, Level, PathTracker, build_levels, chain_to, \
-    state_plan, tracking_error
+from ichain_cli.plan.follow import (
+    ChainController,
+    Level,
+    PathTracker,
+    build_levels,
+    chain_to,
+    state_plan,
+    tracking_error,
+)
+from ichain_cli.plan.planfile import load_plan
 from ichain_cli.spec import load_pipeline
 from ichain_cli.store.manifest import EdgeEntry, Manifest, ModelEntry, OutputType
 
@@ -132,7 +140,8 @@ def test_a_store_missing_an_edge_is_refused(slider):
 
 @pytest.mark.parametrize("text, message", [
     ("", "not a CSV track"),
-    ("x,y\n", "track has no waypoints"),
+    ("x,y\n", "a track needs two waypoints at least, this one has 0"),
+    ("x,y\n400,300\n", "a track needs two waypoints at least, this one has 1"),
     ("a,b\n1,2\n", "header is a,b, expected x,y"),
     ("x,y\n1,2\n3,oops\n", "line 3: waypoint is not two numbers"),
     ("x,y\n400,300\n900,300\n", "line 3: waypoint x = 900 is outside car.x's range [0, 800]"),
@@ -142,6 +151,54 @@ def test_bad_tracks_fail_clearly(tmp_path, text, message):
     path.write_text(text)
     with pytest.raises(TrackError, match=re.escape(message)):
         load_track(path, load_pipeline("car_game"), "car")
+
+
+def test_a_folder_given_as_a_track_is_one_line(tmp_path):
+    with pytest.raises(TrackError, match="cannot read track"):
+        load_track(tmp_path, load_pipeline("car_game"), "car")
+
+
+def _plan(tmp_path, text: str | bytes):
+    path = tmp_path / "p.json"
+    path.write_bytes(text if isinstance(text, bytes) else text.encode())
+    return path
+
+
+GOOD_PLAN = {"format": "ichain-plan/1", "pipeline": "car_game", "method": "follow", "waypoints": [[400, 300], [500, 300]],
+             "chain": ["hand", "joystick", "car"], "margin": 0.9, "store": "s",
+             "levels": [{"object": "car", "edge": "joystick/car", "step_limits": {"x": 30.0}, "forward_sha256": "0"}]}
+
+
+@pytest.mark.parametrize("change, message", [
+    ({"waypoints": [[400, 300]]}, "follow.waypoints: not an ichain-plan/1 plan: List should have at least 2 items"),
+    ({"waypoints": []}, "follow.waypoints: not an ichain-plan/1 plan: List should have at least 2 items"),
+    ({"waypoints": [[400, 300], [float("nan"), 300]]}, "follow.waypoints.1.0: not an ichain-plan/1 plan: Input should be a finite number"),
+    ({"waypoints": [[400, 300], [float("inf"), 300]]}, "follow.waypoints.1.0: not an ichain-plan/1 plan: Input should be a finite number"),
+    ({"levels": [{**GOOD_PLAN["levels"][0], "step_limits": {"x": float("nan")}}]},
+     "follow.levels.0.step_limits.x: not an ichain-plan/1 plan: Input should be a finite number"),
+])
+def test_plan_files_with_no_path_or_numbers_that_are_not_are_refused(tmp_path, change, message):
+    path = _plan(tmp_path, json.dumps({**GOOD_PLAN, **change}))   # json writes NaN and Infinity, and reads them
+    with pytest.raises(PlanError, match=re.escape(message)):
+        load_plan(path)
+
+
+def test_plan_files_not_utf8_or_nested_without_end_are_refused(tmp_path):
+    with pytest.raises(PlanError, match="plan is not UTF-8 text"):
+        load_plan(_plan(tmp_path, b'{"format": "' + bytes([0xFF, 0xFE]) + b'"}'))
+    with pytest.raises(PlanError, match="nested too deeply"):
+        load_plan(_plan(tmp_path, "[" * 100_000 + "]" * 100_000))
+
+
+def test_a_plan_waypoint_outside_the_range_is_refused_on_execute(tmp_path, car_store):
+    made = runner.invoke(app, ["plan", "car_game", "--task", "circle", "--store", str(car_store),
+                               "--out", str(tmp_path / "p.json")])
+    assert made.exit_code == 0, made.output
+    plan = json.loads((tmp_path / "p.json").read_text())
+    plan["waypoints"][3] = [10**6, 300]
+    (tmp_path / "p.json").write_text(json.dumps(plan))
+    result = runner.invoke(app, ["execute", "car_game", "--plan", str(tmp_path / "p.json"), "--store", str(car_store)])
+    assert result.exit_code == 2 and "waypoints[3]: waypoint x = 1e+06 is outside car.x's range" in result.stderr
 
 
 def test_short_end_to_end_run_is_recorded_and_learnable(tmp_path, car_store):
