@@ -9,8 +9,17 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from ichain_cli.cli.common import JsonOption, RecoverOption, emit_json, err_console, handles_errors, out_console, progress_bar
+from ichain_cli.cli.common import (
+    JsonOption,
+    RecoverOption,
+    emit_json,
+    err_console,
+    handles_errors,
+    out_console,
+    progress_bar,
+)
 from ichain_cli.errors import UsageError
+from ichain_cli.learn.estimators import check_estimator_params
 from ichain_cli.learn.evaluate import evaluate as evaluate_models
 from ichain_cli.learn.fit import LearnResult
 from ichain_cli.learn.fit import learn as fit_models
@@ -18,7 +27,13 @@ from ichain_cli.learn.segment import Segments, segment
 from ichain_cli.logs.reader import expand_log_paths, read_episode
 from ichain_cli.spec import Pipeline, load_pipeline
 from ichain_cli.store.manifest import EdgeEntry, ModelEntry
-from ichain_cli.store.store import Store, library_versions, open_store, save_store, store_lock
+from ichain_cli.store.store import (
+    Store,
+    library_versions,
+    open_store,
+    save_store,
+    store_lock,
+)
 
 store_app = typer.Typer(rich_markup_mode="markdown", help="Model stores: what a store holds.", no_args_is_help=True)
 
@@ -74,6 +89,7 @@ def fit_store(spec: Pipeline, logs: list[str] | None, store: Path, *, refit: boo
               recover: bool = False) -> tuple[Store, LearnResult, list[Path]]:
     """Read, segment, fit (reusing what the store already holds) and save: the work of `ichain learn`.
     The store is held for the whole of it: a second learner on the same store waits."""
+    check_estimator_params(spec)   # before the store is touched or any log read
     with store_lock(store, on_wait=lambda: err_console.print(f"waiting for another ichain learn on {store} ...")):
         return _fit_store(spec, logs, store, refit=refit, quiet=quiet, recover=recover)
 

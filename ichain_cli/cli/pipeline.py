@@ -53,9 +53,17 @@ def check(
 ) -> None:
     """Validate a pipeline spec; on error print one line with the file, the key path and the problem.
 
+    Estimators' `params` are checked too: each is built with its parameters (nothing is fitted), so a
+    parameter it has no use for is named here rather than in `ichain learn`.
+
     Example: ichain pipeline check pipelines/car_game.yaml
     """
-    d = describe(load_pipeline(pipeline))
+    spec = load_pipeline(pipeline)
+    from ichain_cli.learn.estimators import (
+        check_estimator_params,  # scikit-learn: only when checking
+    )
+    check_estimator_params(spec)
+    d = describe(spec)
     if json_out:
         emit_json(d)
         return

@@ -7,6 +7,7 @@ decision tree per model. Classifiers are class-weighted, since activations are r
 
 from __future__ import annotations
 
+import re
 import warnings
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -18,22 +19,32 @@ from scipy.linalg import LinAlgWarning
 from sklearn.base import BaseEstimator
 from sklearn.compose import ColumnTransformer, TransformedTargetRegressor
 from sklearn.dummy import DummyClassifier
-from sklearn.ensemble import HistGradientBoostingClassifier, HistGradientBoostingRegressor
+from sklearn.ensemble import (
+    HistGradientBoostingClassifier,
+    HistGradientBoostingRegressor,
+)
 from sklearn.exceptions import ConvergenceWarning
 from sklearn.gaussian_process import GaussianProcessClassifier, GaussianProcessRegressor
 from sklearn.gaussian_process.kernels import RBF, ConstantKernel, WhiteKernel
 from sklearn.linear_model import LogisticRegression, Ridge
 from sklearn.metrics import balanced_accuracy_score
-from sklearn.model_selection import GridSearchCV, KFold, StratifiedKFold, cross_val_predict
+from sklearn.model_selection import (
+    GridSearchCV,
+    KFold,
+    StratifiedKFold,
+    cross_val_predict,
+)
 from sklearn.multioutput import MultiOutputRegressor
 from sklearn.neighbors import KNeighborsClassifier, KNeighborsRegressor
-from sklearn.pipeline import Pipeline
 from sklearn.neural_network import MLPRegressor
+from sklearn.pipeline import Pipeline
 from sklearn.preprocessing import PolynomialFeatures, StandardScaler
 from sklearn.tree import DecisionTreeClassifier, DecisionTreeRegressor
 
+from ichain_cli.errors import SpecError, did_you_mean
 from ichain_cli.spec import CLASSIFIERS as CLASSIFIER_NAMES
 from ichain_cli.spec import ESTIMATORS as ESTIMATOR_NAMES
+from ichain_cli.spec import Pipeline as SpecPipeline
 from ichain_cli.spec import Variable
 
 SEED = 0
@@ -348,3 +359,61 @@ def regression_metrics(Y: np.ndarray, pred: np.ndarray, names: list[str]) -> dic
     var = np.var(Y, axis=0)
     r2 = [float(1 - np.mean(err[:, k] ** 2) / var[k]) if var[k] > 1e-12 else None for k in range(Y.shape[1])]
     return {"rmse": {n: float(v) for n, v in zip(names, rmse)}, "r2": dict(zip(names, r2))}
+
+
+PARAM_ROLES = ("forward", "inverse", "activation", "deactivation", "passive", "joint")
+
+
+def estimator_param_problems(p: SpecPipeline) -> list[tuple[str, str]]:
+    """(key path, problem) for every `estimator: params:` entry no estimator would take: a role that is not a
+    model's, or a parameter the chosen estimator (each of a list of them) has no use for — found by building
+    the estimator with the parameters and setting its cross-validation grid, nothing fitted, so a typo is
+    named at `pipeline check` rather than deep inside `learn`."""
+    problems: list[tuple[str, str]] = []
+    for i, edge in enumerate(p.interactions):
+        choice = edge.estimator
+        for role, params in choice.params.items():
+            where = f"interactions[{i}].estimator.params.{role}"
+            if role not in PARAM_ROLES:
+                problems.append((where, f"no model is called '{role}' ({did_you_mean(role, PARAM_ROLES)})"))
+                continue
+            chosen = {"forward": choice.forward, "inverse": choice.inverse, "activation": choice.activation,
+                      "deactivation": choice.deactivation, "passive": choice.forward, "joint": choice.forward}[role]
+            names = [chosen] if isinstance(chosen, str) else list(chosen)
+            shared = {k: v for k, v in params.items() if k not in names}
+            for name in names:
+                own = params.get(name, {})
+                try:
+                    if not isinstance(own, dict):
+                        raise ValueError(f"params under an estimator's name are a mapping, got {own!r}")
+                    given = {**shared, **own}
+                    if role in ("activation", "deactivation"):
+                        model, grid = classifier(name, given, 3, 100)
+                    else:
+                        model, grid = regressor(name, given, 3, 100, own=1)
+                    model.set_params(**{k: v[0] for k, v in grid.items() if v})
+                except (TypeError, ValueError) as err:
+                    problems.append((where, _param_problem(name, role, err)))
+    return problems
+
+
+def _param_problem(name: str, role: str, err: Exception) -> str:
+    """The estimator's complaint, naming the parameter and the closest it has where it is one it lacks."""
+    found = re.search(r"(?:unexpected keyword argument|Invalid parameter) '(\w+)'", str(err))
+    if found:
+        bad = found.group(1).rsplit("__", 1)[-1]
+        build = classifier(name, {}, 3, 100) if role in ("activation", "deactivation") else regressor(name, {}, 3, 100)
+        known = sorted({k.rsplit("__", 1)[-1] for k in build[0].get_params(deep=True)} | {"inputs"})
+        return f"{name} has no parameter '{bad}' ({did_you_mean(bad, known)})"
+    text = str(err).splitlines()[0] if str(err) else type(err).__name__
+    return f"{name} cannot take these parameters: " + (text if len(text) <= 300 else text[:300] + "...")
+
+
+def check_estimator_params(p: SpecPipeline) -> None:
+    """Raise SpecError for the first of `estimator_param_problems` (saying how many more there are)."""
+    problems = estimator_param_problems(p)
+    if problems:
+        where, what = problems[0]
+        more = len(problems) - 1
+        raise SpecError(what + (f" (and {more} more problem{'s' * (more > 1)})" if more else ""),
+                        file=p.source.name if p.source else p.name, where=where)

@@ -108,3 +108,22 @@ def test_a_negative_seed_is_refused_before_any_work(tmp_path, args):
     assert "--seed" in result.output and "greater than or equal to 0" in result.output
     assert "Traceback" not in result.output
     assert not (tmp_path / "out").exists()
+
+
+def test_an_estimator_parameter_nothing_takes_is_refused_by_check_and_by_learn(tmp_path):
+    spec = tmp_path / "p.yaml"
+    spec.write_text("""name: p
+rate_hz: 1
+robot: hand
+objects:
+  hand: {variables: {x: {type: float, range: [0, 1]}}}
+  block: {variables: {x: {type: float, range: [0, 1]}}}
+command: {x: {type: float, range: [0, 1]}}
+interactions:
+  - {from: hand, to: block, always_active: true, estimator: {params: {forward: {alpah: 0.1}}}}
+""")
+    expected = "p.yaml: interactions[0].estimator.params.forward: polynomial has no parameter 'alpah' (did you mean 'alpha'?)"
+    check = runner.invoke(app, ["pipeline", "check", str(spec)])
+    assert check.exit_code == 2 and expected in check.stderr and "Traceback" not in check.output
+    learn = runner.invoke(app, ["learn", str(spec), str(tmp_path), "--store", str(tmp_path / "store")])
+    assert learn.exit_code == 2 and expected in learn.stderr and not (tmp_path / "store").exists()

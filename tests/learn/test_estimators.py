@@ -39,3 +39,37 @@ def test_an_unknown_name_is_refused():
         regressor("ridge", {}, 2, 10)
     with pytest.raises(ValueError, match="unknown classifier"):
         classifier("svm", {}, 2, 10)
+
+
+def _spec_with(estimator: dict):
+    from ichain_cli.spec import pipeline_from_dict
+    return pipeline_from_dict({
+        "name": "p", "rate_hz": 1, "robot": "hand", "command": {"x": {"type": "float", "range": [0, 1]}},
+        "objects": {"hand": {"variables": {"x": {"type": "float", "range": [0, 1]}}},
+                    "block": {"variables": {"x": {"type": "float", "range": [0, 1]}}}},
+        "interactions": [{"from": "hand", "to": "block", "estimator": estimator}]})
+
+
+@pytest.mark.parametrize("estimator, problem", [
+    ({"params": {"forward": {"alpah": 0.1}}},
+     ("interactions[0].estimator.params.forward", "polynomial has no parameter 'alpah' (did you mean 'alpha'?)")),
+    ({"params": {"foward": {"alpha": 0.1}}},
+     ("interactions[0].estimator.params.foward", "no model is called 'foward' (did you mean 'forward'?)")),
+    ({"forward": ["polynomial", "knn"], "params": {"forward": {"knn": {"n_neighbours": 3}}}},
+     ("interactions[0].estimator.params.forward", "knn has no parameter 'n_neighbours' (did you mean 'n_neighbors'?)")),
+    ({"activation": "knn", "params": {"activation": {"n_neighbors": [1, 3], "leaf": 3}}},
+     ("interactions[0].estimator.params.activation", "knn has no parameter 'leaf' (did you mean 'leaf_size'?)")),
+])
+def test_estimator_parameters_no_estimator_takes_are_named(estimator, problem):
+    from ichain_cli.learn.estimators import estimator_param_problems
+    assert estimator_param_problems(_spec_with(estimator)) == [problem]
+
+
+def test_estimator_parameters_that_fit_pass():
+    from ichain_cli.learn.estimators import estimator_param_problems
+    good = {"forward": ["polynomial", "gradient_boosting"],
+            "params": {"forward": {"polynomial": {"degree": [1, 2], "alpha": 0.1}, "gradient_boosting": {"max_iter": 50}},
+                       "inverse": {"inputs": "all"}, "activation": {"C": [1.0, 10.0]}}}
+    assert estimator_param_problems(_spec_with(good)) == []
+    from ichain_cli.spec import load_pipeline
+    assert all(estimator_param_problems(load_pipeline(n)) == [] for n in ("car_game", "water_dispenser", "microwave"))
