@@ -67,3 +67,9 @@ class PlanError(IchainError):
 
 class TrackError(SpecError):
     """A track file that cannot be followed: missing, malformed, empty, or off the object's range."""
+
+
+def shown(value: object, limit: int = 80) -> str:
+    """`repr(value)` for an error message, cut to `limit` characters (a 10 MB string in a log stays a line)."""
+    text = repr(value)
+    return text if len(text) <= limit else f"{text[:limit]}... ({len(text):,} characters)"

@@ -18,7 +18,7 @@ from mcap.reader import SeekingReader
 from mcap.records import Channel, Header, Message, Metadata, Schema
 from mcap.stream_reader import CRCValidationError, StreamReader
 
-from ichain_cli.errors import LogError, did_you_mean
+from ichain_cli.errors import LogError, did_you_mean, shown
 from ichain_cli.logs.decode import Decoders
 from ichain_cli.logs.frames import (
     Episode,
@@ -95,6 +95,7 @@ def read_raw(path: str | Path, *, recover: bool = False, decode: Iterable[str] =
 # amount of memory: records are limited to the file's size, and a chunk that still claims too much to
 # decompress is damage like any other. Only calls into those libraries are guarded (`_library`,
 # `_records`): the same exceptions from ichain's own code are bugs, and surface as such.
+MAX_TIME_NS = 2**63 - 1   # the last nanosecond an int64 holds
 READ_ERRORS = (McapError, zstandard.ZstdError, ValueError, RuntimeError, EOFError, struct.error, OSError, MemoryError,
                ArithmeticError, LookupError)
 
@@ -134,6 +135,10 @@ def _take(raw: RawLog, schema: Any, channel: Any, message: Any) -> None:
     if topic is None:
         topic = raw.topics[channel.topic] = Topic(channel.topic, schema.name if schema else "",
                                                   schema.encoding if schema else "", channel.message_encoding)
+    if message.log_time > MAX_TIME_NS:   # MCAP allows 2^64 - 1; nanoseconds as int64 end in the year 2262
+        raw.problems.append(Problem(f"log_time {message.log_time} ns is past 2^63 - 1 (the year 2262)",
+                                    where=channel.topic, hint="log times are nanoseconds since the Unix epoch"))
+        return
     if channel.topic.startswith("/ichain/"):
         try:
             decoded = json.loads(message.data)
@@ -320,15 +325,17 @@ def _check_topic(topic: Topic, schema_name: str, variables: dict[str, Variable])
 def _check_value(value: Any, var: Variable, name: str) -> tuple[str, bool] | None:
     """(problem, fatal) for a field value, or None when it is fine."""
     if var.type == "bool":
-        return None if isinstance(value, bool) else (f"{name} = {value!r} is not a boolean", True)
+        return None if isinstance(value, bool) else (f"{name} = {shown(value)} is not a boolean", True)
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        return f"{name} = {value!r} is not a number", True
+        return f"{name} = {shown(value)} is not a number", True
+    if isinstance(value, int) and abs(value) > 2**53:   # JSON integers have no bound; a float holds 2^53 exactly
+        return f"{name} = {shown(value)} is too large a number", True
     if not math.isfinite(value):
         return f"{name} = {value} is not finite", True
     if var.type == "int" and value != int(value):
-        return f"{name} = {value!r} is not an integer", True
+        return f"{name} = {shown(value)} is not an integer", True
     if var.range is not None and not var.range[0] <= value <= var.range[1]:
-        return f"{name} = {value!r} is outside its range [{var.range[0]:g}, {var.range[1]:g}]", False
+        return f"{name} = {shown(value)} is outside its range [{var.range[0]:g}, {var.range[1]:g}]", False
     return None
 
 

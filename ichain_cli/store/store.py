@@ -186,8 +186,10 @@ def blob_path(digest: str, kind: str) -> str:
 def store_lock(root: str | Path, on_wait: Callable[[], None] | None = None) -> Iterator[None]:
     """Hold the store for one writer: a second `ichain learn` on the same store waits for the first (its
     cleanup of unreferenced files would otherwise delete what the other just wrote). An advisory lock
-    on STORE/.lock, released by the OS if the holder dies."""
+    on STORE/.lock, released by the OS if the holder dies. A store folder this call created is removed
+    again when what it holds fails with nothing but the lock in it (a failed first learn leaves no folder)."""
     root = Path(root)
+    created = not root.exists()
     root.mkdir(parents=True, exist_ok=True)
     with open(root / LOCK, "a+b") as f:
         try:
@@ -198,6 +200,11 @@ def store_lock(root: str | Path, on_wait: Callable[[], None] | None = None) -> I
             fcntl.flock(f.fileno(), fcntl.LOCK_EX)
         try:
             yield
+        except BaseException:
+            if created and [x.name for x in root.iterdir()] == [LOCK]:
+                (root / LOCK).unlink()
+                root.rmdir()
+            raise
         finally:
             fcntl.flock(f.fileno(), fcntl.LOCK_UN)
 

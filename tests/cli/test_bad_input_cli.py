@@ -127,3 +127,15 @@ interactions:
     assert check.exit_code == 2 and expected in check.stderr and "Traceback" not in check.output
     learn = runner.invoke(app, ["learn", str(spec), str(tmp_path), "--store", str(tmp_path / "store")])
     assert learn.exit_code == 2 and expected in learn.stderr and not (tmp_path / "store").exists()
+
+
+def test_a_failed_learn_into_a_new_store_leaves_no_folder_and_an_old_store_as_it_was(tmp_path):
+    bad = foreign_log(tmp_path / "bad.mcap", [("/ichain/state/joystick", 0, {"lr": "left", "fb": 0.0})])
+    new = tmp_path / "new"
+    result = runner.invoke(app, ["learn", "car_game", str(bad), "--store", str(new)])
+    assert result.exit_code == 2 and not new.exists()
+    old = tmp_path / "old"
+    old.mkdir()
+    (old / "notes.txt").write_text("mine")
+    result = runner.invoke(app, ["learn", "car_game", str(bad), "--store", str(old)])
+    assert result.exit_code == 2 and (old / "notes.txt").read_text() == "mine"

@@ -200,6 +200,18 @@ def test_wrong_types_and_non_finite(tmp_path, car, water):
     assert "depression = 2.5 is not an integer" in _error(path, water)
 
 
+def test_numbers_past_what_a_float_or_a_time_holds_and_long_values_are_one_short_line(tmp_path, car):
+    path = foreign_log(tmp_path / "big.mcap", [("/ichain/state/joystick", 0, {"lr": 10**400, "fb": 0.0})])
+    message = _error(path, car)
+    assert "lr = 1000000000" in message and "(401 characters) is too large a number" in message and len(message) < 300
+    path = foreign_log(tmp_path / "long.mcap", [("/ichain/state/joystick", 0, {"lr": "x" * 10**6, "fb": 0.0})])
+    message = _error(path, car)
+    assert "(1,000,002 characters) is not a number" in message and len(message) < 300
+    path = foreign_log(tmp_path / "late.mcap", [("/ichain/state/joystick", 0, {"lr": 0.0, "fb": 0.0}),
+                                                ("/ichain/state/joystick", 2**64 - 1, {"lr": 0.0, "fb": 0.0})])
+    assert "log_time 18446744073709551615 ns is past 2^63 - 1" in _error(path, car)
+
+
 def test_out_of_range_is_a_validation_problem_only(tmp_path, car):
     path = foreign_log(tmp_path / "r.mcap", [("/ichain/state/joystick", grid(k), {"lr": 1.5, "fb": 0.0})
                                              for k in range(3)])
