@@ -108,13 +108,13 @@ class Resample(_Strict):
     """How logs are put on the control grid."""
 
     tolerance_s: float = Field(
-        default=0.01, ge=0,
+        default=0.01, ge=0, le=3600, allow_inf_nan=False,
         description="a sample stamped up to this late still counts for a grid time (clock jitter)")
     method: Literal["hold", "linear"] = Field(
         default="hold", description="mapped sources: last value at or before each grid time (hold), or float "
                                     "variables interpolated between the samples either side (linear)")
     max_lag_s: float | None = Field(
-        default=None, gt=0, description="mapped sources: a topic whose value at a grid time is older than this "
+        default=None, gt=0, allow_inf_nan=False, description="mapped sources: a topic whose value at a grid time is older than this "
                                         "is reported as lagging or stopped, and those rows are not learned from "
                                         "(default: two control periods)")
 
@@ -210,7 +210,8 @@ class Pipeline(_Strict):
 
     name: Name
     description: str | None = None
-    rate_hz: float = Field(gt=0, description="control rate: one transition per 1/rate_hz seconds")
+    rate_hz: float = Field(ge=1e-3, le=1e4, allow_inf_nan=False,
+                           description="control rate: one transition per 1/rate_hz seconds (1e-3 to 1e4 Hz)")
     robot: Name = Field(description="the object the robot is; its state is level 1 of every chain")
     objects: dict[Name, ObjectSpec] = Field(min_length=1)
     command: dict[Name, Variable] = Field(min_length=1, description="the robot's motor command (level-1 action)")

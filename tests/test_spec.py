@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import pytest
@@ -172,3 +173,28 @@ def test_same_domain_is_objects_command_and_edges_not_the_name():
     wider = yaml.safe_load((FIXTURES / "slider.yaml").read_text())
     wider["objects"]["block"]["variables"]["x"]["range"] = [-3, 3]
     assert not pipeline_from_dict(base).same_domain(pipeline_from_dict(wider))
+
+
+@pytest.mark.parametrize("key, value, message", [
+    ("rate_hz", ".inf", "rate_hz: Input should be a finite number"),
+    ("rate_hz", "1e-300", "rate_hz: Input should be greater than or equal to 0.001"),
+    ("rate_hz", "1e9", "rate_hz: Input should be less than or equal to 10000"),
+    ("tolerance_s", ".inf", "resample.tolerance_s: Input should be a finite number"),
+])
+def test_rates_and_tolerances_that_no_log_could_be_resampled_at_are_refused(tmp_path, car, key, value, message):
+    text = Path(car.source).read_text(encoding="utf-8")
+    text = re.sub(r"^rate_hz: .*$", f"rate_hz: {value}", text, flags=re.M) if key == "rate_hz" \
+        else text + f"\nresample: {{tolerance_s: {value}}}\n"
+    path = tmp_path / "r.yaml"
+    path.write_text(text)
+    with pytest.raises(SpecError, match=re.escape(message)):
+        load_pipeline(path)
+
+
+def test_a_log_longer_than_any_grid_is_refused_before_the_grid_is_made(car):
+    from ichain_cli.errors import LogError
+    from ichain_cli.logs.frames import control_grid
+    fast = car.model_copy(update={"rate_hz": 1e4})
+    with pytest.raises(LogError, match=r"2,000.0 s at 10000 Hz is 20,000,[0-9]{3} control steps, more than 10,000,000"):
+        control_grid(fast, 0, 0, 2000 * 10**9, "long.mcap")
+    assert len(control_grid(car, 0, 0, 10 * 10**9, "short.mcap")) == 10 * int(car.rate_hz) + 1

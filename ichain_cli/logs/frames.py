@@ -182,6 +182,9 @@ def first_problem(fatal: list[Problem], shown: str) -> LogError:
                     "ichain logs validate lists them)", file=shown, where=first.where, hint=first.hint)
 
 
+MAX_GRID = 10_000_000   # control steps one log may hold: 28 hours at 100 Hz
+
+
 def control_grid(p: Pipeline, origin: int, start: int, end: int, shown: str) -> np.ndarray:
     """Grid times origin + k / rate_hz (rounded to the ns so long logs do not drift) from the first at which
     every sampled topic has a value (`start`) to the last at which every state topic still has (`end`)."""
@@ -189,6 +192,10 @@ def control_grid(p: Pipeline, origin: int, start: int, end: int, shown: str) -> 
     step = 1e9 / p.rate_hz
     first_k = max(0, math.ceil((start - tol - origin) / step))
     last_k = math.floor((end + tol - origin) / step)
+    if last_k - first_k + 1 > MAX_GRID:   # checked before allocating: rows x every variable follow from it
+        raise LogError(f"{(end - start) / 1e9:,.1f} s at {p.rate_hz:g} Hz is {last_k - first_k + 1:,} control steps, "
+                       f"more than {MAX_GRID:,}", file=shown,
+                       hint="check the pipeline's rate_hz, or split the log")
     grid = origin + np.round(np.arange(first_k, max(last_k, first_k - 1) + 1) * step).astype(np.int64)
     if grid.size == 0:
         raise LogError("log is shorter than one control period on its common span", file=shown,
