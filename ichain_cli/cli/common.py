@@ -5,9 +5,11 @@ from __future__ import annotations
 import contextlib
 import functools
 import json
+import os
 import sys
 import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any, TypeVar
 
 import typer
@@ -91,3 +93,20 @@ def pipeline_of_log(path: Any, given: str | None, *, recover: bool = False) -> A
     raise UsageError("the log names no pipeline (it is not ichain-log/1) and its topics match "
                      f"{'no' if not mapped else 'more than one'} built-in sources: mapping", where=str(path),
                      hint="give one with --pipeline")
+
+
+def writable_output(path: Path, option: str) -> Path:
+    """`path` as a file this command can write, checked before any work: not a folder, in a folder that can
+    take a new file (made if missing). Otherwise a UsageError naming the option — not a traceback once the
+    work is done."""
+    if path.is_dir():
+        raise UsageError(f"{path} is a folder; a file name is needed", where=option, hint=f"e.g. {path / 'out'}")
+    probe = path.parent / f".{path.name}.{os.getpid()}.probe"
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with open(probe, "wb"):
+            pass
+        probe.unlink()
+    except OSError as err:
+        raise UsageError(f"cannot write {path}: {err.strerror or err}", where=option) from err
+    return path

@@ -9,7 +9,7 @@ import typer
 
 from ichain_cli.cli.collapsed import plan_collapsed
 from ichain_cli.cli.collapsed_graph import is_graph, plan_collapsed_graph
-from ichain_cli.cli.common import JsonOption, emit_json, handles_errors, out_console
+from ichain_cli.cli.common import JsonOption, emit_json, handles_errors, out_console, writable_output
 from ichain_cli.cli.runs import StoreOption, TaskOption, TrackOption, open_chain, resolve_track
 from ichain_cli.cli.sim import simulator_for
 from ichain_cli.errors import UsageError, did_you_mean
@@ -75,6 +75,7 @@ def plan(
     Example: ichain plan water_dispenser --task hot_water --store stores/water --out plans/hot_water.json
     """
     spec = load_pipeline(pipeline)
+    writable_output(out, "--out")
     if method is None:
         method = "sequence" if task in spec.tasks and spec.tasks[task].goal and track is None else "follow"
     if method == "sequence":

@@ -13,7 +13,7 @@ import gymnasium as gym
 import numpy as np
 import typer
 
-from ichain_cli.cli.common import emit_json, err_console, serve_until_interrupted
+from ichain_cli.cli.common import emit_json, err_console, serve_until_interrupted, writable_output
 from ichain_cli.errors import EXIT_FAILED, UsageError, did_you_mean
 from ichain_cli.execute import Policy, RunResult, TrackPolicy, reset, run
 from ichain_cli.plan.follow import Level, build_levels, chain_to, chain_top
@@ -62,16 +62,21 @@ def open_chain(spec: Pipeline, store: Path) -> tuple[Store, list[Level]]:
 
 
 def rerun_target(text: str | None, record: Path | None, json_out: bool) -> RerunTarget:
+    """Where the run's trace goes, and `--record`'s file, both checked writable before any work."""
+    if record is not None:
+        writable_output(record, "--record")
     if text is not None:
         target = parse_target(text)
         if target.kind == "spawn":
             check_display("--rerun spawn")  # before any work: rerun itself would retry for ~20 s
         elif target.kind == "connect":
             check_listening(target.arg)  # type: ignore[arg-type]
+        elif target.kind == "save":
+            writable_output(Path(target.arg), "--rerun")  # type: ignore[arg-type]
         return target
     if record is None or json_out:
         return RerunTarget("none")
-    return RerunTarget("save", str(record.with_suffix(".rrd")))
+    return RerunTarget("save", str(writable_output(record.with_suffix(".rrd"), "--record")))
 
 
 @contextlib.contextmanager

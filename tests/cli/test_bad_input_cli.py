@@ -139,3 +139,18 @@ def test_a_failed_learn_into_a_new_store_leaves_no_folder_and_an_old_store_as_it
     (old / "notes.txt").write_text("mine")
     result = runner.invoke(app, ["learn", "car_game", str(bad), "--store", str(old)])
     assert result.exit_code == 2 and (old / "notes.txt").read_text() == "mine"
+
+
+@pytest.mark.parametrize("args, expected", [
+    (["plan", "car_game", "--task", "circle", "--store", "nowhere", "--out", "{folder}"], "--out: {folder} is a folder"),
+    (["plan", "car_game", "--task", "circle", "--store", "nowhere", "--out", "/proc/p.json"], "--out: cannot write /proc/p.json"),
+    (["execute", "car_game", "--task", "circle", "--store", "nowhere", "--record", "{folder}"], "--record: {folder} is a folder"),
+    (["execute", "car_game", "--task", "circle", "--store", "nowhere", "--record", "/proc/run.mcap"],
+     "--record: cannot write /proc/run.mcap"),
+])
+def test_outputs_that_cannot_be_written_are_refused_before_any_work(tmp_path, args, expected):
+    folder = tmp_path / "taken.json"
+    folder.mkdir()
+    result = runner.invoke(app, [a.format(folder=folder) for a in args])
+    assert result.exit_code == 2 and expected.format(folder=folder) in result.stderr and "Traceback" not in result.output
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["taken.json"] and not any(folder.iterdir())
