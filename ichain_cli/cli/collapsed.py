@@ -6,6 +6,7 @@ import contextlib
 import hashlib
 import math
 import os
+import stat
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
@@ -64,6 +65,12 @@ def load_policy(policy: PolicyFile, plan_file: Path, actions: int) -> np.ndarray
     side = plan_file.parent / policy.file
     shown = str(side)
     try:
+        info = side.stat()
+        if not stat.S_ISREG(info.st_mode):   # a FIFO or /dev/zero would be read without end
+            raise PlanError("the plan's policy is not a regular file", file=shown)
+        if info.st_size > 4 * math.prod(policy.shape) + 4096:   # int32 entries and the .npy header
+            raise PlanError(f"the policy file is {info.st_size:,} bytes, more than an int32 array of shape "
+                            f"{policy.shape} takes", file=shown, hint="make the plan again with ichain plan")
         data = side.read_bytes()
     except OSError as err:
         raise PlanError(f"cannot read the plan's policy: {err.strerror}", file=shown,

@@ -18,14 +18,16 @@ import io
 import json
 import os
 import platform
-from pathlib import Path
+import re
+import stat
 from collections.abc import Callable, Iterator
+from pathlib import Path
 from typing import Any
 
 import numpy as np
+import sklearn
 import skops
 import skops.io as sio
-import sklearn
 from pydantic import ValidationError
 
 from ichain_cli import __version__
@@ -87,6 +89,36 @@ def load_model(data: bytes, shown: str) -> Any:
         raise StoreError(f"cannot load model ({type(err).__name__}: {err})", file=shown) from err
 
 
+OWN_FILE = re.compile(r"\.?[0-9a-f]{64}\.(skops|npy)(\.\d+\.tmp)?")   # what save_store writes (and its temporaries)
+MAX_FILE_BYTES = 1 << 30   # a model or array file larger than this is not one ichain wrote (they are MBs)
+
+
+def _inside(root: Path, path: Path) -> bool:
+    """Whether `path`, symlinks resolved, lies in the store's own models/ or data/ folder."""
+    real = path.resolve()
+    return any(real.is_relative_to((root / folder).resolve()) and (root / folder).resolve().is_relative_to(root.resolve())
+               for folder in (MODELS, DATA))
+
+
+def read_store_file(root: Path, relative: str, what: str) -> bytes:
+    """The bytes of a file the manifest names, read only if it is a regular file inside the store's models/
+    or data/ (no absolute path, no `..`, no symlink out: a manifest's checksum can be recomputed by anyone
+    who edits it) and no larger than MAX_FILE_BYTES (a FIFO or /dev/zero would be read without end)."""
+    path = root / relative
+    if not _inside(root, path):
+        raise StoreError(f"{what} file {relative!r} lies outside the store's {MODELS}/ and {DATA}/", file=str(root),
+                         hint="the manifest was edited; relearn with ichain learn --refit")
+    try:
+        info = path.stat()
+        if not stat.S_ISREG(info.st_mode):
+            raise StoreError(f"{what} file is not a regular file", file=str(path))
+        if info.st_size > MAX_FILE_BYTES:
+            raise StoreError(f"{what} file is {info.st_size:,} bytes, more than any ichain writes", file=str(path))
+        return path.read_bytes()
+    except OSError as err:
+        raise StoreError(f"{what} file missing or unreadable: {err.strerror}", file=str(path)) from err
+
+
 class Store:
     """An opened model store: the manifest, and models loaded (and verified) on first use."""
 
@@ -98,10 +130,7 @@ class Store:
     def model(self, entry: ModelEntry) -> Any:
         if entry.file not in self._models:
             path = self.root / entry.file
-            try:
-                data = path.read_bytes()
-            except OSError as err:
-                raise StoreError(f"model file missing or unreadable: {err.strerror}", file=str(path)) from err
+            data = read_store_file(self.root, entry.file, "model")
             if _sha256(data) != entry.sha256:
                 raise StoreError("model file was changed since it was written (sha256 mismatch)", file=str(path),
                                  hint="the store is damaged or edited; relearn with ichain learn --refit")
@@ -113,10 +142,7 @@ class Store:
         if entry.support is None:
             return None
         path = self.root / entry.support.file
-        try:
-            data = path.read_bytes()
-        except OSError as err:
-            raise StoreError(f"support file missing or unreadable: {err.strerror}", file=str(path)) from err
+        data = read_store_file(self.root, entry.support.file, "support")
         if _sha256(data) != entry.support.sha256:
             raise StoreError("support file was changed since it was written (sha256 mismatch)", file=str(path),
                              hint="the store is damaged or edited; relearn with ichain learn --refit")
@@ -215,6 +241,10 @@ def save_store(root: str | Path, manifest: Manifest, blobs: dict[str, bytes]) ->
     root = Path(root)
     for folder in (MODELS, DATA):
         (root / folder).mkdir(parents=True, exist_ok=True)
+        if not (root / folder).resolve().is_relative_to(root.resolve()):
+            raise StoreError(f"{folder}/ leads outside the store (a symlink to {(root / folder).resolve()})",
+                             file=str(root), hint="the store writes and deletes only its own files; "
+                                                  "make it a plain folder")
     for rel, data in blobs.items():
         target = root / rel
         if not target.exists() or _sha256(target.read_bytes()) != _sha256(data):
@@ -225,6 +255,8 @@ def save_store(root: str | Path, manifest: Manifest, blobs: dict[str, bytes]) ->
     referenced = {f for e in manifest.entries() for f in e.files()}
     for folder in (MODELS, DATA):
         for stale in (root / folder).iterdir():
-            if f"{folder}/{stale.name}" not in referenced:
+            # only what the store writes: content-addressed files; a file of another name is not its to delete
+            if f"{folder}/{stale.name}" not in referenced and stale.is_file() and not stale.is_symlink() \
+                    and OWN_FILE.fullmatch(stale.name):
                 stale.unlink(missing_ok=True)
     return Store(root, Manifest.model_validate(payload))

@@ -269,3 +269,18 @@ def test_a_policy_that_indexes_no_action_is_refused(policy, tmp_path):
     np.save(side, ok, allow_pickle=False)
     good = PolicyFile(file=side.name, sha256=hashlib.sha256(side.read_bytes()).hexdigest(), shape=[1, 2])
     assert load_policy(good, tmp_path / "p.json", actions=3).tolist() == [[0, 2]]
+
+
+def test_a_policy_file_that_is_a_fifo_or_too_large_is_refused_unread(tmp_path):
+    import os
+
+    from ichain_cli.cli.collapsed import load_policy
+    from ichain_cli.plan.planfile import PolicyFile
+    fifo = tmp_path / "f.policy.npy"
+    os.mkfifo(fifo)
+    with pytest.raises(PlanError, match="not a regular file"):
+        load_policy(PolicyFile(file=fifo.name, sha256="0" * 64, shape=[2]), tmp_path / "f.json", actions=3)
+    big = tmp_path / "b.policy.npy"
+    big.write_bytes(b"\0" * 100_000)
+    with pytest.raises(PlanError, match="100,000 bytes, more than an int32 array of shape"):
+        load_policy(PolicyFile(file=big.name, sha256="0" * 64, shape=[2]), tmp_path / "b.json", actions=3)

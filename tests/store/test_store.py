@@ -152,11 +152,52 @@ def test_saving_drops_files_no_longer_referenced(slider_store, tmp_path):
     root = tmp_path / "s"
     first = learn(p, seg)
     save_store(root, first.manifest, first.blobs)
-    stray = root / "models" / "leftover.skops"
-    stray.write_bytes(b"from a crashed run")
+    stray = root / "models" / ("ab" * 32 + ".skops")          # a model an older manifest named
+    stray.write_bytes(b"no longer referenced")
+    crashed = root / "models" / f".{'cd' * 32}.skops.4242.tmp"  # a write a crashed run left
+    crashed.write_bytes(b"half")
+    mine = root / "models" / "notes.txt"                     # not the store's: never deleted
+    mine.write_text("keep")
     store = save_store(root, first.manifest, {})
-    assert not stray.exists()
+    assert not stray.exists() and not crashed.exists() and mine.read_text() == "keep"
     store.verify()
+
+
+def test_files_the_manifest_names_stay_inside_the_store_and_are_plain_files(slider_store, tmp_path):
+    """The checksum detects accidents, not tampering (anyone may recompute it): paths are confined anyway."""
+    root = _copy(slider_store[2], tmp_path / "s")
+    payload = json.loads((root / MANIFEST).read_text())
+    entry = payload["edges"]["hand/block"]["models"]["forward"]
+    outside = tmp_path / "outside_model.skops"
+    outside.write_bytes((root / entry["file"]).read_bytes())
+    for planted in ("models/../../outside_model.skops", str(outside)):
+        entry["file"] = planted
+        payload["checksum"] = manifest_checksum(payload)
+        (root / MANIFEST).write_text(json.dumps(payload))
+        with pytest.raises(StoreError, match="lies outside the store's models/ and data/"):
+            open_store(root).verify()
+    fifo = root / "models" / ("ef" * 32 + ".skops")
+    os.mkfifo(fifo)
+    entry["file"] = f"models/{fifo.name}"
+    payload["checksum"] = manifest_checksum(payload)
+    (root / MANIFEST).write_text(json.dumps(payload))
+    with pytest.raises(StoreError, match="model file is not a regular file"):   # not read: it would never end
+        open_store(root).verify()
+
+
+def test_a_models_folder_linked_elsewhere_is_refused_and_nothing_there_is_deleted(slider_store, tmp_path):
+    p, seg, _ = slider_store
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    precious = elsewhere / ("12" * 32 + ".skops")
+    precious.write_bytes(b"someone else's")
+    root = tmp_path / "s"
+    root.mkdir()
+    (root / "models").symlink_to(elsewhere)
+    result = learn(p, seg)
+    with pytest.raises(StoreError, match="models/ leads outside the store"):
+        save_store(root, result.manifest, result.blobs)
+    assert precious.read_bytes() == b"someone else's"
 
 
 def test_numeric_inverse_follows_its_forward_model(slider_store, tmp_path):
