@@ -112,8 +112,8 @@ def test_saved_tracks_load_as_tracks(tmp_path, car):
         path = save_track(tmp_path / "tracks" / f"{kind}.csv", points)
         assert path.read_text().startswith("x,y\n")
         assert np.array_equal(load_track(path, car, "car"), points)      # exactly, float for float
-    save_track(tmp_path / "tracks" / "smooth.csv", np.array([[1.0, 2.0]]))  # replaces the old file
-    assert load_track(tmp_path / "tracks" / "smooth.csv", car, "car").tolist() == [[1.0, 2.0]]
+    save_track(tmp_path / "tracks" / "smooth.csv", np.array([[1.0, 2.0], [3.0, 4.0]]))  # replaces the old file
+    assert load_track(tmp_path / "tracks" / "smooth.csv", car, "car").tolist() == [[1.0, 2.0], [3.0, 4.0]]
     assert sorted(p.name for p in (tmp_path / "tracks").iterdir()) == ["polyline.csv", "smooth.csv"]  # no temp left
     with pytest.raises(ValueError, match="non-empty"):
         save_track(tmp_path / "bad.csv", np.array([[np.nan, 1.0]]))
