@@ -13,7 +13,7 @@ import gymnasium as gym
 import numpy as np
 import pandas as pd
 
-from ichain_cli.errors import EXIT_FAILED, SimulatorError, TrackError
+from ichain_cli.errors import EXIT_FAILED, EXIT_INTERRUPTED, SimulatorError, TrackError
 from ichain_cli.logs.frames import Step
 from ichain_cli.plan.follow import ChainController, build_levels, tracking_error
 from ichain_cli.plan.goals import Goal, NoPlanError, task_goals
@@ -136,7 +136,8 @@ def run(env: gym.Env, p: Pipeline, policy: Policy, obs: Obs, info: dict[str, Any
     is observed, plan.status; a chain's edges always on without one), the policy's command, the step
     recorded and shown to the observer, the simulator stepped (within `step_timeout` seconds) and its
     answer checked. Stops when the policy is done, after `max_steps`, or where nothing learned goes on or
-    the simulator fails: the steps so far are kept, with the failure. The simulator's info is kept as it
+    the simulator fails or the run is interrupted (KeyboardInterrupt: Ctrl-C): the steps so far are kept,
+    with the failure. The simulator's info is kept as it
     came (`infos`), for a recording to take ground-truth labels from (record.record_run); nothing here
     reads them."""
     status = status if status is not None else ChainLabels(p)
@@ -160,39 +161,48 @@ def run(env: gym.Env, p: Pipeline, policy: Policy, obs: Obs, info: dict[str, Any
         reported = len(policy.events)
 
     for k in range(max_steps):
-        start = time.perf_counter() - estimating
+        pending = False   # a command sent whose answer has not come back
         try:
-            action = policy.act(obs, labels)
-        except NoPlanError as err:  # stop here, keeping the run so far (recorded and traced like any other)
-            failure, failure_code = err.message(), err.exit_code
-            break
-        finally:
-            report()
-        if action is None:
-            done = True
-            break
-        command, planned = action
-        compute.append(time.perf_counter() - start)
-        steps.append(Step(float(info["time"]), obs, dict(labels), command))
-        infos.append(info)
-        if observer is not None:
-            observer.on_step(k, steps[-1], planned)
-        try:
-            after, _, terminated, truncated, answer = call_simulator(env.step, f"step {k + 1}", command,
-                                                                     timeout=step_timeout)
-            check_observation(p, after, f"step {k + 1}")
-            check_info(p, answer, f"step {k + 1}", labels=False)
-        except SimulatorError as err:
-            failure, failure_code = err.message(), err.exit_code
-            steps.pop()  # its command never took effect: the run ends in the state it was issued from
-            infos.pop()
-            break
-        obs, info = after, answer
-        begin = time.perf_counter()
-        labels = status.update(obs, info)
-        estimating = time.perf_counter() - begin
-        policy.observe(obs)
-        if terminated or truncated:
+            start = time.perf_counter() - estimating
+            try:
+                action = policy.act(obs, labels)
+            except NoPlanError as err:  # stop here, keeping the run so far (recorded and traced like any other)
+                failure, failure_code = err.message(), err.exit_code
+                break
+            finally:
+                report()
+            if action is None:
+                done = True
+                break
+            command, planned = action
+            compute.append(time.perf_counter() - start)
+            steps.append(Step(float(info["time"]), obs, dict(labels), command))
+            infos.append(info)
+            pending = True
+            if observer is not None:
+                observer.on_step(k, steps[-1], planned)
+            try:
+                after, _, terminated, truncated, answer = call_simulator(env.step, f"step {k + 1}", command,
+                                                                         timeout=step_timeout)
+                check_observation(p, after, f"step {k + 1}")
+                check_info(p, answer, f"step {k + 1}", labels=False)
+            except SimulatorError as err:
+                failure, failure_code = err.message(), err.exit_code
+                steps.pop()  # its command never took effect: the run ends in the state it was issued from
+                infos.pop()
+                break
+            obs, info = after, answer
+            pending = False
+            begin = time.perf_counter()
+            labels = status.update(obs, info)
+            estimating = time.perf_counter() - begin
+            policy.observe(obs)
+            if terminated or truncated:
+                break
+        except KeyboardInterrupt:   # Ctrl-C, or SIGTERM where the caller turns it into one: keep the run so far
+            kept = len(steps) - pending
+            del steps[kept:], infos[kept:], compute[kept:]
+            failure, failure_code = f"interrupted at step {k + 1}: the {kept} steps before it are kept", EXIT_INTERRUPTED
             break
     if failure is not None and observer is not None:
         observer.on_event(failure)

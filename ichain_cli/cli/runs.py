@@ -4,6 +4,8 @@ run of a policy in the closed loop — traced, recorded and reported the same wa
 from __future__ import annotations
 
 import contextlib
+import signal
+import threading
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -136,11 +138,26 @@ def track_job(levels: list[Level], waypoints: np.ndarray, controller: TrackContr
                waypoints=waypoints, path_object=levels[-1].obj, head=head or {}, say=say or (lambda result: None))
 
 
+@contextlib.contextmanager
+def sigterm_interrupts() -> Iterator[None]:
+    """While the closed loop runs, SIGTERM acts as Ctrl-C: the run stops, and what it did is recorded."""
+    def interrupt(signum: int, frame: Any) -> None:
+        raise KeyboardInterrupt
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGTERM, interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 def run_job(spec: Pipeline, st: Store, job: Job, env: gym.Env, *, seed: int, record: Path | None, target: RerunTarget,
             step_timeout: float | None = None) -> tuple[RunResult, ExecutionTrace | None]:
     """Reset, run the job's policy in the closed loop (execute.run) traced to `target`, record it."""
     with traced(target, spec, st, job.variables, seed=seed, name=job.name, start=job.start, waypoints=job.waypoints,
-                path_object=job.path_object) as trace:
+                path_object=job.path_object) as trace, sigterm_interrupts():
         obs, info = reset(env, spec, seed, job.task)
         result = run(env, spec, job.policy, obs, info, status=job.status, max_steps=job.max_steps, observer=trace,
                      step_timeout=step_timeout)

@@ -201,6 +201,32 @@ def test_a_plan_waypoint_outside_the_range_is_refused_on_execute(tmp_path, car_s
     assert result.exit_code == 2 and "waypoints[3]: waypoint x = 1e+06 is outside car.x's range" in result.stderr
 
 
+def test_an_interrupted_run_is_recorded_up_to_the_interruption(tmp_path, monkeypatch, car_store):
+    """Ctrl-C (or SIGTERM, turned into it) during execute --record: the steps so far are a valid log and
+    trace, exit 130, one line saying where it stopped."""
+    from ichain_cli.logs.reader import read_episode
+
+    monkeypatch.syspath_prepend(str(FIXTURES))
+    record = tmp_path / "run.mcap"
+    result = runner.invoke(app, ["execute", "car_game", "--task", "circle", "--store", str(car_store),
+                                 "--sim", "faultsim:InterruptedCar", "--record", str(record)])
+    assert result.exit_code == 130, result.output
+    assert "error: interrupted at step 6: the 5 steps before it are kept" in result.stderr
+    assert "Traceback" not in result.output
+    assert read_episode(record, load_pipeline("car_game")).n_transitions == 5
+    assert record.with_suffix(".rrd").is_file()
+
+
+def test_sigterm_during_a_run_stops_it_like_ctrl_c():
+    import os
+    import signal
+
+    from ichain_cli.cli.runs import sigterm_interrupts
+    with pytest.raises(KeyboardInterrupt), sigterm_interrupts():
+        os.kill(os.getpid(), signal.SIGTERM)
+    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL   # put back afterwards
+
+
 def test_short_end_to_end_run_is_recorded_and_learnable(tmp_path, car_store):
     store = car_store
     track = tmp_path / "line.csv"
