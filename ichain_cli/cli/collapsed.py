@@ -20,6 +20,7 @@ from ichain_cli.plan.collapsed import (
     Collapsed,
     CollapsedPolicy,
     TensorCache,
+    check_chain_size,
     grids_for,
     level_tables,
     parse_bins,
@@ -99,6 +100,7 @@ def plan_collapsed(spec: Pipeline, task: str | None, st: Store, levels: list[Lev
     counts = dict(spec.tasks[name].bins)
     counts.update(parse_bins(spec, bins))
     commands, grids = grids_for(spec, [lv.obj for lv in levels], counts)
+    check_chain_size(commands, grids, [lv.obj for lv in levels])
     cache_dir = cache if cache is not None else store / "cache" / "levels"
     tables = level_tables(levels, commands, grids,
                           lambda lv: (lambda X, e=lv.forward: predict(st.model(e), e, X)), TensorCache(cache_dir))

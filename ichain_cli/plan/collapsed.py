@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
 import time
 from collections.abc import Callable
@@ -57,6 +58,24 @@ def parse_bins(p: Pipeline, items: list[str], where: str = "--bins") -> dict[str
                             where=where)
         out[name.strip()] = int(count)
     return out
+
+
+MAX_BYTES = 4 << 30   # what a chain's level tensors, or value iteration over its joint states, may hold
+
+
+def check_chain_size(commands: Grid, grids: list[Grid], objects: list[str], where: str = "--bins") -> None:
+    """Refuse, before anything is allocated, grids whose level tensors (predecessor x cells x cells each) or
+    joint value arrays (about three of actions x joint states) would pass MAX_BYTES, saying how much."""
+    before = [commands.size, *(g.size for g in grids[:-1])]
+    tensors = 8 * sum(b * g.size * g.size for b, g in zip(before, grids))
+    joint = math.prod(g.size for g in grids)
+    values = 3 * 8 * commands.size * joint
+    if max(tensors, values) > MAX_BYTES:
+        sizes = " x ".join(f"{o} {g.size:,}" for o, g in zip(objects, grids))
+        raise PlanError(f"the grids make {joint:,} joint states ({sizes}) x {commands.size:,} commands: the level "
+                        f"tensors would hold {tensors / 2**30:,.1f} GiB and value iteration {values / 2**30:,.1f} GiB "
+                        f"(at most {MAX_BYTES / 2**30:.0f} GiB)", where=where,
+                        hint="coarser --bins, or --collapse-top to solve fewer levels")
 
 
 def grids_for(p: Pipeline, chain: list[str], bins: dict[str, int]) -> tuple[Grid, list[Grid]]:

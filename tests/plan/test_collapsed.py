@@ -212,3 +212,12 @@ def test_a_region_smaller_than_a_cell_is_refused(car):
     table = LevelTable("car", screen, screen, np.full((4, 4, 4), 0.25), "k", False, 1.0)
     with pytest.raises(PlanError, match="no cell of car's grid lies wholly inside"):
         solve(car, "reach_corner", [table])
+
+
+def test_grids_too_large_for_memory_are_refused_before_anything_is_allocated(learned_car_store, tmp_path):
+    result = runner.invoke(app, ["plan", "car_game", "--task", "reach_corner", "--store", str(learned_car_store),
+                                 "--method", "collapsed", "--bins", "car.x=100000000", "--out", str(tmp_path / "p.json"),
+                                 "--cache", str(tmp_path / "cache")])
+    assert result.exit_code == 2 and "Traceback" not in result.output
+    assert "--bins: the grids make 15,000,000,000,000 joint states" in result.stderr and "at most 4 GiB" in result.stderr
+    assert not (tmp_path / "cache").exists()
