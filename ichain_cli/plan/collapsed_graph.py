@@ -41,7 +41,7 @@ from ichain_cli.plan.status import InteractionFilter
 from ichain_cli.spec import Interaction, Pipeline, Task, parse_condition
 from ichain_cli.store.manifest import Manifest, ModelEntry
 
-CACHE_FORMAT = "ichain-graph-table/1"   # part of every cache key: bump it when a table's making changes
+CACHE_FORMAT = "ichain-graph-table/2"   # part of every cache key: bump it when a table's making changes
 WITHIN = 16             # states per cell the tables average over
 POINTS_PER_EDGE = 12    # robot points per robot edge of the sub-graph ...
 POINTS_ELSEWHERE = 8    # ... and from everywhere else the robot went
