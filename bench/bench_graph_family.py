@@ -44,12 +44,11 @@ from bench_family import THREAD_VARS, _fmt, _limit_threads, cached_store, log_st
 from graph_family import FAMILIES, describe, draw  # noqa: E402
 
 from ichain_cli.execute import reset, run, run_goal_task  # noqa: E402
-from ichain_cli.plan.collapsed import TensorCache  # noqa: E402
+from ichain_cli.plan.collapsed import TensorCache, object_grids  # noqa: E402
 from ichain_cli.plan.collapsed_graph import (  # noqa: E402
     build_graph,
     check_size,
     graph_policy,
-    grids_for_graph,
     robot_points,
     solve,
     subgraph,
@@ -134,7 +133,7 @@ JUDGES = {"hot_water": judge_hot_water, "heat_food": judge_heat_food, "heat_tank
 def collapsed_policy(p: Pipeline, task: str, st: Store) -> tuple[Callable[[], Any], dict[str, Any]]:
     """The task's collapsed graph MDP from the member's store, solved: a maker of its policy, and the sizes."""
     objects, edges = subgraph(p, task)
-    cells = [robot_points(p, st.manifest, st.support, edges), *grids_for_graph(p, objects[1:], dict(p.tasks[task].bins))]
+    cells = [robot_points(p, st.manifest, st.support, edges), *object_grids(p, objects[1:], dict(p.tasks[task].bins))]
     joint, actions = check_size(cells, objects, len(edges), where="bench")
     start = time.perf_counter()
     built = build_graph(p, task, objects, edges, st.manifest, st.model, st.support, cells, TensorCache(None))

@@ -11,7 +11,7 @@ from ichain_cli.cli.common import emit_json, out_console
 from ichain_cli.cli.runs import Job
 from ichain_cli.errors import PlanError, UsageError, did_you_mean
 from ichain_cli.execute import RunResult
-from ichain_cli.plan.collapsed import TensorCache, parse_bins
+from ichain_cli.plan.collapsed import TensorCache, object_grids, parse_bins
 from ichain_cli.plan.collapsed_graph import (
     TOL,
     WITHIN,
@@ -19,13 +19,13 @@ from ichain_cli.plan.collapsed_graph import (
     build_graph,
     check_size,
     graph_policy,
-    grids_for_graph,
     robot_points,
     solve,
     subgraph,
     task_conditions,
 )
 from ichain_cli.plan.discretize import Grid
+from ichain_cli.plan.goals import width
 from ichain_cli.plan.planfile import GraphCollapsedPlan, PlanGrid, PlanPoints, save_plan
 from ichain_cli.plan.status import InteractionFilter
 from ichain_cli.spec import Pipeline
@@ -65,7 +65,7 @@ def plan_collapsed_graph(spec: Pipeline, task: str | None, st: Store, store: Pat
     objs, edges = subgraph(spec, name, names)
     counts = dict(spec.tasks[name].bins)
     counts.update(parse_bins(spec, bins))
-    cells = [robot_points(spec, st.manifest, st.support, edges), *grids_for_graph(spec, objs[1:], counts)]
+    cells = [robot_points(spec, st.manifest, st.support, edges), *object_grids(spec, objs[1:], counts)]
     joint, actions = check_size(cells, objs, len(edges), where="--bins" if names is None else "--objects")
     sizes = " x ".join(f"{o} {c.size}" for o, c in zip(objs, cells))
     if not json_out:
@@ -120,8 +120,7 @@ def graph_job(spec: Pipeline, made: GraphCollapsedPlan, plan_file: Path, st: Sto
         raise PlanError(f"the plan's task '{made.task}' is no longer in pipeline {spec.name}", file=shown)
     check_graph_models(made, st.manifest, shown)
     points = PointSet(tuple(made.robot.variables), np.array(made.robot.points, dtype=float),
-                      np.array([float(v.range[1] - v.range[0]) if v.range and v.type != "bool" else 1.0
-                                for v in spec.objects[spec.robot].variables.values()]))
+                      np.array([width(v) for v in spec.objects[spec.robot].variables.values()]))
     grids = [Grid(tuple(g.variables), tuple(np.array(e) for e in g.edges)) for g in made.grids]
     want = [points.size, *(g.size for g in grids), *(2 for _ in made.edges)]
     if made.policy.shape != want:

@@ -26,6 +26,7 @@ from ichain_cli.plan.discretize import Grid, dependence, level_tensor, removable
 from ichain_cli.plan.follow import ChainController, Level
 from ichain_cli.plan.mdp import ChainMDP, solve_chain
 from ichain_cli.spec import Pipeline, Task
+from ichain_cli.store.manifest import ModelEntry
 
 CACHE_FORMAT = "ichain-level-tensor/1"   # part of every cache key: bump it when level_tensor changes
 DEFAULT_BINS = 10
@@ -78,11 +79,24 @@ def check_chain_size(commands: Grid, grids: list[Grid], objects: list[str], wher
                         hint="coarser --bins, or --collapse-top to solve fewer levels")
 
 
+def _of(bins: dict[str, int], obj: str) -> dict[str, int]:
+    return {k.split(".", 1)[1]: n for k, n in bins.items() if k.split(".", 1)[0] == obj}
+
+
+def object_grids(p: Pipeline, objects: list[str], bins: dict[str, int]) -> list[Grid]:
+    """One grid per object from `object.variable` bin counts (default 10)."""
+    return [Grid.from_spec(p, obj, _of(bins, obj)) for obj in objects]
+
+
 def grids_for(p: Pipeline, chain: list[str], bins: dict[str, int]) -> tuple[Grid, list[Grid]]:
     """(the command grid, one grid per chain object) from `object.variable` bin counts (default 10)."""
-    def of(obj: str) -> dict[str, int]:
-        return {k.split(".", 1)[1]: n for k, n in bins.items() if k.split(".", 1)[0] == obj}
-    return command_grid(p, of("command")), [Grid.from_spec(p, obj, of(obj)) for obj in chain]
+    return command_grid(p, _of(bins, "command")), object_grids(p, chain, bins)
+
+
+def noise_sd(entry: ModelEntry, n: int) -> np.ndarray:
+    """A model's noise per output (the residual covariance's diagonal); zeros without one."""
+    cov = entry.noise_covariance
+    return np.sqrt(np.clip(np.diag(np.asarray(cov, dtype=float)), 0.0, None)) if cov else np.zeros(n)
 
 
 # --- level tensors, cached by the model's fingerprint (Sect. 3.2.1's precomputation) ------------------
@@ -145,8 +159,7 @@ def level_tables(levels: list[Level], commands: Grid, grids: list[Grid], forward
     tables = []
     for k, (level, grid) in enumerate(zip(levels, grids)):
         before = commands if k == 0 else grids[k - 1]
-        cov = level.forward.noise_covariance
-        sd = np.sqrt(np.clip(np.diag(np.asarray(cov, dtype=float)), 0.0, None)) if cov else np.zeros(len(grid.variables))
+        sd = noise_sd(level.forward, len(grid.variables))
         key = tensor_key(level.forward.sha256, before, grid, sd)
         T = cache.get(key, (before.size, grid.size, grid.size))
         cached = T is not None

@@ -32,10 +32,16 @@ import numpy as np
 
 from ichain_cli.errors import PlanError, SpecError, did_you_mean
 from ichain_cli.learn.fit import predict, predict_proba
-from ichain_cli.plan.collapsed import TensorCache
-from ichain_cli.plan.discretize import Grid, cell_average, integral, switch_table, transition_tensor
+from ichain_cli.plan.collapsed import TensorCache, noise_sd
+from ichain_cli.plan.discretize import (
+    Grid,
+    cell_average,
+    integral,
+    switch_table,
+    transition_tensor,
+)
 from ichain_cli.plan.follow import ChainController, build_levels
-from ichain_cli.plan.goals import Goal, goal_from_condition
+from ichain_cli.plan.goals import Goal, goal_from_condition, width
 from ichain_cli.plan.mdp import GraphEdge, GraphMDP, solve_graph
 from ichain_cli.plan.status import InteractionFilter
 from ichain_cli.spec import Interaction, Pipeline, Task, parse_condition
@@ -75,11 +81,6 @@ class PointSet:
 
     def cell(self, state: np.ndarray) -> int:
         return int(np.argmin((((self.points - np.asarray(state, dtype=float)) / self.scale) ** 2).sum(axis=1)))
-
-
-def _scale(p: Pipeline, obj: str) -> np.ndarray:
-    return np.array([float(v.range[1] - v.range[0]) if v.range and v.type != "bool" else 1.0
-                     for v in p.objects[obj].variables.values()])
 
 
 # --- the sub-graph ---------------------------------------------------------------------------------
@@ -143,7 +144,7 @@ def robot_points(p: Pipeline, manifest: Manifest, support: Support, edges: list[
 
     robot = p.robot
     variables = list(p.objects[robot].variables)
-    scale = _scale(p, robot)
+    scale = np.array([width(v) for v in p.objects[robot].variables.values()])
     groups: list[tuple[np.ndarray, int]] = []
     for e in edges:
         if e.from_ != robot or e.name not in manifest.edges:
@@ -258,11 +259,6 @@ def _key(entry: ModelEntry, what: str, sources: np.ndarray, grid: Grid, noise: n
     return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()
 
 
-def _sd(entry: ModelEntry, n: int) -> np.ndarray:
-    cov = entry.noise_covariance
-    return np.sqrt(np.clip(np.diag(np.asarray(cov, dtype=float)), 0.0, None)) if cov else np.zeros(n)
-
-
 class _Tables:
     """Transition and switching tables from stored models, through the cache."""
 
@@ -299,7 +295,7 @@ class _Tables:
         names = [f"{dst}.{v}[t]" for v in grid.variables]
         if src is not None:
             names += [f"{src}.{v}[t+1]" for v in self.p.objects[src].variables]
-        sd = _sd(entry, len(grid.variables))
+        sd = noise_sd(entry, len(grid.variables))
         gated = "gated by support " + (entry.support.sha256 if entry.support else "none") if gate else "ungated"
         key = _key(entry, f"transition, {gated}", sources, grid, sd, self.within)
         forward = self._model(entry, names, proba=False)
@@ -333,12 +329,6 @@ class _Tables:
             gate = cell_average(lambda X: believed.seen_switching(f"{src}/{dst}", X[:, cols]), sources, grid)
             return P * gate   # at the cells' centres: the successor's discrete values count, its continuous ones not
         return self._through(key, (len(sources), grid.size), make)
-
-
-def grids_for_graph(p: Pipeline, objects: list[str], bins: dict[str, int]) -> list[Grid]:
-    def of(obj: str) -> dict[str, int]:
-        return {k.split(".", 1)[1]: n for k, n in bins.items() if k.split(".", 1)[0] == obj}
-    return [Grid.from_spec(p, obj, of(obj)) for obj in objects]
 
 
 def build_graph(p: Pipeline, task_name: str, objects: list[str], edges: list[Interaction], manifest: Manifest,

@@ -24,6 +24,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from ichain_cli.learn.fit import predict, predict_proba
+from ichain_cli.plan.goals import width
 from ichain_cli.spec import Pipeline, Variable
 from ichain_cli.store.manifest import Manifest, ModelEntry
 
@@ -183,8 +184,7 @@ class InteractionFilter:
 
     def _resolution(self, entry: ModelEntry) -> np.ndarray:
         """`plan_resolution` of each input's range (of 1 for a boolean or an unbounded one)."""
-        return self.settings.plan_resolution * np.array([float(v.range[1] - v.range[0]) if v.range and v.type != "bool"
-                                                         else 1.0 for v in self._variables(entry)])
+        return self.settings.plan_resolution * np.array([width(v) for v in self._variables(entry)])
 
     def _discrete(self, entry: ModelEntry) -> np.ndarray:
         """Which of a model's inputs are integers or booleans."""

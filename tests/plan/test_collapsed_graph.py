@@ -8,20 +8,19 @@ import json
 import numpy as np
 import pandas as pd
 import pytest
+from conftest import FIXTURES
 from typer.testing import CliRunner
 
-from conftest import FIXTURES
 from ichain_cli.cli import app
 from ichain_cli.errors import PlanError, SpecError
 from ichain_cli.learn.fit import learn, predict_proba
 from ichain_cli.learn.segment import segment
 from ichain_cli.logs.frames import Episode
-from ichain_cli.plan.collapsed import TensorCache
+from ichain_cli.plan.collapsed import TensorCache, object_grids
 from ichain_cli.plan.collapsed_graph import (
     PointSet,
     build_graph,
     check_size,
-    grids_for_graph,
     robot_points,
     subgraph,
 )
@@ -76,7 +75,7 @@ def lamp_store(lamp, tmp_path_factory):
 def _cells(lamp, points=(0.2, 0.65, 0.9)):
     scale = np.ones(1)
     return [PointSet(("x",), np.array(points)[:, None], scale),
-            *grids_for_graph(lamp, ["switch", "lamp"], dict(lamp.tasks["warm"].bins))]
+            *object_grids(lamp, ["switch", "lamp"], dict(lamp.tasks["warm"].bins))]
 
 
 def _by_hand(lamp, lamp_store, cells) -> GraphMDP:
