@@ -4,10 +4,11 @@ were before issue #18 (einsum for dense levels, a Python loop of sparse products
 sparse ones: the baseline, measured in the same run, with the speed-up over it), dense value iteration
 on `collapse_chain`'s flat MDP, and pymdptoolbox's `ValueIteration` (if installed: pip install
 pymdptoolbox), at joint sizes from 10^3 up; the flat ones stop where their (A, S*, S*) matrices would
-not fit in --flat-limit-gb. Dense three-level chains, then sparse banded ones (--band states either
-side of the diagonal possible, scipy.sparse levels).
+not fit in --flat-limit-gb. Dense three-level chains (random rows: they forget their start in a step
+or two), sticky dense ones (each level keeps its state with probability --stay: slow to forget), then
+sparse banded ones (--band states either side of the diagonal possible, scipy.sparse levels).
 
-Run: .venv/bin/python bench/bench_mdp.py [--max 1e7] [--sparse-max 1e6] [--actions 5] [--gamma 0.9] [--tol 1e-4]
+Run: .venv/bin/python bench/bench_mdp.py [--min 1e3] [--max 1e7] [--sparse-max 1e6] [--sticky-max 1e7] [--stay 0.9] [--actions 5] [--gamma 0.9] [--tol 1e-4]
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
-from ichain_cli.plan.mdp import ChainMDP, _iterate, collapse_chain, flat_value_iteration, solve_chain
+from ichain_cli.plan.mdp import ChainMDP, collapse_chain, flat_value_iteration, solve_chain
 
 
 def random_chain(rng: np.random.Generator, actions: int, sizes: list[int]) -> ChainMDP:
@@ -32,6 +33,13 @@ def random_chain(rng: np.random.Generator, actions: int, sizes: list[int]) -> Ch
         T.append(t / t.sum(axis=2, keepdims=True))
         R.append(rng.normal(size=(lead, size, size)))
     return ChainMDP(T=T, R=R)
+
+
+def sticky_chain(rng: np.random.Generator, actions: int, sizes: list[int], stay: float) -> ChainMDP:
+    """Dense levels that keep their state with probability `stay` and otherwise jump as `random_chain`'s:
+    slow to forget where they started, so value iteration cannot stop early on the span of the change."""
+    chain = random_chain(rng, actions, sizes)
+    return ChainMDP(T=[stay * np.eye(t.shape[1])[None] + (1 - stay) * t for t in chain.T], R=chain.R)
 
 
 def banded_chain(rng: np.random.Generator, actions: int, sizes: list[int], band: int) -> ChainMDP:
@@ -73,6 +81,19 @@ def baseline_q_values(chain: ChainMDP, V: np.ndarray, gamma: float) -> np.ndarra
     return (Q + chain.expected[0][:, :, None]).reshape((chain.actions, *sizes))
 
 
+def baseline_solve(chain: ChainMDP, gamma: float, tol: float) -> tuple[np.ndarray, int]:
+    """Value iteration as it was before issue #18: `baseline_q_values`, stopping on the sup-norm bound
+    gamma / (1 - gamma) |V_k - V_{k-1}| < tol, one more backup at the end. (V, sweeps)."""
+    V = np.zeros(chain.sizes)
+    for k in range(1, 100_001):
+        new = baseline_q_values(chain, V, gamma).max(axis=0)
+        change = float(np.abs(new - V).max())
+        V = new
+        if change == 0.0 or gamma * change / (1.0 - gamma) < tol:
+            break
+    return baseline_q_values(chain, V, gamma).max(axis=0), k
+
+
 def measured(fn: Callable[[], Any]) -> tuple[Any, float, float]:
     """(result, seconds, peak MiB of Python/numpy allocations)."""
     tracemalloc.start()
@@ -86,12 +107,15 @@ def measured(fn: Callable[[], Any]) -> tuple[Any, float, float]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--min", type=float, default=1e3, help="smallest joint state count")
     parser.add_argument("--max", type=float, default=1e7, help="largest joint state count")
     parser.add_argument("--actions", type=int, default=5)
     parser.add_argument("--gamma", type=float, default=0.9)
     parser.add_argument("--tol", type=float, default=1e-4)
     parser.add_argument("--flat-limit-gb", type=float, default=4.0)
     parser.add_argument("--sparse-max", type=float, default=1e6, help="largest joint state count, banded chains")
+    parser.add_argument("--sticky-max", type=float, default=1e7, help="largest joint state count, sticky chains")
+    parser.add_argument("--stay", type=float, default=0.9, help="sticky chains: probability a level keeps its state")
     parser.add_argument("--band", type=int, default=5, help="banded chains: next states within this many either side")
     args = parser.parse_args()
     try:
@@ -103,8 +127,9 @@ def main() -> None:
     print(f"3-level chains, {args.actions} actions, gamma {args.gamma}, tol {args.tol}")
     print(f"{'joint S*':>10} {'levels':>14} | {'solve_chain':>20} | {'before #18':>20} {'speed-up':>8} | "
           f"{'flat dense VI':>20} | {'pymdptoolbox VI':>20}")
-    for kind, largest in (("dense", args.max), (f"banded {args.band}", args.sparse_max)):
-        target = 1e3
+    for kind, largest in (("dense", args.max), (f"sticky {args.stay}", args.sticky_max),
+                          (f"banded {args.band}", args.sparse_max)):
+        target = args.min
         while target <= largest * 1.0001:
             side = int(np.ceil(target ** (1 / 3) - 1e-9))  # at least the target
             row(args, toolbox, kind, rng, [side, side, side])
@@ -113,17 +138,21 @@ def main() -> None:
 
 def row(args: argparse.Namespace, toolbox: Any, kind: str, rng: np.random.Generator, sizes: list[int]) -> None:
     chain = random_chain(rng, args.actions, sizes) if kind == "dense" else \
+        sticky_chain(rng, args.actions, sizes, args.stay) if kind.startswith("sticky") else \
         banded_chain(rng, args.actions, sizes, args.band)
-    (V, _), t_chain, m_chain = measured(lambda: solve_chain(chain, gamma=args.gamma, tol=args.tol))
-    (V0, _), t_base, m_base = measured(lambda: _iterate(lambda v: baseline_q_values(chain, v, args.gamma),
-                                                        chain.sizes, args.gamma, args.tol, 100_000, None))
+    sweeps: list[int] = []
+    (V, _), t_chain, m_chain = measured(lambda: solve_chain(chain, gamma=args.gamma, tol=args.tol,
+                                                            progress=lambda k, bound: sweeps.append(k)))
+    (V0, sweeps0), t_base, m_base = measured(lambda: baseline_solve(chain, args.gamma, args.tol))
     cells = [f"{t_chain:8.2f} s {m_chain:8.1f} MiB", f"{t_base:8.2f} s {m_base:8.1f} MiB {t_base / t_chain:7.1f}x"]
-    notes = [f"max |V - V_before| {float(np.abs(V - V0).max()):.1e}"]
+    exact, _ = solve_chain(chain, gamma=args.gamma, tol=args.tol * 1e-4)   # V* to well below either's error
+    notes = [f"sweeps {sweeps[-1]} against {sweeps0}", f"max |V - V*| {float(np.abs(V - exact).max()):.1e}"
+             f" against {float(np.abs(V0 - exact).max()):.1e}", f"max |V - V_before| {float(np.abs(V - V0).max()):.1e}"]
     flat_bytes = 2 * args.actions * chain.joint_size ** 2 * 8
     if flat_bytes / 2**30 <= args.flat_limit_gb:
         (P, R), t_collapse, m_collapse = measured(lambda: collapse_chain(chain))
         (flat_V, _), t_flat, m_flat = measured(lambda: flat_value_iteration(P, R, args.gamma, tol=args.tol))
-        notes.append(f"max |V - V_flat| {float(np.abs(flat_V - V.ravel()).max()):.1e}")
+        notes.append(f"max |V_flat - V*| {float(np.abs(flat_V - exact.ravel()).max()):.1e}")
         cells.append(f"{t_collapse + t_flat:8.2f} s {max(m_collapse, m_flat):8.1f} MiB")
         if toolbox is not None:
             def run_toolbox():

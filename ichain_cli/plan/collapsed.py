@@ -264,10 +264,10 @@ def solve(p: Pipeline, task_name: str, tables: list[LevelTable], *, collapse_top
     history: list[tuple[int, float, float]] = []
     start = time.perf_counter()
 
-    def report(k: int, change: float) -> None:
-        history.append((k, change, time.perf_counter() - start))
+    def report(k: int, bound: float) -> None:
+        history.append((k, bound, time.perf_counter() - start))
         if progress is not None:
-            progress(k, change, history[-1][2])
+            progress(k, bound, history[-1][2])
 
     V, policy = solve_chain(chain, gamma=task.discount if gamma is None else gamma, tol=tol, progress=report)
     action_object = "command" if block[0] == 0 else tables[block[0] - 1].obj

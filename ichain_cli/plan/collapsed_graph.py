@@ -420,8 +420,8 @@ def solve(build: GraphBuild, gamma: float, tol: float = TOL,
     history: list[tuple[int, float, float]] = []
     start = time.perf_counter()
 
-    def report(k: int, change: float) -> None:
-        history.append((k, change, time.perf_counter() - start))
+    def report(k: int, bound: float) -> None:
+        history.append((k, bound, time.perf_counter() - start))
         if progress is not None:
             progress(*history[-1])
 

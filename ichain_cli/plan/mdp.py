@@ -14,7 +14,10 @@ sum of the levels' rewards (Eq. 3 of the paper, with the timing convention of do
 
 from __future__ import annotations
 
+import functools
+import os
 from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -38,6 +41,7 @@ class ChainMDP:
     sizes: tuple[int, ...] = field(init=False)
     actions: int = field(init=False)
     expected: list[np.ndarray] = field(init=False, repr=False)   # per level, sum over s' of T * R: (lead, S)
+    _cast: dict[type, list[Level]] = field(init=False, repr=False, default_factory=dict)
 
     def __post_init__(self) -> None:
         if not self.T or len(self.T) != len(self.R):
@@ -69,6 +73,15 @@ class ChainMDP:
     def joint_size(self) -> int:
         return int(np.prod(self.sizes))
 
+    def levels(self, dtype: type = np.float64) -> list[Level]:
+        """The transitions in `dtype` (float64 as given; other types made once and kept)."""
+        if dtype is np.float64:
+            return self.T
+        if dtype not in self._cast:
+            self._cast[dtype] = [t.astype(dtype) if isinstance(t, np.ndarray) else [m.astype(dtype) for m in t]
+                                 for t in self.T]
+        return self._cast[dtype]
+
 
 def _level(x: Level | Sequence[object]) -> Level:
     if isinstance(x, np.ndarray) or not (len(x) and sp.issparse(x[0])):
@@ -87,59 +100,127 @@ def _dense(x: Level) -> np.ndarray:
     return x if isinstance(x, np.ndarray) else np.stack([m.toarray() for m in x])
 
 
-def _contract(T: Level, u: np.ndarray) -> np.ndarray:
-    """sum_k T[p, j, k] u[a, p, k, s] -> (a, p, j, s): the level's next state replaced by its state.
+def _contract(T: Level, u: np.ndarray, out: np.ndarray) -> None:
+    """out[a, p, j, s] = sum_k T[p, j, k] u[a, p, k, s]: the level's next state replaced by its state.
     A dense level is contracted without transposing an operand or the result in memory (strided
     passes over 10^7 states cost more than the products): with nothing before it (a = 1: the robot's
     level, the one above it) T[p] @ u[0, p] batched through BLAS; with nothing after it (s = 1: the
     top level) u[:, p] @ T[p]^T written into the result's own layout; between them einsum. A sparse
-    level: one sparse product per leading index."""
+    level: one sparse product per leading index (`_sparse_contract`)."""
     pre, lead, size, post = u.shape
     if not isinstance(T, np.ndarray):
-        out = np.empty((pre, lead, T[0].shape[0], post))
-        for p, m in enumerate(T):
-            block = u[:, p].transpose(1, 0, 2).reshape(size, pre * post)
-            out[:, p] = (m @ block).reshape(-1, pre, post).transpose(1, 0, 2)
-        return out
-    if pre == 1:
-        return np.matmul(T, u[0])[None]
-    if post == 1:
-        out = np.empty((pre, lead, T.shape[1], 1))
+        _sparse_contract(T, u, out)
+    elif pre == 1:
+        np.matmul(T, u[0], out=out[0])
+    elif post == 1:
         np.matmul(u[..., 0].transpose(1, 0, 2), T.transpose(0, 2, 1), out=out[..., 0].transpose(1, 0, 2))
-        return out
-    return np.einsum("apks,pjk->apjs", u, T, optimize=True)
+    else:
+        np.einsum("apks,pjk->apjs", u, T, out=out, optimize=True)
 
 
-def q_values(chain: ChainMDP, V: np.ndarray, gamma: float) -> np.ndarray:
+@functools.cache
+def _workers() -> ThreadPoolExecutor:
+    return ThreadPoolExecutor(max_workers=len(os.sched_getaffinity(0)), thread_name_prefix="ichain-mdp")
+
+
+def _sparse_contract(T: list[sp.csr_array], u: np.ndarray, out: np.ndarray) -> None:
+    """The sparse form of `_contract`: one scipy.sparse product per leading index p, T[p] @ u[:, p] with
+    u's other axes as columns. scipy runs a product on one core and releases the GIL, so the products —
+    split by columns where there are fewer of them than cores — run on all cores at once, each writing
+    its own slice of the result."""
+    pre, lead, size, post = u.shape
+    threads = _workers()._max_workers
+    columns = pre * post
+    # a few jobs per core, for balance; pieces of columns only where they are one slice of u (pre or post is 1)
+    pieces = max(1, min(-(-4 * threads // lead), columns // 1024)) if pre == 1 or post == 1 else 1
+    cuts = np.linspace(0, columns, pieces + 1).astype(int)
+
+    def product(job: tuple[int, int]) -> None:
+        p, piece = job
+        lo, hi = cuts[piece], cuts[piece + 1]
+        if pre == 1:                      # columns are the states after the level
+            out[0, p, :, lo:hi] = T[p] @ u[0, p, :, lo:hi]
+        elif post == 1:                   # columns are the states before it
+            out[lo:hi, p, :, 0] = (T[p] @ u[lo:hi, p, :, 0].T).T
+        else:                             # u[:, p] as (size, pre * post) columns
+            block = u[:, p].transpose(1, 0, 2).reshape(size, columns)
+            out[:, p] = (T[p] @ block).reshape(-1, pre, post).transpose(1, 0, 2)
+    jobs = [(p, piece) for p in range(lead) for piece in range(pieces)]
+    shares = [jobs[i::threads] for i in range(min(threads, len(jobs)))]   # one share per core: a task each costs ~50 us
+    if len(shares) == 1:
+        shares[0] and [product(job) for job in shares[0]]
+    else:
+        list(_workers().map(lambda share: [product(job) for job in share], shares))
+
+
+class _Pool:
+    """Arrays reused from sweep to sweep, by shape and dtype. At 10^7 states every fresh array is fresh
+    memory from the system (glibc maps blocks over 32 MiB anew each time), and faulting its pages in
+    cost a quarter of the solve in a measured run. `take` an array, `give` it back when nothing uses it."""
+
+    def __init__(self) -> None:
+        self._free: dict[tuple[tuple[int, ...], str], list[np.ndarray]] = {}
+
+    def take(self, shape: tuple[int, ...], dtype: type = np.float64) -> np.ndarray:
+        stack = self._free.get((tuple(shape), np.dtype(dtype).str))
+        return stack.pop() if stack else np.empty(shape, dtype)
+
+    def give(self, *arrays: np.ndarray | None) -> None:
+        for x in arrays:
+            if x is not None:
+                stack = self._free.setdefault((x.shape, x.dtype.str), [])
+                if len(stack) < 4:          # more than a sweep ever holds at once: a caller not taking them back
+                    stack.append(x)
+
+
+def q_values(chain: ChainMDP, V: np.ndarray, gamma: float, rewards: bool = True,
+             dtype: type = np.float64, pool: _Pool | None = None) -> np.ndarray:
     """Q(a, s1, ..., sn) by one factored Bellman backup: contract the levels from the top down to the
     robot, one at a time (Fig. 2), never building the joint transition; memory ~ A x S*.
 
     U starts as gamma V(s1', ..., sn'); contracting level i replaces its next state s_i' by its state
     s_i, adding the level's expected reward on the way (its rows sum to 1, so the expectation of
-    a reward added inside a later sum is unchanged).
+    a reward added inside a later sum is unchanged). With rewards=False only the linear part,
+    gamma P_a V, in `dtype` (float32 for `_iterate`'s fast sweeps). Working arrays come from `pool`
+    and go back to it; the result is the caller's (give it back when done).
     """
+    pool = pool or _Pool()
     sizes = chain.sizes
     n = len(sizes)
-    U = gamma * np.asarray(V, dtype=np.float64).reshape(sizes)
+    levels = chain.levels(dtype)
+    U = pool.take(sizes, dtype)
+    np.multiply(np.asarray(V).reshape(sizes), gamma, out=U)
     for i in range(n - 1, 0, -1):
-        pre = int(np.prod(sizes[: i - 1]))
-        post = int(np.prod(sizes[i + 1:]))
-        u = U.reshape(pre, sizes[i - 1], sizes[i], post)            # axes: s'_<i-1, s'_{i-1}, s'_i, s_>i
-        out = _contract(chain.T[i], u)
-        out += chain.expected[i][None, :, :, None]   # in place: a fresh 10^7-state array costs more than the add
-        U = out.reshape(sizes)                                      # s'_i is now s_i
-    u = U.reshape(1, 1, sizes[0], -1)                               # the robot's level: lead axis = action
-    Q = _contract(chain.T[0], np.broadcast_to(u, (1, chain.actions, sizes[0], u.shape[3])))[0]
-    Q += chain.expected[0][:, :, None]
-    return Q.reshape((chain.actions, *sizes))
+        shape = (int(np.prod(sizes[: i - 1])), sizes[i - 1], sizes[i], int(np.prod(sizes[i + 1:])))
+        out = pool.take(sizes, dtype)
+        o = out.reshape(shape)
+        _contract(levels[i], U.reshape(shape), o)                   # axes: s'_<i-1, s'_{i-1}, s'_i, s_>i
+        if rewards:
+            o += chain.expected[i][None, :, :, None]                # in place: a fresh array costs more
+        pool.give(U)
+        U = out                                                     # s'_i is now s_i
+    Q = pool.take((chain.actions, *sizes), dtype)
+    flat = Q.reshape(chain.actions, sizes[0], -1)
+    if isinstance(levels[0], np.ndarray):                           # the robot's level: one product, all actions
+        np.matmul(levels[0].reshape(-1, sizes[0]), U.reshape(sizes[0], -1), out=flat.reshape(-1, flat.shape[2]))
+    else:
+        u = U.reshape(1, 1, sizes[0], -1)                           # lead axis = action
+        _contract(levels[0], np.broadcast_to(u, (1, chain.actions, sizes[0], u.shape[3])), flat[None])
+    pool.give(U)
+    if rewards:
+        flat += chain.expected[0][:, :, None]
+    return Q
 
 
 def solve_chain(chain: ChainMDP, gamma: float = 0.95, tol: float = 1e-8, max_iter: int = 100_000,
                 progress: Callable[[int, float], None] | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Value iteration by factored backups (`q_values`). Stops when the value change bounds the error:
-    |V_k - V*| <= gamma / (1 - gamma) |V_k - V_{k-1}| < tol (a true bound, not a policy criterion).
+    """Value iteration by factored backups (`q_values`). Stops when the error is bounded by `tol`:
+    |V - V*| < tol in every state (MacQueen's bounds, `_iterate`: a true bound, not a policy criterion).
     Returns V and the greedy policy, both shaped (S1, ..., Sn)."""
-    return _iterate(lambda V: q_values(chain, V, gamma), chain.sizes, gamma, tol, max_iter, progress)
+    pool = _Pool()
+    return _iterate(lambda V: q_values(chain, V, gamma, pool=pool), chain.sizes, gamma, tol, max_iter, progress,
+                    linear=lambda W: q_values(chain, W, gamma, rewards=False, dtype=np.float32, pool=pool),
+                    pool=pool)
 
 
 def collapse_chain(chain: ChainMDP) -> tuple[np.ndarray, np.ndarray]:
@@ -158,7 +239,8 @@ def collapse_chain(chain: ChainMDP) -> tuple[np.ndarray, np.ndarray]:
 
 def flat_value_iteration(P: np.ndarray, R: np.ndarray, gamma: float, tol: float = 1e-8,
                          max_iter: int = 100_000) -> tuple[np.ndarray, np.ndarray]:
-    """Plain dense value iteration on a flat MDP (P, R shaped (A, S, S)), with the same stopping bound."""
+    """Plain dense value iteration on a flat MDP (P, R shaped (A, S, S)): a reference for checks, stopping on
+    the plain sup-norm bound gamma / (1 - gamma) |V_k - V_{k-1}| < tol, independent of `_iterate`."""
     V = np.zeros(P.shape[1])
     expected = (P * R).sum(axis=2)
     for _ in range(max_iter):
@@ -346,26 +428,124 @@ def graph_q_values(graph: GraphMDP, V: np.ndarray, gamma: float) -> np.ndarray:
 
 def solve_graph(graph: GraphMDP, gamma: float = 0.95, tol: float = 1e-8, max_iter: int = 100_000,
                 progress: Callable[[int, float], None] | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Value iteration by factored backups (`graph_q_values`), with solve_chain's stopping bound.
+    """Value iteration by factored backups (`graph_q_values`), with solve_chain's stopping bound (`_iterate`).
     Returns V and the greedy policy, both shaped graph.sizes = (S0, ..., S_{n-1}, 2, ..., 2)."""
     return _iterate(lambda V: graph_q_values(graph, V, gamma), graph.sizes, gamma, tol, max_iter, progress)
 
 
+FLOAT32_NOISE = 2.0**-12   # a float32 product's rounding relative to its operand's largest value, with margin
+
+
 def _iterate(backup: Callable[[np.ndarray], np.ndarray], sizes: tuple[int, ...], gamma: float, tol: float,
-             max_iter: int, progress: Callable[[int, float], None] | None) -> tuple[np.ndarray, np.ndarray]:
+             max_iter: int, progress: Callable[[int, float], None] | None,
+             linear: Callable[[np.ndarray], np.ndarray] | None = None,
+             pool: _Pool | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Value iteration with MacQueen's bounds (Puterman 1994, Sect. 6.6.3): after a sweep V_k = T V_{k-1}
+    with change d = V_k - V_{k-1}, V* lies between V_k + c min(d) and V_k + c max(d), c = gamma / (1 - gamma),
+    in every state. The midpoint is returned, within c (max d - min d) / 2 of V*: that half-width is the
+    bound reported to `progress` and compared with `tol`; it is never more than the sup-norm bound
+    c max|d| (so it stops no later), and far less where the values move together — a chain that forgets
+    its start in a few steps converges in span long before it converges in value. The policy is greedy
+    to V_{k-1}; its value is within twice the bound of V* (the same bounds, for its own evaluation).
+
+    `linear` (gamma P_a W for every action, without rewards, in float32) makes most sweeps float32 with
+    float64's answer: the backup is affine, Q(B + W) = Q(B) + gamma P W exactly, so with a base B whose
+    float64 Q(B) is kept a sweep needs only the float32 product of W = V - B, which rounds by ~eps32 |W|
+    — and |W| shrinks as V settles (W is centred first: P's rows sum to 1, so a constant passes through
+    exactly and only W's spread is rounded). A sweep is float64 (a new base) at the start, when that rounding
+    (FLOAT32_NOISE, with margin) would be a quarter of the bound, and to confirm a bound under `tol`:
+    the sweep that stops is always float64. A float32 sweep that does not lower the bound ends them."""
     if not 0.0 <= gamma < 1.0:
         raise ValueError(f"gamma must be in [0, 1), got {gamma}")
+    shared, pool = pool is not None, pool or _Pool()          # shared: backup's results come from `pool`
+    c = gamma / (1.0 - gamma)
     V = np.zeros(sizes)
+    Q: np.ndarray | None = None    # the last float64 backup, Q(B)
+    B: np.ndarray | None = None    # its input, the base of float32 sweeps (None without `linear`)
+    fast, last, spread = False, np.inf, (0.0, 0.0)           # spread: the range of V - B
     for k in range(1, max_iter + 1):
-        new = backup(V).max(axis=0)
-        change = float(np.abs(new - V).max())
-        V = new
+        if not fast:
+            pool.give(Q if shared else None, None if B is V else B)
+            Q, B = backup(V), V if linear is not None else None
+            new = Q.max(axis=0, out=pool.take(sizes))
+            d = np.subtract(new, V, out=pool.take(sizes))
+            lo, hi = float(d.min()), float(d.max())
+            pool.give(d)
+            spread = (lo, hi)                                 # V - B of the next sweep is this d
+        else:
+            new, (lo, hi), next_spread = _float32_sweep(linear, B, Q, V, gamma, spread, pool)
+        bound = c * (hi - lo) / 2.0
         if progress is not None:
-            progress(k, change)
-        if change == 0.0 or gamma * change / (1.0 - gamma) < tol:
+            progress(k, bound)
+        if not fast and bound < tol:
             break
-    Q = backup(V)
-    return Q.max(axis=0), Q.argmax(axis=0)
+        if fast:
+            if bound >= last:               # no progress (a bound falls by gamma a sweep): float32 is done
+                linear = None
+            fast = not (linear is None or bound < tol or c * FLOAT32_NOISE * (spread[1] - spread[0]) / 2.0 > bound / 4)
+            spread = next_spread
+        else:
+            fast = linear is not None
+        last = bound
+        if V is not B:
+            pool.give(V)
+        V = new
+    new += c * (lo + hi) / 2.0
+    return new, _greedy(Q)[1]
+
+
+CHUNK = 1 << 13   # states per block in `_float32_sweep`: the block's A rows of Q(B) and of the product stay in cache
+
+
+def _float32_sweep(linear: Callable[[np.ndarray], np.ndarray], B: np.ndarray, QB: np.ndarray, V: np.ndarray,
+                   gamma: float, spread: tuple[float, float], pool: _Pool
+                   ) -> tuple[np.ndarray, tuple[float, float], tuple[float, float]]:
+    """One float32 sweep of `_iterate`: new = max_a Q(B)[a] + gamma P_a (V - B), with V - B centred on the
+    middle of its range `spread` (from the sweep before) and rounded to float32 for `linear`. Everything
+    else is float64 and goes a block of states at a time — three passes over memory where whole-array
+    operations take a dozen. Returns new, the range of new - V, and the range of new - B."""
+    A = len(QB)
+    n = V.size
+    v, b, qb = V.reshape(-1), B.reshape(-1), QB.reshape(A, -1)
+    middle = (spread[0] + spread[1]) / 2.0       # P's rows sum to 1: P (W - m) = P W - m exactly
+    W = pool.take(V.shape, np.float32)
+    w = W.reshape(-1)
+    scratch = np.empty(min(CHUNK, n))
+    blocks = range(0, n, CHUNK)
+    for lo in blocks:
+        t = scratch[: min(CHUNK, n - lo)]
+        np.subtract(v[lo:lo + CHUNK], b[lo:lo + CHUNK], out=t)   # in float64: V and B agree to many digits
+        t -= middle
+        w[lo:lo + CHUNK] = t
+    L = linear(W)
+    pool.give(W)
+    product = L.reshape(A, -1)
+    new = pool.take(V.shape)
+    flat = new.reshape(-1)
+    rows = np.empty((A, min(CHUNK, n)))
+    change, moved = [np.inf, -np.inf], [np.inf, -np.inf]
+    for lo in blocks:
+        r, t, out = rows[:, : min(CHUNK, n - lo)], scratch[: min(CHUNK, n - lo)], flat[lo:lo + CHUNK]
+        np.add(qb[:, lo:lo + CHUNK], product[:, lo:lo + CHUNK], out=r)
+        r.max(axis=0, out=out)
+        out += gamma * middle
+        for x, extent in ((v, change), (b, moved)):
+            np.subtract(out, x[lo:lo + CHUNK], out=t)
+            extent[0], extent[1] = min(extent[0], float(t.min())), max(extent[1], float(t.max()))
+    pool.give(L)
+    return new, (change[0], change[1]), (moved[0], moved[1])
+
+
+def _greedy(Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(max over axis 0, argmax over axis 0, first on ties) a slice at a time: numpy's argmax along a
+    leading axis copies Q transposed first (seconds for 5 x 10^7 values, against 0.1 s here)."""
+    best = Q[0].copy()
+    choice = np.zeros(best.shape, dtype=np.intp)
+    for a in range(1, len(Q)):
+        better = Q[a] > best
+        choice[better] = a
+        np.maximum(best, Q[a], out=best)
+    return best, choice
 
 
 def collapse_graph(graph: GraphMDP) -> tuple[np.ndarray, np.ndarray]:

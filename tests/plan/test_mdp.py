@@ -7,6 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from ichain_cli.plan import mdp
 from ichain_cli.plan.mdp import ChainMDP, collapse_chain, flat_value_iteration, q_values, solve_chain
 
 
@@ -142,3 +143,73 @@ def test_a_sparse_level_too_big_to_hold_densely():
     V, policy = solve_chain(chain, gamma=0.5, tol=1e-6)
     assert V.shape == (n, n) and policy.shape == (n, n)
     assert V[:, 0].min() > V[:, n // 2].max()  # next to the rewarded state is worth more than far away
+
+
+def _sticky(rng: np.random.Generator, actions: int, sizes: list[int], stay: float) -> ChainMDP:
+    """random_chain's levels, each keeping its state with probability `stay`: slow to forget its start."""
+    chain = random_chain(rng, actions, sizes)
+    return ChainMDP(T=[stay * np.eye(t.shape[1])[None] + (1 - stay) * t for t in chain.T], R=chain.R)
+
+
+def _sup_norm_sweeps(P: np.ndarray, R: np.ndarray, gamma: float, tol: float) -> int:
+    """Sweeps of plain value iteration stopping on gamma / (1 - gamma) |V_k - V_{k-1}| < tol."""
+    V, expected = np.zeros(P.shape[1]), (P * R).sum(axis=2)
+    for k in range(1, 100_000):
+        new = (expected + gamma * P @ V).max(axis=0)
+        change, V = np.abs(new - V).max(), new
+        if gamma * change / (1 - gamma) < tol:
+            return k
+    raise AssertionError("no convergence")
+
+
+@pytest.mark.parametrize("stay, at_most", [(0.0, 0.35), (0.9, 1.0)])
+def test_the_span_bound_holds_and_stops_no_later_than_the_sup_norm_bound(stay, at_most):
+    """MacQueen's bounds: the returned V is within tol of V* (the flat MDP solved to 1e-12), the bound that
+    stopped is the first under tol (or the float64 sweep confirming a float32 one), and a chain that forgets its start stops in a third of the sweeps."""
+    chain = _sticky(np.random.default_rng(5), 3, [4, 5, 3], stay)
+    P, R = collapse_chain(chain)
+    exact, _ = flat_value_iteration(P, R, 0.9, tol=1e-12)
+    bounds: list[float] = []
+    V, _ = solve_chain(chain, gamma=0.9, tol=1e-4, progress=lambda k, bound: bounds.append(bound))
+    assert np.abs(V.ravel() - exact).max() < 1e-4
+    assert bounds[-1] < 1e-4 and sum(b < 1e-4 for b in bounds[:-1]) <= 1   # a float32 sweep's, then confirmed
+    assert len(bounds) <= at_most * _sup_norm_sweeps(P, R, 0.9, 1e-4)
+
+
+def test_float32_sweeps_give_the_float64_answer_and_a_wrong_one_cannot_stop_the_solve(monkeypatch):
+    chain = _sticky(np.random.default_rng(6), 3, [6, 5, 4], 0.9)
+    P, R = collapse_chain(chain)
+    exact, _ = flat_value_iteration(P, R, 0.9, tol=1e-12)
+    used: list[str] = []
+    real = mdp.q_values
+    monkeypatch.setattr(mdp, "q_values", lambda *a, **k: used.append(np.dtype(k.get("dtype", np.float64)).name)
+                        or real(*a, **k))
+    V, policy = solve_chain(chain, gamma=0.9, tol=1e-9)
+    assert np.abs(V.ravel() - exact).max() < 1e-9
+    assert used.count("float32") > 3 * used.count("float64") and used[-1] == "float64"   # the stopping sweep
+    # a float32 part off by 1e-3: its sweeps stop lowering the bound, float64 takes over, the answer holds
+    noise = np.random.default_rng(7)
+    wrong = lambda W: real(chain, W, 0.9, rewards=False, dtype=np.float32) + noise.normal(0, 1e-3, (3, 6, 5, 4))
+    V2, _ = mdp._iterate(lambda V: real(chain, V, 0.9), chain.sizes, 0.9, 1e-9, 100_000, None, linear=wrong)
+    assert np.abs(V2.ravel() - exact).max() < 1e-9
+
+
+def test_greedy_is_max_and_first_argmax_over_actions():
+    Q = np.array([[1.0, 2.0, 2.0], [1.0, 3.0, 2.0], [0.0, 3.0, 5.0]])
+    best, choice = mdp._greedy(Q)
+    assert best.tolist() == [1.0, 3.0, 5.0] and choice.tolist() == [0, 1, 2]
+    assert (mdp._greedy(Q[:, ::-1])[1] == Q[:, ::-1].argmax(axis=0)).all()
+
+
+@pytest.mark.parametrize("shape", [(1, 5, 7, 3000), (3000, 5, 7, 1), (3, 4, 7, 5), (1, 1, 7, 1)])
+def test_sparse_products_on_all_cores_equal_the_dense_contraction(shape):
+    """Split by leading index and, where one slice of u holds them, by columns: every piece written once."""
+    import scipy.sparse as sp
+
+    rng = np.random.default_rng(8)
+    pre, lead, size, post = shape
+    T = rng.random((lead, size, size)) * (rng.random((lead, size, size)) < 0.4)
+    u = rng.random(shape)
+    out = np.full(shape, np.nan)
+    mdp._sparse_contract([sp.csr_array(m) for m in T], u, out)
+    np.testing.assert_allclose(out, np.einsum("apks,pjk->apjs", u, T), atol=1e-12)
