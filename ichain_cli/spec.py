@@ -140,12 +140,13 @@ class Source(_Strict):
 
     topic: str = Field(min_length=1, description="MCAP topic, e.g. /cup/pose")
     field: str = Field(description="path in the message: pose.position.x, data[0], position[name=wrist_joint]")
-    scale: float = Field(default=1.0, description="value * scale + offset, before any threshold")
-    offset: float = 0.0
+    scale: float = Field(default=1.0, allow_inf_nan=False, description="value * scale + offset, before any threshold")
+    offset: float = Field(default=0.0, allow_inf_nan=False)
     derive: Literal[DERIVATIONS] | None = Field(  # type: ignore[valid-type]
         default=None, description="roll, pitch or yaw (radians) of a quaternion field {x, y, z, w}; difference: "
                                   "value(t) - value(t-1) on the control grid (0 in the first row)")
-    threshold: float | None = Field(default=None, description="bool variables: true where value > threshold")
+    threshold: float | None = Field(default=None, allow_inf_nan=False,
+                                    description="bool variables: true where value > threshold")
     stamp: str = Field(default="log", description="time of each message: log (MCAP log_time), header (the "
                                                   "message's header.stamp or timestamp), or a field path to a time")
 

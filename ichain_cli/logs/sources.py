@@ -98,10 +98,9 @@ def get_field(message: Any, steps: tuple[Step, ...]) -> Any:
         parent = value
         value = _child(parent, step.name)
         for sel in step.selectors:
-            try:
-                length = len(value)
-            except TypeError:
-                raise MissingField(f"'{step.name}' is not a list", field_names(value)) from None
+            if isinstance(value, (str, bytes, dict)) or not hasattr(value, "__len__"):
+                raise MissingField(f"'{step.name}' is not a list", field_names(value))
+            length = len(value)
             if isinstance(sel, int):
                 if not 0 <= sel < length:
                     raise MissingField(f"'{step.name}[{sel}]' is out of range ({length} elements)", [])
@@ -113,7 +112,10 @@ def get_field(message: Any, steps: tuple[Step, ...]) -> Any:
                 found = [v for v in records if key in field_names(v) and str(_child(v, key)) == want]
                 have = [str(_child(v, key)) for v in records if key in field_names(v)]
             else:
-                names = [str(n) for n in _child(parent, key)]
+                listed = _child(parent, key)
+                if isinstance(listed, (str, bytes, dict)) or not hasattr(listed, "__iter__"):
+                    raise MissingField(f"'{key}' is not a list of names beside '{step.name}'", field_names(parent))
+                names = [str(n) for n in listed]
                 have = names
                 found = [value[names.index(want)]] if want in names and names.index(want) < length else []
             if not found:
@@ -128,10 +130,10 @@ def get_field(message: Any, steps: tuple[Step, ...]) -> Any:
 def quaternion_angle(q: Any, which: str) -> float:
     """Roll, pitch or yaw (radians, ZYX convention as ROS's tf2) of a quaternion {x, y, z, w} or [x, y, z, w]."""
     if isinstance(q, (list, tuple)) and len(q) == 4:
-        x, y, z, w = (float(v) for v in q)
+        x, y, z, w = (_number(v) for v in q)
     else:
         try:
-            x, y, z, w = (float(_child(q, k)) for k in "xyzw")
+            x, y, z, w = (_number(_child(q, k)) for k in "xyzw")
         except MissingField as err:
             raise MissingField(f"not a quaternion: {err.what}", err.available) from None
     if which == "roll":
@@ -142,26 +144,49 @@ def quaternion_angle(q: Any, which: str) -> float:
 
 
 def _number(value: Any) -> float:
-    if isinstance(value, (bool, np.bool_)):
-        return float(value)
-    if isinstance(value, (int, float, np.integer, np.floating)):
-        return float(value)
+    """A field's value as a finite float; MissingField (with what it is) for anything else — a string, a
+    record, NaN or inf, an integer too large for a float."""
+    if isinstance(value, (int, float, np.integer, np.floating, bool, np.bool_)):
+        try:
+            number = float(value)
+        except OverflowError:
+            raise MissingField("is an integer too large for a float", []) from None
+        if not math.isfinite(number):
+            raise MissingField(f"is {number}, not a finite number", [])
+        return number
     raise MissingField(f"is {type(value).__name__}, not a number", field_names(value))
 
 
 _STAMP_PATHS = (parse_field("header.stamp"), parse_field("timestamp"), parse_field("stamp"))
+_INT64 = 2**63 - 1
+
+
+def _whole(value: Any, name: str) -> int:
+    """An integer part of a time ({sec, nanosec}): an int, or a float with no fraction."""
+    if isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_)):
+        return int(value)
+    if isinstance(value, (float, np.floating)) and math.isfinite(value) and float(value).is_integer():
+        return int(value)
+    raise MissingField(f"'{name}' is {value!r:.40}, not a whole number", [])
 
 
 def time_ns(value: Any) -> int:
-    """A time field as ns: ROS {sec, nanosec}, protobuf {seconds, nanos}, Foxglove JSON {sec, nsec}, or seconds."""
+    """A time field as ns: ROS {sec, nanosec}, protobuf {seconds, nanos}, Foxglove JSON {sec, nsec}, or
+    seconds. MissingField for anything that is not a time an MCAP log could hold (int64 ns)."""
     if isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool):
-        return round(float(value) * 1e9)
+        seconds = _number(value)
+        if abs(seconds) * 1e9 > _INT64:
+            raise MissingField(f"is {seconds:g} s, beyond any time an MCAP log holds", [])
+        return round(seconds * 1e9)
     names = field_names(value)
     sec = next((n for n in ("sec", "seconds", "secs") if n in names), None)
     nsec = next((n for n in ("nanosec", "nanos", "nsec", "nsecs") if n in names), None)
     if sec is None:
         raise MissingField("is not a time (expected sec and nanosec, or seconds)", names)
-    return int(_child(value, sec)) * 1_000_000_000 + (int(_child(value, nsec)) if nsec else 0)
+    ns = _whole(_child(value, sec), sec) * 1_000_000_000 + (_whole(_child(value, nsec), nsec) if nsec else 0)
+    if abs(ns) > _INT64:
+        raise MissingField(f"is {ns // 1_000_000_000} s, beyond any time an MCAP log holds", [])
+    return ns
 
 
 def message_time_ns(message: Any, stamp: str) -> int:
@@ -170,9 +195,10 @@ def message_time_ns(message: Any, stamp: str) -> int:
         return time_ns(get_field(message, parse_field(stamp)))
     for path in _STAMP_PATHS:
         try:
-            return time_ns(get_field(message, path))
+            found = get_field(message, path)
         except MissingField:
             continue
+        return time_ns(found)           # a stamp that is there but is not a time is an error, not a miss
     raise MissingField("has no header.stamp, timestamp or stamp", field_names(message))
 
 
@@ -212,16 +238,22 @@ def _extract(topic: Topic, owner: str, var: str, source: Source, shown: str) -> 
     times, values = [], []
     for log_ns, message in zip(topic.times_ns, topic.messages):
         where = f"{topic.name} at {log_ns} ns"
+        what = f"field '{source.field}'"
         try:
             raw = get_field(message, steps)
             value = quaternion_angle(raw, source.derive) if source.derive in ("roll", "pitch", "yaw") else _number(raw)
+            what = f"stamp '{source.stamp}'"
             times.append(log_ns if source.stamp == "log" else message_time_ns(message, source.stamp))
         except MissingField as err:
             kind = f" of {topic.schema_name}" if topic.schema_name else ""
             names = f" ({did_you_mean(err.name, err.available)})" if err.available else ""
-            raise LogError(f"field '{source.field}'{kind}: {err.what}{names}", file=shown, where=where,
+            raise LogError(f"{what}{kind}: {err.what}{names}", file=shown, where=where,
                            hint=f"sources.{owner}.{var} in the pipeline") from None
-        values.append(value * source.scale + source.offset)
+        mapped = value * source.scale + source.offset
+        if not math.isfinite(mapped):
+            raise LogError(f"field '{source.field}': {value:g} * scale {source.scale:g} + offset {source.offset:g} "
+                           "is not a finite number", file=shown, where=where, hint=f"sources.{owner}.{var} in the pipeline")
+        values.append(mapped)
     t = np.asarray(times, dtype=np.int64)
     v = np.asarray(values, dtype=np.float64)
     if source.stamp != "log":  # header stamps need not arrive in order

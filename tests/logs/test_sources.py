@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -86,8 +87,10 @@ def publish_times(rate: float, periods: int, rng: np.random.Generator, jitter_ns
 
 
 def write_json_log(path: Path, periods: int = 12, *, jitter_ns: int = 2_000_000, skip: set[str] = frozenset(),
-                   silent: dict[str, range] | None = None, latency_ns: dict[str, int] | None = None) -> Path:
-    """A JSON log as a non-ichain recorder writes it: own topic names, own rates, jitter, no ichain metadata."""
+                   silent: dict[str, range] | None = None, latency_ns: dict[str, int] | None = None,
+                   tamper: Callable[[str, int, dict[str, Any]], None] | None = None) -> Path:
+    """A JSON log as a non-ichain recorder writes it: own topic names, own rates, jitter, no ichain metadata.
+    `tamper(topic, k, message)` may change any message before it is written."""
     rng = np.random.default_rng(3)
     rows = []
     for topic, rate in RATES.items():
@@ -99,6 +102,8 @@ def write_json_log(path: Path, periods: int = 12, *, jitter_ns: int = 2_000_000,
             msg = json_messages(k, truth(k))[topic]
             if "header" in msg:
                 msg["header"]["stamp"] = {"sec": t // SEC, "nanosec": t % SEC}
+            if tamper is not None:
+                tamper(topic, k, msg)
             rows.append((topic, t + (latency_ns or {}).get(topic, 0), msg))
     rows.sort(key=lambda r: r[1])
     with open(path, "wb") as f:
@@ -540,3 +545,70 @@ def test_objects_left_out_of_sources_keep_their_ichain_topics(tmp_path):
     assert ep.objects == ("hand", "cup")
     np.testing.assert_allclose(ep.frame["cup.x"], expected("cup.x", 12))
     np.testing.assert_allclose(ep.frame["hand.x"], expected("hand.x", 12))
+
+
+# -- values no robot sends: one line each, naming the field, the topic and the time -----------------
+
+def _set(path: str, value: Any) -> Callable[[str, int, dict[str, Any]], None]:
+    """A tamper that sets TOPIC:a.b.c (list indices as numbers) in period 3's messages."""
+    topic, fields = path.split(":")
+    *parents, last = [int(f) if f.isdigit() else f for f in fields.split(".")]
+
+    def tamper(t: str, k: int, msg: dict[str, Any]) -> None:
+        if t == topic and k == 3:
+            node = msg
+            for f in parents:
+                node = node[f]
+            node[last] = value
+    return tamper
+
+
+HEADER_X = {"hand": {"x": {"topic": "/hand/pose", "field": "pose.position.x", "stamp": "header"}}}
+
+
+@pytest.mark.parametrize("where, value, sources, message", [
+    ("/cup/state:data.1", math.nan, None, "field 'data[1]' of cup.state: is nan, not a finite number"),
+    ("/cup/state:data.1", math.inf, None, "field 'data[1]' of cup.state: is inf, not a finite number"),
+    ("/cup/state:data.0", 10**400, None, "field 'data[0]' of cup.state: is an integer too large for a float"),
+    ("/cup/state:data.2", 1e306, None, "field 'data[2]': 1e+306 * scale 1000 + offset 0 is not a finite number"),
+    ("/cup/state:data", {"0": 1.0}, None, "'data' is not a list"),
+    ("/hand/joints:name", 5, None, "'name' is not a list of names beside 'position'"),
+    ("/hand/pose:pose.orientation", {"x": "a", "y": 0, "z": 0, "w": 1}, None, "not a quaternion: is str, not a number"),
+    ("/hand/pose:pose.orientation", ["a", 0, 0, 1], None, "is str, not a number"),
+    ("/hand/pose:header.stamp.sec", "soon", HEADER_X, "stamp 'header' of hand.pose: 'sec' is 'soon', not a whole number"),
+    ("/hand/pose:header.stamp.sec", 10**30, HEADER_X, "beyond any time an MCAP log holds"),
+    ("/hand/pose:header.stamp", "yesterday", HEADER_X, "is not a time (expected sec and nanosec, or seconds)"),
+    ("/hand/pose:header.stamp", math.nan, HEADER_X, "stamp 'header' of hand.pose: is nan, not a finite number"),
+    ("/hand/pose:header.stamp", 1e300, HEADER_X, "is 1e+300 s, beyond any time an MCAP log holds"),
+])
+def test_a_mapped_value_that_is_not_a_finite_number_or_a_time_is_one_error(tmp_path, where, value, sources, message):
+    spec = arm_spec()
+    for owner, variables in (sources or {}).items():
+        spec["sources"][owner].update(variables)
+    log = write_json_log(tmp_path / "bad.mcap", tamper=_set(where, value))
+    with pytest.raises(LogError) as err:
+        read_episode(log, pipeline_from_dict(spec))
+    text = str(err.value)
+    assert message in text and "bad.mcap: " + where.split(":")[0] + " at " in text and "\n" not in text
+    assert len(text) < 400
+
+
+@pytest.mark.parametrize("key", ["scale", "offset"])
+def test_a_source_scale_or_offset_that_is_not_finite_is_a_spec_error(key):
+    spec = arm_spec()
+    spec["sources"]["cup"]["x"][key] = math.nan
+    with pytest.raises(SpecError, match=f"sources.cup.x.{key}"):
+        pipeline_from_dict(spec)
+
+
+def test_logs_validate_reports_a_nan_from_a_mapped_source_and_exits_2(tmp_path):
+    import yaml
+    from typer.testing import CliRunner
+
+    from ichain_cli.cli import app
+
+    (tmp_path / "arm.yaml").write_text(yaml.safe_dump(arm_spec()))
+    log = write_json_log(tmp_path / "bad.mcap", tamper=_set("/cup/state:data.1", math.nan))
+    result = CliRunner().invoke(app, ["logs", "validate", str(tmp_path / "arm.yaml"), str(log)])
+    assert result.exit_code == 2 and "Traceback" not in result.output
+    assert "is nan, not a finite number" in result.output
