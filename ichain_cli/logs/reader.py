@@ -15,8 +15,9 @@ import pandas as pd
 import zstandard
 from mcap.exceptions import EndOfFile, InvalidMagic, McapError, RecordLengthLimitExceeded
 from mcap.reader import SeekingReader
-from mcap.records import Channel, Header, Message, Metadata, Schema
-from mcap.stream_reader import CRCValidationError, StreamReader
+from mcap.data_stream import ReadDataStream
+from mcap.records import Channel, Chunk, Header, Message, Metadata, Schema
+from mcap.stream_reader import CRCValidationError, StreamReader, breakup_chunk
 
 from ichain_cli.errors import LogError, did_you_mean, shown
 from ichain_cli.logs.decode import Decoders
@@ -80,7 +81,7 @@ def read_raw(path: str | Path, *, recover: bool = False, decode: Iterable[str] =
             for record in _records(reader.iter_metadata()):
                 if record.name == METADATA_NAME:
                     raw.metadata = dict(record.metadata)
-            for schema, channel, message in _records(reader.iter_messages(log_time_order=False)):
+            for schema, channel, message in _iter_messages(f, summary, size, shown):
                 _take(raw, schema, channel, message)
         except _Damaged as damaged:
             failure = _translate(damaged.err, shown)
@@ -127,6 +128,64 @@ def _records(items: Iterable[Any]) -> Iterator[Any]:
         except READ_ERRORS as err:
             raise _Damaged(err) from err
         yield item
+
+
+COMPRESSIONS = ("", "zstd", "lz4")   # what mcap decompresses; it reads any other chunk's bytes as if uncompressed
+
+
+def _iter_messages(f: IO[bytes], summary: Any, size: int, file: str) -> Iterator[tuple[Any, Any, Any]]:
+    """(schema, channel, message) for every message, in file order — mcap's own iteration, with two checks
+    it leaves out: a chunk compressed in a way mcap cannot undo (it would report a CRC failure, or parse
+    garbage), and a Channel record reusing another channel's id (mcap keeps one of them and files the
+    other's messages under it, merging two topics without a word). Chunk by chunk from the summary's
+    index where there is one, else record by record from the start."""
+    schemas: dict[int, Any] = dict(summary.schemas) if summary else {}
+    channels: dict[int, Any] = dict(summary.channels) if summary else {}
+    if summary is not None and summary.chunk_indexes:
+        for index in sorted(summary.chunk_indexes, key=lambda i: i.chunk_start_offset):
+            _check_compression(index.compression, index.chunk_start_offset, file)
+            f.seek(index.chunk_start_offset + 9)          # past the record's opcode and length
+            chunk = _library(Chunk.read, ReadDataStream(f))
+            yield from _chunk_messages(chunk, schemas, channels, file, index.chunk_start_offset)
+        return
+    f.seek(0)
+    stream = _library(StreamReader, f, emit_chunks=True, validate_crcs=True, record_size_limit=size)
+    for record in _records(stream.records):
+        if isinstance(record, Chunk):
+            _check_compression(record.compression, f.tell(), file)
+            yield from _chunk_messages(record, schemas, channels, file, f.tell())
+        else:
+            yield from _placed(record, schemas, channels, file, f.tell())
+
+
+def _chunk_messages(chunk: Any, schemas: dict[int, Any], channels: dict[int, Any], file: str,
+                    offset: int) -> Iterator[tuple[Any, Any, Any]]:
+    for record in _library(breakup_chunk, chunk, validate_crc=True):
+        yield from _placed(record, schemas, channels, file, offset)
+
+
+def _placed(record: Any, schemas: dict[int, Any], channels: dict[int, Any], file: str,
+            offset: int) -> Iterator[tuple[Any, Any, Any]]:
+    """A message with its channel and schema; a Schema or Channel record kept, if it agrees with any before."""
+    if isinstance(record, Message):
+        channel = channels.get(record.channel_id)
+        if channel is None:
+            raise _Damaged(LookupError(f"a message on channel id {record.channel_id}, which no Channel record "
+                                       f"defines (near byte {offset})"))
+        yield schemas.get(channel.schema_id), channel, record
+    elif isinstance(record, (Channel, Schema)):
+        known = (channels if isinstance(record, Channel) else schemas).setdefault(record.id, record)
+        if known != record:
+            kind, name = ("channel", "topic") if isinstance(record, Channel) else ("schema", "name")
+            raise LogError(f"two {kind}s with id {record.id}: {shown(getattr(known, name))} and "
+                           f"{shown(getattr(record, name))} (near byte {offset})", file=file,
+                           hint=f"the writer reused a {kind} id; MCAP requires records sharing an id to be identical")
+
+
+def _check_compression(compression: str, offset: int, file: str) -> None:
+    if compression not in COMPRESSIONS:
+        raise LogError(f"a chunk (near byte {offset}) is compressed with {shown(compression)}, which ichain "
+                       "cannot decompress", file=file, hint="write the log with zstd, lz4 or no chunk compression")
 
 
 def _take(raw: RawLog, schema: Any, channel: Any, message: Any) -> None:

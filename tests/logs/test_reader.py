@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from mcap.reader import make_reader
+from mcap.writer import IndexType
 
 from conftest import SEC, foreign_log
 from ichain_cli.errors import LogError
@@ -315,3 +316,53 @@ def test_recover_on_the_command_line(tmp_path):
     import json
 
     assert json.loads(validated.stdout)["logs"][0]["problems"][0]["what"].startswith("recovered ")
+
+
+# -- files mcap reads wrongly without a word: ichain says what is wrong ---------------------------
+
+def _json_log(path, *, reuse_id: bool = False, **writer_options):
+    """A two-topic JSON log written with the mcap library; `reuse_id` gives the second channel the first's id
+    (the writer's channel table is emptied between the two registrations), as a buggy recorder might."""
+    import json
+
+    from mcap.writer import Writer
+
+    with open(path, "wb") as f:
+        w = Writer(f, **writer_options)
+        w.start(profile="", library="a recorder with a bug")
+        sid = w.register_schema("thing", "jsonschema", b'{"type": "object"}')
+        first = w.register_channel("/first_topic", "json", sid)
+        for t in range(5):
+            w.add_message(first, log_time=EPOCH_NS + t, publish_time=EPOCH_NS + t, data=json.dumps({"x": t}).encode())
+        if reuse_id:
+            w._Writer__channels.clear()          # noqa: SLF001 -- the bug under test
+        second = w.register_channel("/other_topic", "json", sid)
+        for t in range(5, 10):
+            w.add_message(second, log_time=EPOCH_NS + t, publish_time=EPOCH_NS + t, data=json.dumps({"x": t}).encode())
+        w.finish()
+    return path
+
+
+NO_SUMMARY = {"index_types": IndexType.NONE, "repeat_channels": False, "repeat_schemas": False, "use_statistics": False,
+              "use_summary_offsets": False}
+
+
+@pytest.mark.parametrize("options", [{}, {"use_chunking": False}, NO_SUMMARY], ids=["chunked", "unchunked", "no summary"])
+def test_two_channels_with_one_id_are_refused_not_merged(tmp_path, options):
+    good = read_raw(_json_log(tmp_path / "good.mcap", **options), decode=["/first_topic", "/other_topic"])
+    assert good.topics["/first_topic"].count == 5 and good.topics["/other_topic"].count == 5
+    with pytest.raises(LogError) as err:
+        read_raw(_json_log(tmp_path / "bad.mcap", reuse_id=True, **options), decode=["/first_topic", "/other_topic"])
+    text = str(err.value)
+    assert "bad.mcap: two channels with id 1: " in text and "'/first_topic'" in text and "'/other_topic'" in text
+    assert "reused a channel id" in text
+
+
+@pytest.mark.parametrize("options", [{}, NO_SUMMARY], ids=["with index", "no summary"])
+def test_an_unknown_chunk_compression_is_named_not_called_a_crc_failure(tmp_path, options):
+    path = _json_log(tmp_path / "a.mcap", **options)
+    path.write_bytes(path.read_bytes().replace(b"zstd", b"brot"))   # same length: only the name changes
+    with pytest.raises(LogError) as err:
+        read_raw(path)
+    text = str(err.value)
+    assert "is compressed with 'brot', which ichain cannot decompress" in text and "crc" not in text.lower()
