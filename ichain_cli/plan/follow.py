@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -209,8 +210,28 @@ def plan_levels(levels: list[Level]) -> list[PlanLevel]:
 
 
 def check_plan_models(plan: Plan | CollapsedPlan, levels: list[Level], shown: str) -> None:
-    """Refuse a plan whose models have changed since it was made."""
-    for old, new in zip(plan.levels, plan_levels(levels)):
+    """Refuse a plan that does not describe the store's chain as it is: another chain, another edge per level,
+    models changed since it was made, or recorded step limits that are not the store's (an edited plan:
+    execution uses the store's, so a plan saying otherwise would mislead whoever reads it)."""
+    again = "make the plan again with ichain plan"
+    mine = [lv.obj for lv in levels]
+    if plan.chain != mine or [lv.object for lv in plan.levels] != mine:
+        raise PlanError(f"the plan's chain {' -> '.join(plan.chain)} (levels "
+                        f"{' -> '.join(lv.object for lv in plan.levels)}) is not the store's {' -> '.join(mine)}",
+                        file=shown, where="chain", hint=again)
+    for k, (old, new) in enumerate(zip(plan.levels, plan_levels(levels))):
+        if old.edge != new.edge:
+            raise PlanError(f"level {old.object} is driven by {old.edge} in the plan, by {new.edge} in the store",
+                            file=shown, where=f"levels[{k}].edge", hint=again)
         if (old.forward_sha256, old.inverse_sha256) != (new.forward_sha256, new.inverse_sha256):
             raise PlanError(f"the models of edge {old.edge} changed since the plan was made", file=shown,
-                            hint="make the plan again with ichain plan")
+                            where=f"levels[{k}]", hint=again)
+        if old.step_limits.keys() != new.step_limits.keys() or any(
+                not math.isclose(old.step_limits[v], new.step_limits[v], rel_tol=1e-9, abs_tol=1e-12)
+                for v in new.step_limits):
+            raise PlanError(f"step limits {old.step_limits} are not the store's {new.step_limits}", file=shown,
+                            where=f"levels[{k}].step_limits",
+                            hint="they are recorded from the store, not read back: " + again)
+    if isinstance(plan, CollapsedPlan) and plan.follow != mine[: len(plan.follow)]:
+        raise PlanError(f"follow {plan.follow} is not the start of the chain {mine}", file=shown, where="follow",
+                        hint=again)

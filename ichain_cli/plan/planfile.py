@@ -42,7 +42,7 @@ class Plan(BaseModel):
                                                                            "object (two waypoints at least)")
     chain: list[str] = Field(description="objects from the robot to the controlled object")
     levels: list[PlanLevel]
-    margin: float = Field(description="fraction of a level's step limit the planner uses")
+    margin: float = Field(gt=0, le=1, description="fraction of a level's step limit the planner uses")
     store: str
 
 
@@ -91,7 +91,7 @@ class CollapsedPlan(BaseModel):
     action: PlanGrid = Field(description="what the policy's values index")
     follow: list[str] = Field(description="the chain the trajectory follower drives toward the action "
                                           "(robot .. action object); empty when the action is the command")
-    margin: float
+    margin: float = Field(gt=0, le=1, description="fraction of a level's step limit the follower heads per step")
     gamma: float
     tol: float
     sweeps: int

@@ -364,3 +364,27 @@ def test_a_simulator_failing_midway_stops_the_run_and_keeps_it(tmp_path, monkeyp
     episode = read_episode(record, load_pipeline("car_game"))
     assert episode.n_transitions == 5  # the five steps that happened, the sixth never took effect
     assert record.with_suffix(".rrd").is_file()
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda c: c.update(chain=["hand", "joystick"]), "the plan's chain hand -> joystick (levels hand -> joystick -> car) "
+                                                     "is not the store's hand -> joystick -> car"),
+    (lambda c: c["levels"].reverse(), "(levels car -> joystick -> hand) is not the store's"),
+    (lambda c: c["levels"][1].update(edge="car/joystick"), "level joystick is driven by car/joystick in the plan, "
+                                                           "by hand/joystick in the store"),
+    (lambda c: c["levels"][2]["step_limits"].update(x=99.0), "levels[2].step_limits: step limits {'x': 99.0"),
+    (lambda c: c.update(margin=5), "follow.margin: not an ichain-plan/1 plan: Input should be less than or equal to 1"),
+    (lambda c: c.update(margin=0), "follow.margin: not an ichain-plan/1 plan: Input should be greater than 0"),
+])
+def test_a_plan_whose_chain_edges_limits_or_margin_are_not_the_stores_is_refused(tmp_path, learned_car_store, edit,
+                                                                                   message):
+    """Execution rebuilds the levels from the store: a plan saying otherwise is refused, not silently ignored."""
+    plan = tmp_path / "plan.json"
+    assert runner.invoke(app, ["plan", "car_game", "--task", "square", "--store", str(learned_car_store),
+                               "--out", str(plan)]).exit_code == 0
+    content = json.loads(plan.read_text())
+    edit(content)
+    plan.write_text(json.dumps(content))
+    refused = runner.invoke(app, ["execute", "car_game", "--plan", str(plan), "--store", str(learned_car_store)])
+    assert refused.exit_code == 2 and "Traceback" not in refused.output
+    assert message in refused.stderr and refused.stderr.count("\n") == 1 and "plan.json" in refused.stderr
