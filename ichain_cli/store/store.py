@@ -20,6 +20,7 @@ import os
 import platform
 import re
 import stat
+import zipfile
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
@@ -65,12 +66,52 @@ def manifest_checksum(payload: dict[str, Any]) -> str:
 
 
 def dump_model(model: Any) -> bytes:
-    """A fitted estimator as skops bytes; refuses types outside the allow-list (they could not be loaded)."""
-    data = sio.dumps(model)
+    """A fitted estimator as skops bytes, the same bytes for the same fitted state (`_reproducible`); refuses
+    types outside the allow-list (they could not be loaded)."""
+    data = _reproducible(sio.dumps(model))
     foreign = set(sio.get_untrusted_types(data=data)) - ALLOWED_TYPES
     if foreign:
         raise StoreError(f"estimator holds types outside ichain's allow-list: {sorted(foreign)}")
     return data
+
+
+_FIXED_TIME = (1980, 1, 1, 0, 0, 0)   # the earliest a zip entry can say
+
+
+def _reproducible(data: bytes) -> bytes:
+    """skops bytes that depend only on the model: skops names each node by `id()` of its object (a memory
+    address, "__id__" in schema.json and each array's member name "<id>.npy") and stamps every zip entry
+    with the time of writing, so the same fit gave other bytes (and another content address) each run.
+    Here ids are renumbered 1, 2, ... in the order schema.json meets them — the same identities, so shared
+    objects stay shared on loading — and entries are written in name order with a fixed time."""
+    with zipfile.ZipFile(io.BytesIO(data)) as z:
+        members = {info.filename: (z.read(info), info.compress_type) for info in z.infolist()}
+    text, schema_compression = members.pop("schema.json")
+    tree = json.loads(text)
+    order: dict[int, int] = {}
+
+    def renumber(node: Any) -> Any:
+        if isinstance(node, dict):
+            out = {}
+            for key, value in node.items():
+                if key == "__id__" and isinstance(value, int):
+                    value = order.setdefault(value, len(order) + 1)
+                elif key == "file" and isinstance(value, str) and value.endswith(".npy") and value[:-4].isdigit():
+                    value = f"{order.setdefault(int(value[:-4]), len(order) + 1)}.npy"
+                out[key] = renumber(value)
+            return out
+        return [renumber(v) for v in node] if isinstance(node, list) else node
+
+    schema = json.dumps(renumber(tree), indent=2).encode()
+    renamed = {(f"{order[int(name[:-4])]}.npy" if name[:-4].isdigit() and int(name[:-4]) in order else name): m
+               for name, m in members.items()}
+    out = io.BytesIO()
+    with zipfile.ZipFile(out, "w") as z:
+        for name, (body, compression) in sorted(renamed.items()) + [("schema.json", (schema, schema_compression))]:
+            info = zipfile.ZipInfo(name, date_time=_FIXED_TIME)
+            info.compress_type, info.create_system, info.external_attr = compression, 3, 0o644 << 16
+            z.writestr(info, body)
+    return out.getvalue()
 
 
 def load_model(data: bytes, shown: str) -> Any:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import zipfile
@@ -145,6 +146,33 @@ def test_every_estimator_round_trips_within_the_allow_list(name):
         assert set(sio.get_untrusted_types(data=data)) <= ALLOWED_TYPES
         loaded = sio.loads(data, trusted=sorted(set(sio.get_untrusted_types(data=data))))
         np.testing.assert_allclose(loaded.predict(X), model.predict(X))
+
+
+@pytest.mark.parametrize("name", ["polynomial", "knn", "gradient_boosting", "gaussian_process", "decision_tree", "mlp"])
+def test_the_same_fit_gives_the_same_model_bytes_at_any_time(name, monkeypatch):
+    """skops names nodes by id() and stamps zip entries with the time: dump_model's bytes depend on the model
+    alone, so a refit of the same data lands on the same content address. They still load and predict."""
+    import time
+
+    from ichain_cli.store.store import dump_model, load_model
+
+    rng = np.random.default_rng(1)
+    X = rng.normal(size=(60, 3))
+    Y = np.c_[X[:, 0] - X[:, 1], X[:, 2] ** 2]
+    first = regressor(name, {}, 3, 60)[0].fit(X, Y)
+    data = dump_model(first)
+    monkeypatch.setattr(time, "time", lambda: 2_000_000_000.0)       # another day, other objects
+    again = dump_model(regressor(name, {}, 3, 60)[0].fit(X, Y))
+    assert again == data
+    assert all(info.date_time == (1980, 1, 1, 0, 0, 0) for info in zipfile.ZipFile(io.BytesIO(data)).infolist())
+    np.testing.assert_allclose(load_model(data, "m.skops").predict(X), first.predict(X))
+
+
+def test_refitting_the_same_data_writes_the_same_model_files(slider_store, tmp_path):
+    p, seg, store = slider_store
+    refit = learn(p, seg, previous=store.manifest, refit=True)
+    models = [path for path in refit.blobs if path.endswith(".skops")]
+    assert refit.fitted and models and all((store.root / path).is_file() for path in models)   # the same addresses
 
 
 def test_saving_drops_files_no_longer_referenced(slider_store, tmp_path):
