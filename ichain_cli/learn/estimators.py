@@ -417,3 +417,50 @@ def check_estimator_params(p: SpecPipeline) -> None:
         more = len(problems) - 1
         raise SpecError(what + (f" (and {more} more problem{'s' * (more > 1)})" if more else ""),
                         file=p.source.name if p.source else p.name, where=where)
+
+
+def final_estimator(model: Any) -> Any:
+    """The estimator at the bottom of ichain's wrappers (target scaling, pipelines, one model per output)."""
+    while True:
+        inner = (getattr(model, "regressor_", None) or getattr(model, "regressor", None)
+                 if isinstance(model, TransformedTargetRegressor) else
+                 model.steps[-1][1] if isinstance(model, Pipeline) else
+                 model.estimator if isinstance(model, MultiOutputRegressor) else None)
+        if inner is None:
+            return model
+        model = inner
+
+
+def fitted_problem(model: Any, estimator: str, classifier_role: bool, inputs: int, outputs: int) -> str | None:
+    """What is wrong with a loaded model for a store entry saying `estimator` (a family name, or "numeric" for
+    an inverse by its forward model), the role's kind and its numbers of inputs and outputs — or None. A model
+    skops trusts by default (a DummyRegressor, a KMeans) planted in place of ichain's would load, and fail
+    only mid-run; probed here with one row of zeros."""
+    from sklearn.base import is_classifier, is_regressor
+
+    kind = "classifier" if classifier_role else "regressor"
+    if not (is_classifier(model) if classifier_role else is_regressor(model)):
+        return f"holds a {type(model).__name__}, not a {kind}"
+    final = final_estimator(model)
+    if classifier_role and isinstance(final, DummyClassifier):
+        pass                                           # a constant classifier: an edge seen in one state only
+    elif estimator != "numeric":
+        try:
+            built = (classifier if classifier_role else regressor)(estimator, {}, max(inputs, 1), 100)[0]
+        except ValueError:
+            return f"names estimator {estimator!r}, which ichain does not build"
+        want = type(final_estimator(built))
+        if type(final) is not want:
+            return f"holds a {type(final).__name__} where estimator {estimator!r} makes a {want.__name__}"
+    if getattr(model, "n_features_in_", None) != inputs:
+        return f"takes {getattr(model, 'n_features_in_', '?')} inputs, its entry names {inputs}"
+    try:
+        with _quiet():
+            probe = np.asarray(model.predict_proba(np.zeros((1, inputs))) if classifier_role
+                               else model.predict(np.zeros((1, inputs))))
+    except Exception as err:  # noqa: BLE001 -- any failure of a planted model is the file's fault
+        return f"cannot predict ({type(err).__name__}: {err})"
+    got = probe.size if not classifier_role else len(getattr(model, "classes_", ()))
+    if classifier_role and not {bool(c) for c in model.classes_} <= {False, True} or not classifier_role and got != outputs:
+        return f"predicts {got} values, its entry names {outputs}"
+    return None

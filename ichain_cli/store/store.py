@@ -33,6 +33,7 @@ from pydantic import ValidationError
 
 from ichain_cli import __version__
 from ichain_cli.errors import StoreError
+from ichain_cli.learn.estimators import fitted_problem
 from ichain_cli.store.allowlist import ALLOWED_TYPES
 from ichain_cli.store.manifest import FORMAT, Manifest, ModelEntry
 
@@ -175,7 +176,13 @@ class Store:
             if _sha256(data) != entry.sha256:
                 raise StoreError("model file was changed since it was written (sha256 mismatch)", file=str(path),
                                  hint="the store is damaged or edited; relearn with ichain learn --refit")
-            self._models[entry.file] = load_model(data, str(path))
+            model = load_model(data, str(path))
+            problem = fitted_problem(model, entry.estimator, entry.role in ("activation", "deactivation"),
+                                     len(entry.inputs), len(entry.outputs))
+            if problem is not None:
+                raise StoreError(f"the {entry.role} model {problem}", file=str(path),
+                                 hint="the store is damaged or edited; relearn with ichain learn --refit")
+            self._models[entry.file] = model
         return self._models[entry.file]
 
     def support(self, entry: ModelEntry) -> np.ndarray | None:

@@ -132,6 +132,50 @@ def test_a_planted_malicious_model_file_is_refused(slider_store, tmp_path):
         store.model(store.manifest.edges["hand/block"].models["forward"])
 
 
+def _planted(make, columns: int):
+    """A model skops trusts by default, fitted on `columns` inputs -> 1 output (the slider's inverse: 2 -> 1)."""
+    rng = np.random.default_rng(0)
+    return make().fit(rng.normal(size=(30, columns)), rng.normal(size=30))
+
+
+@pytest.mark.parametrize("make, columns, message", [
+    (lambda: __import__("sklearn.cluster", fromlist=["KMeans"]).KMeans(2, n_init=1), 2,
+     "the inverse model holds a KMeans, not a regressor"),
+    (lambda: __import__("sklearn.dummy", fromlist=["DummyRegressor"]).DummyRegressor(), 2,
+     "the inverse model holds a DummyRegressor where estimator 'polynomial' makes a Ridge"),
+    (lambda: regressor("polynomial", {}, 3, 30)[0], 3, "the inverse model takes 3 inputs, its entry names 2"),
+])
+def test_a_model_of_another_type_or_shape_than_its_entry_is_refused_on_loading(slider_store, tmp_path, make, columns,
+                                                                                 message):
+    """Types skops trusts by default load without complaint: each model is checked against what its entry says
+    (family, inputs, outputs) — by `store show --verify` and by every command that loads it."""
+    import hashlib
+
+    from typer.testing import CliRunner
+
+    from ichain_cli.cli import app
+    from ichain_cli.store.store import dump_model
+
+    root = _copy(slider_store[2], tmp_path / "s")
+    payload = json.loads((root / MANIFEST).read_text())
+    entry = payload["edges"]["hand/block"]["models"]["inverse"]
+    if entry["estimator"] != "polynomial":
+        pytest.skip(f"the slider's inverse is {entry['estimator']}")
+    data = dump_model(_planted(make, columns))
+    digest = hashlib.sha256(data).hexdigest()
+    (root / "models" / f"{digest}.skops").write_bytes(data)
+    entry["file"], entry["sha256"] = f"models/{digest}.skops", digest
+    payload["checksum"] = manifest_checksum(payload)
+    (root / MANIFEST).write_text(json.dumps(payload))
+    result = CliRunner().invoke(app, ["store", "show", str(root), "--verify"])
+    assert result.exit_code == 2 and message in result.stderr and result.stderr.count("\n") == 1
+    assert f"{digest}.skops" in result.stderr and "Traceback" not in result.output
+
+
+def test_every_stored_model_of_a_learned_store_passes_its_check(slider_store):
+    open_store(slider_store[2].root).verify()
+
+
 @pytest.mark.parametrize("name", ["polynomial", "knn", "gradient_boosting", "gaussian_process", "decision_tree"])
 def test_every_estimator_round_trips_within_the_allow_list(name):
     rng = np.random.default_rng(0)
