@@ -66,6 +66,9 @@ def manifest_checksum(payload: dict[str, Any]) -> str:
     return _sha256(json.dumps(body, sort_keys=True, separators=(",", ":")).encode())
 
 
+MAX_FILE_BYTES = 1 << 30   # a model or array file larger than this is not one ichain wrote (they are MBs)
+
+
 def dump_model(model: Any) -> bytes:
     """A fitted estimator as skops bytes, the same bytes for the same fitted state (`_reproducible`); refuses
     types outside the allow-list (they could not be loaded)."""
@@ -118,6 +121,15 @@ def _reproducible(data: bytes) -> bytes:
 def load_model(data: bytes, shown: str) -> Any:
     """Load skops bytes trusting only the allow-list: any other type is refused, naming the file."""
     try:
+        with zipfile.ZipFile(io.BytesIO(data)) as z:
+            unpacked = sum(info.file_size for info in z.infolist())
+    except (zipfile.BadZipFile, ValueError, OSError) as err:
+        raise StoreError(f"not a readable model file ({type(err).__name__}: {err})", file=shown) from err
+    if unpacked > MAX_FILE_BYTES:   # a zip bomb: skops would unpack every member into memory
+        raise StoreError(f"model file unpacks to {unpacked / 2**30:,.1f} GiB (at most {MAX_FILE_BYTES / 2**30:.0f} GiB; "
+                         f"{len(data) / 2**20:,.1f} MiB packed)", file=shown,
+                         hint="ichain's model files unpack to MBs; relearn the store with ichain learn")
+    try:
         untrusted = set(sio.get_untrusted_types(data=data))
     except Exception as err:  # a damaged archive fails in zipfile or json
         raise StoreError(f"not a readable model file ({type(err).__name__}: {err})", file=shown) from err
@@ -132,7 +144,6 @@ def load_model(data: bytes, shown: str) -> Any:
 
 
 OWN_FILE = re.compile(r"\.?[0-9a-f]{64}\.(skops|npy)(\.\d+\.tmp)?")   # what save_store writes (and its temporaries)
-MAX_FILE_BYTES = 1 << 30   # a model or array file larger than this is not one ichain wrote (they are MBs)
 
 
 def _inside(root: Path, path: Path) -> bool:

@@ -172,6 +172,34 @@ def test_a_model_of_another_type_or_shape_than_its_entry_is_refused_on_loading(s
     assert f"{digest}.skops" in result.stderr and "Traceback" not in result.output
 
 
+def test_a_model_file_that_unpacks_past_the_limit_is_refused_unpacked(slider_store, tmp_path):
+    """A zip bomb: 1.1 GiB of zeros deflated to about a MB. Refused from the archive's directory, before skops
+    would unpack it into memory."""
+    import hashlib
+
+    root = _copy(slider_store[2], tmp_path / "s")
+    bomb = io.BytesIO()
+    with zipfile.ZipFile(bomb, "w", compression=zipfile.ZIP_DEFLATED, compresslevel=1) as z:
+        info = zipfile.ZipInfo("1.npy")
+        info.compress_type = zipfile.ZIP_DEFLATED
+        with z.open(info, "w", force_zip64=True) as member:
+            zeros = bytes(64 << 20)
+            for _ in range(18):
+                member.write(zeros)
+        z.writestr("schema.json", "{}")
+    data = bomb.getvalue()
+    assert len(data) < 8 << 20
+    payload = json.loads((root / MANIFEST).read_text())
+    entry = payload["edges"]["hand/block"]["models"]["forward"]
+    digest = hashlib.sha256(data).hexdigest()
+    (root / "models" / f"{digest}.skops").write_bytes(data)
+    entry["file"], entry["sha256"] = f"models/{digest}.skops", digest
+    payload["checksum"] = manifest_checksum(payload)
+    (root / MANIFEST).write_text(json.dumps(payload))
+    with pytest.raises(StoreError, match=r"model file unpacks to 1\.1 GiB \(at most 1 GiB; [0-9.]+ MiB packed\)"):
+        open_store(root).verify()
+
+
 def test_every_stored_model_of_a_learned_store_passes_its_check(slider_store):
     open_store(slider_store[2].root).verify()
 
