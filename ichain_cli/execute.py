@@ -19,7 +19,7 @@ from ichain_cli.plan.follow import ChainController, build_levels, tracking_error
 from ichain_cli.plan.goals import Goal, NoPlanError, task_goals
 from ichain_cli.plan.sequence import Sequencer
 from ichain_cli.plan.status import InteractionFilter, LabelSource
-from ichain_cli.plan.track_control import TrackController
+from ichain_cli.plan.track_control import SPEEDS, TrackController
 from ichain_cli.sim.protocol import call_simulator, check_info, check_observation
 from ichain_cli.spec import DEFAULT_MAX_STEPS, Pipeline, Task
 from ichain_cli.store.manifest import Manifest, ModelEntry
@@ -51,6 +51,10 @@ def load_track(path: str | Path, p: Pipeline, obj: str) -> np.ndarray:
     return check_waypoints(values.to_numpy(dtype=float), p, obj, str(path), lambda row: f"line {row + 2}")
 
 
+MAX_PATH_LENGTH = 100_000   # x, y units (px in the car game): 60 times the longest bundled track; the speed
+                            # profile plans every unit of it up front (18 s and 640 MB resident, measured, at this length)
+
+
 def check_waypoints(points: np.ndarray, p: Pipeline, obj: str, shown: str, where: Callable[[int], str]) -> np.ndarray:
     """A path of (x, y) waypoints for `obj`: two at least (one is no path: a run of it takes no step), each
     within the object's x and y ranges; `where(row)` names a waypoint in the file."""
@@ -64,6 +68,11 @@ def check_waypoints(points: np.ndarray, p: Pipeline, obj: str, shown: str, where
             row = int(outside[0])
             raise TrackError(f"waypoint {var} = {points[row, k]:g} is outside {obj}.{var}'s range [{low:g}, {high:g}]",
                              file=shown, where=where(row))
+    length = float(np.linalg.norm(np.diff(points, axis=0), axis=1).sum())
+    if length > MAX_PATH_LENGTH:
+        raise TrackError(f"the path is {length:,.0f} long in {obj}'s x, y units (at most {MAX_PATH_LENGTH:,}): its speed "
+                         f"profile would be planned over {length:,.0f} points x {SPEEDS + 1} speeds before the first step",
+                         file=shown, hint="split it into shorter tracks, run one after another")
     return points
 
 

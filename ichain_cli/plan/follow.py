@@ -197,7 +197,10 @@ class PathTracker:
 def tracking_error(executed: np.ndarray, path: np.ndarray) -> tuple[float, float]:
     """The paper's metric (Sect. 5.1): mean (and max) over executed positions of the distance to the
     discretised commanded path."""
-    d = np.linalg.norm(executed[:, None, :] - path[None, :, :], axis=2).min(axis=1)
+    executed, path = np.asarray(executed, dtype=float), np.asarray(path, dtype=float)
+    rows = max(1, (1 << 22) // max(len(path), 1))   # positions per block: about 4M distances (64 MB) at a time
+    d = np.concatenate([np.linalg.norm(executed[k:k + rows, None, :] - path[None, :, :], axis=2).min(axis=1)
+                        for k in range(0, len(executed), rows)])
     return float(d.mean()), float(d.max())
 
 

@@ -145,12 +145,35 @@ def test_a_store_missing_an_edge_is_refused(slider):
     ("a,b\n1,2\n", "header is a,b, expected x,y"),
     ("x,y\n1,2\n3,oops\n", "line 3: waypoint is not two numbers"),
     ("x,y\n400,300\n900,300\n", "line 3: waypoint x = 900 is outside car.x's range [0, 800]"),
+    ("x,y\n" + "".join(f"{50 if i % 2 else 750},{i % 500}\n" for i in range(2000)),   # a 20 KB zig-zag
+     "the path is 1,399,780 long in car's x, y units (at most 100,000)"),
 ])
 def test_bad_tracks_fail_clearly(tmp_path, text, message):
     path = tmp_path / "t.csv"
     path.write_text(text)
     with pytest.raises(TrackError, match=re.escape(message)):
         load_track(path, load_pipeline("car_game"), "car")
+
+
+def test_a_path_too_long_to_plan_is_refused_before_anything_is_planned(tmp_path):
+    """A 20 KB zig-zag of 2,000 waypoints is 1.4 million px of path: its speed profile took 5.7 GB and 3 min 41 s
+    before the first of 5 steps. Refused with the length and the limit; 100,000 px is still planned."""
+    path = tmp_path / "zz.csv"
+    path.write_text("x,y\n" + "".join(f"{50 if i % 2 else 750},{i % 500}\n" for i in range(2000)))
+    with pytest.raises(TrackError) as err:
+        load_track(path, load_pipeline("car_game"), "car")
+    assert "is 1,399,780 long" in str(err.value) and "(at most 100,000)" in str(err.value) and "split it" in str(err.value)
+    fits = tmp_path / "long.csv"
+    fits.write_text("x,y\n" + "".join(f"{50 if i % 2 else 750},{3 * i}\n" for i in range(140)))
+    assert len(load_track(fits, load_pipeline("car_game"), "car")) == 140
+
+
+def test_tracking_error_in_blocks_is_the_whole_computation():
+    rng = np.random.default_rng(0)
+    path = rng.uniform(0, 800, size=(1 << 20, 2))          # 4 positions per block
+    executed = rng.uniform(0, 800, size=(10, 2))
+    d = np.array([np.linalg.norm(path - e, axis=1).min() for e in executed])
+    assert tracking_error(executed, path) == pytest.approx((d.mean(), d.max()))
 
 
 def test_a_folder_given_as_a_track_is_one_line(tmp_path):
