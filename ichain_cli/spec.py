@@ -547,6 +547,10 @@ def load_pipeline(arg: str | Path) -> Pipeline:
         text = path.read_text(encoding="utf-8")
     except OSError as err:
         raise SpecError(f"cannot read: {err.strerror}", file=str(path)) from err
+    except UnicodeDecodeError as err:
+        line = path.read_bytes()[: err.start].count(b"\n") + 1
+        raise SpecError(f"not UTF-8 text (byte {err.object[err.start]:#04x})", file=path.name, where=f"line {line}",
+                        hint="pipeline specs are YAML in UTF-8") from err
     try:
         data = load_yaml(text)
     except yaml.MarkedYAMLError as err:

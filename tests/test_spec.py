@@ -104,6 +104,14 @@ def test_task_errors(tmp_path):
     assert "tasks.circle.track: no such file tracks/nope.csv" in msg
 
 
+def test_a_spec_that_is_not_utf8_is_one_error_with_its_line(tmp_path):
+    """Found by tests/test_fuzz_files.py: a flipped byte was a UnicodeDecodeError traceback."""
+    path = tmp_path / "latin.yaml"
+    path.write_bytes(b"name: car\nrate_hz: 10\n# caf\xe9\n")
+    with pytest.raises(SpecError, match=r"^latin.yaml: line 3: not UTF-8 text \(byte 0xe9\)"):
+        load_pipeline(path)
+
+
 def test_yaml_syntax_error_has_line(tmp_path):
     path = tmp_path / "bad.yaml"
     path.write_text("name: x\nrate_hz: 3\nobjects: {hand: [\n")
