@@ -93,23 +93,27 @@ def test_mutated_pipeline_specs(tmp_path_factory, name, data):
     _only_ichain_errors(lambda: load_pipeline(path))
 
 
-@SETTINGS
-@given(data=st.data())
-def test_mutated_plan_files(tmp_path_factory, learned_car_store, data):
+@pytest.fixture(scope="module")
+def plan_text(learned_car_store, tmp_path_factory) -> bytes:
     from typer.testing import CliRunner
 
     from ichain_cli.cli import app
 
-    folder = tmp_path_factory.mktemp("plan")
-    plan = folder / "p.json"
+    plan = tmp_path_factory.mktemp("plan") / "p.json"
     made = CliRunner().invoke(app, ["plan", "car_game", "--task", "circle", "--store", str(learned_car_store),
                                     "--out", str(plan)])
     assert made.exit_code == 0, made.output
-    text = plan.read_bytes()
+    return plan.read_bytes()
+
+
+@SETTINGS
+@given(data=st.data())
+def test_mutated_plan_files(tmp_path_factory, plan_text, data):
+    plan = tmp_path_factory.mktemp("plan") / "p.json"
     if data.draw(st.booleans()):
-        plan.write_text(json.dumps(_mutate(json.loads(text), data)))
+        plan.write_text(json.dumps(_mutate(json.loads(plan_text), data)))
     else:
-        plan.write_bytes(_flip(text, data))
+        plan.write_bytes(_flip(plan_text, data))
     _only_ichain_errors(lambda: load_plan(plan))
 
 
