@@ -115,18 +115,25 @@ def test_an_edited_manifest_is_refused(slider_store, tmp_path):
         open_store(tmp_path / "empty")
 
 
-def test_a_planted_malicious_model_file_is_refused(slider_store, tmp_path):
-    """An attacker who rewrites a model file and fixes up every checksum still cannot make it run code."""
-    root = _copy(slider_store[2], tmp_path / "s")
-    evil = sio.dumps({"model": os.system})   # a skops file that would hand back os.system
-    payload = json.loads((root / MANIFEST).read_text())
-    entry = payload["edges"]["hand/block"]["models"]["forward"]
+def _plant(root, data: bytes, role: str = "forward") -> str:
+    """Write `data` as hand/block's `role` model file and re-seal the manifest as an attacker would: every
+    sha256 and the checksum recomputed. Returns the file's digest."""
     import hashlib
-    digest = hashlib.sha256(evil).hexdigest()
-    (root / "models" / f"{digest}.skops").write_bytes(evil)
+
+    payload = json.loads((root / MANIFEST).read_text())
+    entry = payload["edges"]["hand/block"]["models"][role]
+    digest = hashlib.sha256(data).hexdigest()
+    (root / "models" / f"{digest}.skops").write_bytes(data)
     entry["file"], entry["sha256"] = f"models/{digest}.skops", digest
     payload["checksum"] = manifest_checksum(payload)
     (root / MANIFEST).write_text(json.dumps(payload))
+    return digest
+
+
+def test_a_planted_malicious_model_file_is_refused(slider_store, tmp_path):
+    """An attacker who rewrites a model file and fixes up every checksum still cannot make it run code."""
+    root = _copy(slider_store[2], tmp_path / "s")
+    _plant(root, sio.dumps({"model": os.system}))   # a skops file that would hand back os.system
     store = open_store(root)
     with pytest.raises(StoreError, match="holds types ichain does not write: \\['posix.system'\\]"):
         store.model(store.manifest.edges["hand/block"].models["forward"])
@@ -149,24 +156,16 @@ def test_a_model_of_another_type_or_shape_than_its_entry_is_refused_on_loading(s
                                                                                  message):
     """Types skops trusts by default load without complaint: each model is checked against what its entry says
     (family, inputs, outputs) — by `store show --verify` and by every command that loads it."""
-    import hashlib
-
     from typer.testing import CliRunner
 
     from ichain_cli.cli import app
     from ichain_cli.store.store import dump_model
 
     root = _copy(slider_store[2], tmp_path / "s")
-    payload = json.loads((root / MANIFEST).read_text())
-    entry = payload["edges"]["hand/block"]["models"]["inverse"]
-    if entry["estimator"] != "polynomial":
-        pytest.skip(f"the slider's inverse is {entry['estimator']}")
-    data = dump_model(_planted(make, columns))
-    digest = hashlib.sha256(data).hexdigest()
-    (root / "models" / f"{digest}.skops").write_bytes(data)
-    entry["file"], entry["sha256"] = f"models/{digest}.skops", digest
-    payload["checksum"] = manifest_checksum(payload)
-    (root / MANIFEST).write_text(json.dumps(payload))
+    estimator = slider_store[2].manifest.edges["hand/block"].models["inverse"].estimator
+    if estimator != "polynomial":
+        pytest.skip(f"the slider's inverse is {estimator}")
+    digest = _plant(root, dump_model(_planted(make, columns)), "inverse")
     result = CliRunner().invoke(app, ["store", "show", str(root), "--verify"])
     assert result.exit_code == 2 and message in result.stderr and result.stderr.count("\n") == 1
     assert f"{digest}.skops" in result.stderr and "Traceback" not in result.output
@@ -175,8 +174,6 @@ def test_a_model_of_another_type_or_shape_than_its_entry_is_refused_on_loading(s
 def test_a_model_file_that_unpacks_past_the_limit_is_refused_unpacked(slider_store, tmp_path):
     """A zip bomb: 1.1 GiB of zeros deflated to about a MB. Refused from the archive's directory, before skops
     would unpack it into memory."""
-    import hashlib
-
     root = _copy(slider_store[2], tmp_path / "s")
     bomb = io.BytesIO()
     with zipfile.ZipFile(bomb, "w", compression=zipfile.ZIP_DEFLATED, compresslevel=1) as z:
@@ -187,15 +184,8 @@ def test_a_model_file_that_unpacks_past_the_limit_is_refused_unpacked(slider_sto
             for _ in range(18):
                 member.write(zeros)
         z.writestr("schema.json", "{}")
-    data = bomb.getvalue()
-    assert len(data) < 8 << 20
-    payload = json.loads((root / MANIFEST).read_text())
-    entry = payload["edges"]["hand/block"]["models"]["forward"]
-    digest = hashlib.sha256(data).hexdigest()
-    (root / "models" / f"{digest}.skops").write_bytes(data)
-    entry["file"], entry["sha256"] = f"models/{digest}.skops", digest
-    payload["checksum"] = manifest_checksum(payload)
-    (root / MANIFEST).write_text(json.dumps(payload))
+    assert len(bomb.getvalue()) < 8 << 20
+    _plant(root, bomb.getvalue())
     with pytest.raises(StoreError, match=r"model file unpacks to 1\.1 GiB \(at most 1 GiB; [0-9.]+ MiB packed\)"):
         open_store(root).verify()
 
