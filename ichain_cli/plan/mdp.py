@@ -147,10 +147,13 @@ def _sparse_contract(T: list[sp.csr_array], u: np.ndarray, out: np.ndarray) -> N
             out[:, p] = (T[p] @ block).reshape(-1, pre, post).transpose(1, 0, 2)
     jobs = [(p, piece) for p in range(lead) for piece in range(pieces)]
     shares = [jobs[i::threads] for i in range(min(threads, len(jobs)))]   # one share per core: a task each costs ~50 us
+    def run(share: list[tuple[int, int]]) -> None:
+        for job in share:
+            product(job)
     if len(shares) == 1:
-        shares[0] and [product(job) for job in shares[0]]
+        run(shares[0])
     else:
-        list(_workers().map(lambda share: [product(job) for job in share], shares))
+        list(_workers().map(run, shares))
 
 
 class _Pool:
