@@ -83,13 +83,29 @@ def _of(bins: dict[str, int], obj: str) -> dict[str, int]:
     return {k.split(".", 1)[1]: n for k, n in bins.items() if k.split(".", 1)[0] == obj}
 
 
+MAX_BINS = math.isqrt(MAX_BYTES // 8)   # one variable in more cells makes its level's tensor alone pass MAX_BYTES
+
+
+def check_bin_counts(bins: dict[str, int], where: str = "--bins") -> None:
+    """Refuse, before its bin edges are made (10^8 of them took 763 MiB), a count that no grid can hold: an
+    object's level tensor is at least cells x cells, so a variable in more than MAX_BINS cells passes
+    MAX_BYTES whatever the other variables are."""
+    for name, count in bins.items():
+        if count > MAX_BINS:
+            raise PlanError(f"{name}={count:,}: a level tensor over that many cells would hold at least "
+                            f"{8 * count * count / 2**30:,.0f} GiB (at most {MAX_BYTES / 2**30:.0f} GiB: "
+                            f"{MAX_BINS:,} cells per variable)", where=where, hint="coarser --bins")
+
+
 def object_grids(p: Pipeline, objects: list[str], bins: dict[str, int]) -> list[Grid]:
     """One grid per object from `object.variable` bin counts (default 10)."""
+    check_bin_counts(bins)
     return [Grid.from_spec(p, obj, _of(bins, obj)) for obj in objects]
 
 
 def grids_for(p: Pipeline, chain: list[str], bins: dict[str, int]) -> tuple[Grid, list[Grid]]:
     """(the command grid, one grid per chain object) from `object.variable` bin counts (default 10)."""
+    check_bin_counts(bins)
     return command_grid(p, _of(bins, "command")), object_grids(p, chain, bins)
 
 

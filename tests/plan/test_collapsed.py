@@ -214,10 +214,16 @@ def test_a_region_smaller_than_a_cell_is_refused(car):
         solve(car, "reach_corner", [table])
 
 
-def test_grids_too_large_for_memory_are_refused_before_anything_is_allocated(learned_car_store, tmp_path):
+@pytest.mark.parametrize("bins, message", [
+    ("car.x=20000", "--bins: the grids make 3,000,000,000 joint states"),
+    ("car.x=100000000", "--bins: car.x=100,000,000: a level tensor over that many cells would hold at least "
+                        "74,505,806 GiB (at most 4 GiB: 23,170 cells per variable)"),   # before its 763 MiB of edges
+])
+def test_grids_too_large_for_memory_are_refused_before_anything_is_allocated(learned_car_store, tmp_path, bins,
+                                                                             message):
     result = runner.invoke(app, ["plan", "car_game", "--task", "reach_corner", "--store", str(learned_car_store),
-                                 "--method", "collapsed", "--bins", "car.x=100000000", "--out", str(tmp_path / "p.json"),
+                                 "--method", "collapsed", "--bins", bins, "--out", str(tmp_path / "p.json"),
                                  "--cache", str(tmp_path / "cache")])
     assert result.exit_code == 2 and "Traceback" not in result.output
-    assert "--bins: the grids make 15,000,000,000,000 joint states" in result.stderr and "at most 4 GiB" in result.stderr
+    assert message in result.stderr and "at most 4 GiB" in result.stderr
     assert not (tmp_path / "cache").exists()
