@@ -48,13 +48,22 @@ class UsageError(IchainError):
     """Command-line arguments that make no sense together."""
 
 
+SUGGEST_LIMIT = 200   # names longer than this get no "did you mean": difflib's cost grows with the product of lengths
+LISTED = 20           # an "available" list names at most this many
+
+
 def did_you_mean(name: str, choices: Iterable[str]) -> str:
-    """'(did you mean 'x'?)' for the closest of `choices`, else an 'available: ...' list."""
+    """'(did you mean 'x'?)' for the closest of `choices`, else an 'available: ...' list — short whatever the
+    input: a 10 MB field name in a log is neither compared nor quoted in full."""
     choices = sorted(set(choices))
-    close = difflib.get_close_matches(name, choices, n=1, cutoff=0.6)
+    sane = [c for c in choices if len(c) <= SUGGEST_LIMIT]
+    close = difflib.get_close_matches(name, sane, n=1, cutoff=0.6) if len(name) <= SUGGEST_LIMIT else []
     if close:
         return f"did you mean '{close[0]}'?"
-    return "available: " + (", ".join(choices) if choices else "none")
+    if not choices:
+        return "available: none"
+    listed = ", ".join(c if len(c) <= 80 else shown(c) for c in choices[:LISTED])
+    return "available: " + listed + (f", ... ({len(choices):,} in all)" if len(choices) > LISTED else "")
 
 
 class StoreError(IchainError):

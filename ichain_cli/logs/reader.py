@@ -372,7 +372,7 @@ def _check_topic(topic: Topic, schema_name: str, variables: dict[str, Variable])
             problems.append(Problem(f"missing field(s) {missing}", where=where))
         for key in msg:
             if key not in variables:
-                problems.append(Problem(f"unknown field '{key}' ({did_you_mean(key, variables)})", where=where))
+                problems.append(Problem(f"unknown field {shown(key)} ({did_you_mean(key, variables)})", where=where))
         for name, var in variables.items():
             if name in msg:
                 problem = _check_value(msg[name], var, name)

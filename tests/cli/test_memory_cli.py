@@ -107,3 +107,11 @@ def test_a_model_file_that_is_a_device_or_a_fifo(learned_car_store, tmp_path, ta
         path.symlink_to(Path(target))
     result = run_capped("store", "show", str(root), "--verify")
     assert result.returncode == 2 and result.stderr.strip().count("\n") == 0 and "Traceback" not in result.stderr
+
+
+def test_a_log_with_a_10_mb_field_name(tmp_path):
+    from conftest import foreign_log
+
+    path = foreign_log(tmp_path / "big.mcap", [("/ichain/state/joystick", 0, {"lr": 0.0, "fb": 0.0, "k" * (10 << 20): 1})])
+    result = run_capped("logs", "validate", "car_game", str(path))
+    assert result.returncode == 2 and "(10,485,762 characters)" in result.stderr and len(result.stderr) < 1000

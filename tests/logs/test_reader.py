@@ -191,6 +191,25 @@ def test_missing_and_unknown_fields(tmp_path, car):
     assert "unknown field 'fbb' (did you mean 'fb'?)" in _error(path, car)
 
 
+def test_a_10_mb_field_name_is_neither_compared_nor_quoted_whole(tmp_path, car):
+    """It made a 10 MB "one line" error (and difflib compared it with every field): now quoted to 80 characters."""
+    big = "k" * (10 << 20)
+    path = foreign_log(tmp_path / "x.mcap", [("/ichain/state/joystick", 0, {"lr": 0.0, "fb": 0.0, big: 1})])
+    message = _error(path, car)
+    assert "unknown field 'kkkk" in message and "(10,485,762 characters) (available: fb, lr)" in message
+    assert len(message) < 400
+
+
+def test_an_available_list_names_twenty_and_says_how_many():
+    from ichain_cli.errors import did_you_mean
+
+    names = [f"joint_{k:03d}" for k in range(500)]
+    text = did_you_mean("gripper", names)
+    assert text.startswith("available: joint_000, joint_001") and text.endswith(", ... (500 in all)")
+    assert text.count(",") == 20 and did_you_mean("joint_0100", names) == "did you mean 'joint_100'?"
+    assert did_you_mean("x" * 10**6, ["x"]) == "available: x"
+
+
 def test_wrong_types_and_non_finite(tmp_path, car, water):
     path = foreign_log(tmp_path / "x.mcap", [("/ichain/state/joystick", 0, {"lr": "left", "fb": 0.0})])
     assert "lr = 'left' is not a number" in _error(path, car)
