@@ -115,3 +115,18 @@ def test_a_log_with_a_10_mb_field_name(tmp_path):
     path = foreign_log(tmp_path / "big.mcap", [("/ichain/state/joystick", 0, {"lr": 0.0, "fb": 0.0, "k" * (10 << 20): 1})])
     result = run_capped("logs", "validate", "car_game", str(path))
     assert result.returncode == 2 and "(10,485,762 characters)" in result.stderr and len(result.stderr) < 1000
+
+
+@pytest.mark.slow
+def test_a_log_of_a_million_small_messages(tmp_path):
+    """Took 850 MB once; read under the cap (the reader still holds every decoded message: 630 MB resident)."""
+    from conftest import SEC, foreign_log
+
+    messages = []
+    for k in range(500_000):
+        messages.append(("/ichain/state/joystick", k * SEC // 100, {"lr": 0.1, "fb": -0.2}))
+        messages.append(("/ichain/state/car", k * SEC // 100, {"x": 400.0, "y": 300.0}))
+    path = foreign_log(tmp_path / "many.mcap", messages)
+    result = run_capped("logs", "validate", "car_game", str(path))
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert "15000 transitions" in result.stdout + result.stderr
