@@ -275,8 +275,13 @@ def store_lock(root: str | Path, on_wait: Callable[[], None] | None = None) -> I
     again when what it holds fails with nothing but the lock in it (a failed first learn leaves no folder)."""
     root = Path(root)
     created = not root.exists()
-    root.mkdir(parents=True, exist_ok=True)
-    with open(root / LOCK, "a+b") as f:
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+        f = open(root / LOCK, "a+b")
+    except OSError as err:   # a read-only store, a folder of someone else's, /proc
+        raise StoreError(f"cannot write the store: {err.strerror or err}", file=str(root),
+                         hint="a store is a folder ichain may write; give another --store") from err
+    with f:
         try:
             fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
@@ -299,23 +304,33 @@ def save_store(root: str | Path, manifest: Manifest, blobs: dict[str, bytes]) ->
     drop unreferenced files."""
     root = Path(root)
     for folder in (MODELS, DATA):
-        (root / folder).mkdir(parents=True, exist_ok=True)
+        try:
+            (root / folder).mkdir(parents=True, exist_ok=True)
+        except OSError as err:
+            raise StoreError(f"cannot write the store: {err.strerror or err}", file=str(root / folder),
+                             hint="a store is a folder ichain may write; give another --store") from err
         if not (root / folder).resolve().is_relative_to(root.resolve()):
             raise StoreError(f"{folder}/ leads outside the store (a symlink to {(root / folder).resolve()})",
                              file=str(root), hint="the store writes and deletes only its own files; "
                                                   "make it a plain folder")
-    for rel, data in blobs.items():
-        target = root / rel
-        if not target.exists() or _sha256(target.read_bytes()) != _sha256(data):
-            _atomic_write(target, data)
     payload = manifest.model_dump(mode="json", by_alias=True)
     payload["checksum"] = manifest_checksum(payload)
-    _atomic_write(root / MANIFEST, (json.dumps(payload, indent=2) + "\n").encode())
+    try:
+        for rel, data in blobs.items():
+            target = root / rel
+            if not target.exists() or _sha256(target.read_bytes()) != _sha256(data):
+                _atomic_write(target, data)
+        _atomic_write(root / MANIFEST, (json.dumps(payload, indent=2) + "\n").encode())
+    except OSError as err:   # a full disk, a file made read-only: the old manifest (if any) still stands
+        raise StoreError(f"cannot write {err.filename or 'the store'}: {err.strerror or err}", file=str(root),
+                         hint="the store is as it was before this learn; free space or fix permissions, "
+                              "then learn again") from err
     referenced = {f for e in manifest.entries() for f in e.files()}
     for folder in (MODELS, DATA):
         for stale in (root / folder).iterdir():
             # only what the store writes: content-addressed files; a file of another name is not its to delete
             if f"{folder}/{stale.name}" not in referenced and stale.is_file() and not stale.is_symlink() \
                     and OWN_FILE.fullmatch(stale.name):
-                stale.unlink(missing_ok=True)
+                with contextlib.suppress(OSError):   # one left behind is garbage, not damage: nothing names it
+                    stale.unlink(missing_ok=True)
     return Store(root, Manifest.model_validate(payload))

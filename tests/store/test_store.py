@@ -397,3 +397,33 @@ def test_two_learns_on_one_store_at_once_both_finish_and_it_loads(tmp_path):
     st = open_store(store)
     st.verify()
     assert len(st.manifest.edges) == 3
+
+
+def test_a_store_ichain_may_not_write_is_one_line_before_any_work(tmp_path):
+    """/sys refuses even root (a read-only store folder cannot be made here, where tests run as root)."""
+    from typer.testing import CliRunner
+
+    from ichain_cli.cli import app
+
+    result = CliRunner().invoke(app, ["learn", "car_game", "--store", "/sys/ichain_store"])
+    assert result.exit_code == 2 and "Traceback" not in result.output
+    assert "/sys/ichain_store: cannot write the store: Operation not permitted" in result.stderr
+
+
+def test_a_write_that_fails_midway_leaves_the_store_as_it_was(slider_store, tmp_path, monkeypatch):
+    import errno
+
+    import ichain_cli.store.store as store_module
+
+    p, seg, store = slider_store
+    root = _copy(store, tmp_path / "s")
+    before = (root / MANIFEST).read_bytes()
+    refit = learn(p, seg, previous=store.manifest, refit=True)
+
+    def full(path, data):
+        raise OSError(errno.ENOSPC, "No space left on device", str(path))
+    monkeypatch.setattr(store_module, "_atomic_write", full)
+    with pytest.raises(StoreError, match="cannot write .*: No space left on device.*the store is as it was"):
+        save_store(root, refit.manifest, {"models/" + "0" * 64 + ".skops": b"x", **refit.blobs})
+    assert (root / MANIFEST).read_bytes() == before
+    open_store(root).verify()
