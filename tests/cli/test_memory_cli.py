@@ -130,3 +130,31 @@ def test_a_log_of_a_million_small_messages(tmp_path):
     result = run_capped("logs", "validate", "car_game", str(path))
     assert result.returncode == 0, result.stderr[-2000:]
     assert "15000 transitions" in result.stdout + result.stderr
+
+
+def test_a_rate_of_a_million_hz(tmp_path):
+    source = builtin_pipelines()["car_game"]
+    shutil.copytree(source.parent / "tracks", tmp_path / "tracks")
+    spec = tmp_path / "fast.yaml"
+    spec.write_text(source.read_text(encoding="utf-8").replace("rate_hz: 3\n", "rate_hz: 1000000\n", 1))
+    assert "rate_hz: 1000000" in spec.read_text()
+    one_line(run_capped("pipeline", "check", str(spec)), "rate_hz")
+
+
+def test_plan_waypoints_a_million_px_away(learned_car_store, tmp_path):
+    plan = tmp_path / "p.json"
+    made = run_capped("plan", "car_game", "--task", "circle", "--store", str(learned_car_store), "--out", str(plan))
+    assert made.returncode == 0, made.stderr[-2000:]
+    content = json.loads(plan.read_text())
+    content["waypoints"] = [[-1e6, -1e6], [1e6, 1e6]]
+    plan.write_text(json.dumps(content))
+    one_line(run_capped("execute", "car_game", "--plan", str(plan), "--store", str(learned_car_store)),
+             "is outside car.x's range")
+
+
+def test_a_log_with_a_10_mb_string_value(tmp_path):
+    from conftest import foreign_log
+
+    path = foreign_log(tmp_path / "s.mcap", [("/ichain/state/joystick", 0, {"lr": "x" * (10 << 20), "fb": 0.0})])
+    result = run_capped("logs", "validate", "car_game", str(path))
+    assert result.returncode == 2 and "characters" in result.stderr and len(result.stderr) < 1000
