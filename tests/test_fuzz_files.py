@@ -106,6 +106,7 @@ def plan_text(learned_car_store, tmp_path_factory) -> bytes:
     return plan.read_bytes()
 
 
+@pytest.mark.slow   # needs a learned store
 @SETTINGS
 @given(data=st.data())
 def test_mutated_plan_files(tmp_path_factory, plan_text, data):
@@ -124,6 +125,7 @@ def store_copy(learned_car_store, tmp_path_factory):
     return root, (root / MANIFEST).read_bytes()
 
 
+@pytest.mark.slow   # needs a learned store
 @SETTINGS
 @given(data=st.data())
 def test_mutated_and_resealed_store_manifests(store_copy, data):

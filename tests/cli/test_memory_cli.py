@@ -17,6 +17,7 @@ from ichain_cli.resources import builtin_pipelines
 from ichain_cli.store.store import MANIFEST, manifest_checksum
 
 CAP = 1 << 30
+pytestmark = pytest.mark.slow   # each runs ichain in its own process; most need a learned store
 
 
 def run_capped(*args: str) -> subprocess.CompletedProcess[str]:
@@ -117,7 +118,6 @@ def test_a_log_with_a_10_mb_field_name(tmp_path):
     assert result.returncode == 2 and "(10,485,762 characters)" in result.stderr and len(result.stderr) < 1000
 
 
-@pytest.mark.slow
 def test_a_log_of_a_million_small_messages(tmp_path):
     """Took 850 MB once; read under the cap (the reader still holds every decoded message: 630 MB resident)."""
     from conftest import SEC, foreign_log
