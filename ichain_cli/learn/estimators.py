@@ -460,7 +460,10 @@ def fitted_problem(model: Any, estimator: str, classifier_role: bool, inputs: in
                                else model.predict(np.zeros((1, inputs))))
     except Exception as err:  # noqa: BLE001 -- any failure of a planted model is the file's fault
         return f"cannot predict ({type(err).__name__}: {err})"
-    got = probe.size if not classifier_role else len(getattr(model, "classes_", ()))
-    if classifier_role and not {bool(c) for c in model.classes_} <= {False, True} or not classifier_role and got != outputs:
-        return f"predicts {got} values, its entry names {outputs}"
+    if classifier_role:
+        classes = np.asarray(getattr(model, "classes_", [])).tolist()
+        if not set(classes) <= {0, 1}:             # False == 0, True == 1
+            return f"predicts the classes {classes[:4]}, not true and false"
+    elif probe.size != outputs:
+        return f"predicts {probe.size} values, its entry names {outputs}"
     return None

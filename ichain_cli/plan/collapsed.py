@@ -105,7 +105,7 @@ def object_grids(p: Pipeline, objects: list[str], bins: dict[str, int]) -> list[
 
 def grids_for(p: Pipeline, chain: list[str], bins: dict[str, int]) -> tuple[Grid, list[Grid]]:
     """(the command grid, one grid per chain object) from `object.variable` bin counts (default 10)."""
-    check_bin_counts(bins)
+    check_bin_counts({k: n for k, n in bins.items() if k.startswith("command.")})   # objects': in object_grids
     return command_grid(p, _of(bins, "command")), object_grids(p, chain, bins)
 
 
