@@ -6,9 +6,13 @@ on `collapse_chain`'s flat MDP, and pymdptoolbox's `ValueIteration` (if installe
 pymdptoolbox), at joint sizes from 10^3 up; the flat ones stop where their (A, S*, S*) matrices would
 not fit in --flat-limit-gb. Dense three-level chains (random rows: they forget their start in a step
 or two), sticky dense ones (each level keeps its state with probability --stay: slow to forget), then
-sparse banded ones (--band states either side of the diagonal possible, scipy.sparse levels).
+sparse banded ones (--band states either side of the diagonal possible, scipy.sparse levels). Then
+interaction graphs (`solve_graph`): a robot and two objects with two switching edges, robot -> 1 -> 2 as
+heat_tank's hand -> button -> tank, and a third robot -> 2, banded tables given dense as the learned
+models give them (with exact zeros), against the graph backup as it was before (dense einsum per bit
+pattern, float64, the same stopping rule).
 
-Run: .venv/bin/python bench/bench_mdp.py [--min 1e3] [--max 1e7] [--sparse-max 1e6] [--sticky-max 1e7] [--stay 0.9] [--actions 5] [--gamma 0.9] [--tol 1e-4]
+Run: .venv/bin/python bench/bench_mdp.py [--min 1e3] [--max 1e7] [--sparse-max 1e6] [--sticky-max 1e7] [--graph-max 1e6] [--stay 0.9] [--actions 5] [--gamma 0.9] [--tol 1e-4]
 """
 
 from __future__ import annotations
@@ -22,7 +26,17 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
-from ichain_cli.plan.mdp import ChainMDP, collapse_chain, flat_value_iteration, solve_chain
+from ichain_cli.plan.mdp import (
+    ChainMDP,
+    GraphEdge,
+    GraphMDP,
+    _bit_factor,
+    _iterate,
+    collapse_chain,
+    flat_value_iteration,
+    solve_chain,
+    solve_graph,
+)
 
 
 def random_chain(rng: np.random.Generator, actions: int, sizes: list[int]) -> ChainMDP:
@@ -94,6 +108,53 @@ def baseline_solve(chain: ChainMDP, gamma: float, tol: float) -> tuple[np.ndarra
     return baseline_q_values(chain, V, gamma).max(axis=0), k
 
 
+def banded_graph(rng: np.random.Generator, actions: int, sizes: list[int], band: int) -> GraphMDP:
+    """A robot and two objects, edges 0 -> 1, 1 -> 2 and 0 -> 2, all switching (random classifiers), banded
+    tables given dense, a random landing reward."""
+    def banded(lead: int, size: int) -> np.ndarray:
+        near = np.abs(np.subtract.outer(np.arange(size), np.arange(size))) <= band
+        t = (rng.random((lead, size, size)) + 0.1) * near
+        return t / t.sum(axis=2, keepdims=True)
+    T = [banded(actions, sizes[0])] + [banded(1, s)[0] for s in sizes[1:]]
+    R = [np.zeros_like(t) for t in T]
+    edges = [GraphEdge(src, dst, banded(sizes[src], sizes[dst]), np.zeros((sizes[src], sizes[dst], sizes[dst])),
+                       rng.random((sizes[src], sizes[dst])), rng.random((sizes[src], sizes[dst])))
+             for src, dst in ((0, 1), (1, 2), (0, 2))]
+    return GraphMDP(T=T, R=R, edges=edges, landing=rng.normal(size=tuple(sizes)))
+
+
+_LETTERS = "abcdefghijklmnopqrstuvwx"
+
+
+def baseline_graph_q_values(graph: GraphMDP, V: np.ndarray, gamma: float) -> np.ndarray:
+    """The graph backup as it was before this bench's graph rows: for each next-bit pattern, a dense float64
+    einsum per object and active edge, then the bits' probabilities computed anew."""
+    n, E = len(graph.objects), len(graph.edges)
+    dense = graph.dense()
+    V = np.asarray(V, dtype=np.float64).reshape(graph.sizes)
+    Q = np.zeros((graph.actions, *graph.sizes))
+    axes = _LETTERS[:n]
+    for bits in np.ndindex(*(2,) * E):
+        U = gamma * V[(Ellipsis, *bits)]
+        U = U if graph.landing is None else U + graph.landing
+        for j in range(n - 1, 0, -1):
+            active = graph.active_edges(bits, j)
+            out = axes.replace(axes[j], "z")
+            if not active:
+                U = np.einsum(f"{axes},z{axes[j]}->{out}", U, dense.T[j], optimize=True)
+                U = U + graph.expected[j].reshape([len(graph.expected[j]) if i == j else 1 for i in range(n)])
+                continue
+            for k in reversed(active):
+                e = dense.edges[k]
+                U = np.einsum(f"{axes},{axes[e.src]}z{axes[j]}->{out}", U, e.T, optimize=True)
+                x, a, b = (graph.edge_expected[k], e.src, j) if e.src < j else (graph.edge_expected[k].T, j, e.src)
+                U = U + x.reshape([x.shape[0] if i == a else x.shape[1] if i == b else 1 for i in range(n)])
+        W = np.einsum(f"{axes},yz{axes[0]}->y{axes.replace(axes[0], 'z')}", U, dense.T[0], optimize=True)
+        W = W + graph.expected[0].reshape(graph.actions, graph.objects[0], *([1] * (n - 1)))
+        Q += W.reshape(W.shape + (1,) * E) * _bit_factor(graph, bits)[None]
+    return Q
+
+
 def measured(fn: Callable[[], Any]) -> tuple[Any, float, float]:
     """(result, seconds, peak MiB of Python/numpy allocations)."""
     tracemalloc.start()
@@ -115,6 +176,7 @@ def main() -> None:
     parser.add_argument("--flat-limit-gb", type=float, default=4.0)
     parser.add_argument("--sparse-max", type=float, default=1e6, help="largest joint state count, banded chains")
     parser.add_argument("--sticky-max", type=float, default=1e7, help="largest joint state count, sticky chains")
+    parser.add_argument("--graph-max", type=float, default=1e6, help="largest joint state count, graphs")
     parser.add_argument("--stay", type=float, default=0.9, help="sticky chains: probability a level keeps its state")
     parser.add_argument("--band", type=int, default=5, help="banded chains: next states within this many either side")
     args = parser.parse_args()
@@ -134,6 +196,29 @@ def main() -> None:
             side = int(np.ceil(target ** (1 / 3) - 1e-9))  # at least the target
             row(args, toolbox, kind, rng, [side, side, side])
             target *= np.sqrt(10)
+    print(f"\ninteraction graphs (robot + 2 objects, 3 switching edges: x 2^3 bit states), banded {args.band}, "
+          f"{args.actions} actions")
+    print(f"{'joint':>10} {'objects':>14} | {'solve_graph':>20} | {'before':>20} {'speed-up':>8}")
+    target = args.min
+    while target <= args.graph_max * 1.0001:
+        side = int(np.ceil((target / 8) ** (1 / 3) - 1e-9))
+        graph_row(args, rng, [side, side, side])
+        target *= np.sqrt(10)
+
+
+def graph_row(args: argparse.Namespace, rng: np.random.Generator, sizes: list[int]) -> None:
+    graph = banded_graph(rng, args.actions, sizes, args.band)
+    sweeps: list[list[int]] = [[], []]
+    (V, _), t_new, m_new = measured(lambda: solve_graph(graph, gamma=args.gamma, tol=args.tol,
+                                                        progress=lambda k, bound: sweeps[0].append(k)))
+    (V0, _), t_base, m_base = measured(lambda: _iterate(lambda V: baseline_graph_q_values(graph, V, args.gamma),
+                                                        graph.sizes, args.gamma, args.tol, 100_000,
+                                                        lambda k, bound: sweeps[1].append(k)))
+    exact, _ = solve_graph(graph, gamma=args.gamma, tol=args.tol * 1e-4)
+    print(f"{graph.joint_size:>10,} {'x'.join(map(str, sizes)) + ' x 2^3':>14} | {t_new:8.2f} s {m_new:8.1f} MiB | "
+          f"{t_base:8.2f} s {m_base:8.1f} MiB {t_base / t_new:7.1f}x  (sweeps {sweeps[0][-1]} against {sweeps[1][-1]}; "
+          f"max |V - V*| {float(np.abs(V - exact).max()):.1e} against {float(np.abs(V0 - exact).max()):.1e}; "
+          f"max |V - V_before| {float(np.abs(V - V0).max()):.1e})", flush=True)
 
 
 def row(args: argparse.Namespace, toolbox: Any, kind: str, rng: np.random.Generator, sizes: list[int]) -> None:

@@ -17,12 +17,19 @@ class IchainError(Exception):
     exit_code = EXIT_BAD_INPUT
 
     def __init__(self, what: str, *, file: str | None = None, where: str | None = None,
-                 hint: str | None = None) -> None:
+                 hint: str | None = None, problems: list[dict[str, str | None]] | None = None) -> None:
         self.what = what
         self.file = file
         self.where = where
         self.hint = hint
+        self.problems = problems   # every problem found, where the line names the first ("and N more")
         super().__init__(self.message())
+
+    def as_json(self) -> dict[str, object]:
+        """The error as `--json` prints it (docs/cli.md): the line's parts, and every problem found."""
+        problems = self.problems or [{"where": self.where, "what": self.what, "hint": self.hint}]
+        return {"message": self.what, "file": self.file, "where": self.where, "hint": self.hint,
+                "problems": problems}
 
     def message(self) -> str:
         head = ": ".join(p for p in (self.file, self.where) if p)
@@ -34,6 +41,18 @@ class IchainError(Exception):
 
 class SpecError(IchainError):
     """A pipeline spec (YAML) that does not parse or does not validate."""
+
+
+def first_of(cls: type[IchainError], problems: list[tuple[str, str]], *, file: str | None = None,
+             hint: str | None = None, more_hint: str = "") -> IchainError:
+    """One error for several (where, what) problems: the line names the first and counts the others
+    ("and 3 more problems"); `--json` lists them all (`IchainError.problems`)."""
+    where, what = problems[0]
+    more = len(problems) - 1
+    if more:
+        what += f" (and {more} more problem{'s' * (more > 1)}{more_hint})"
+    return cls(what, file=file, where=where, hint=hint,
+               problems=[{"where": w, "what": t, "hint": None} for w, t in problems])
 
 
 class LogError(IchainError):
@@ -79,6 +98,10 @@ class TrackError(SpecError):
 
 
 def shown(value: object, limit: int = 80) -> str:
-    """`repr(value)` for an error message, cut to `limit` characters (a 10 MB string in a log stays a line)."""
+    """`repr(value)` for an error message, cut to `limit` characters (a 10 MB string in a log stays a line);
+    a numpy scalar or array as the plain value it holds (`300`, `nan`, not `np.int64(300)`)."""
+    plain = getattr(value, "tolist", None)     # numpy scalars and arrays; nothing else ichain shows has it
+    if callable(plain) and type(value).__module__ == "numpy":
+        value = plain()
     text = repr(value)
     return text if len(text) <= limit else f"{text[:limit]}... ({len(text):,} characters)"

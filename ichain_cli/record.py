@@ -37,11 +37,13 @@ def demonstrations_of(env: gym.Env, p: Pipeline) -> tuple[Demonstration, ...]:
 
 def record_demonstrations(env: gym.Env, p: Pipeline, out: Path, *, episodes: int, seed: int,
                           kinds: Sequence[str] | None = None, steps: int | None = None,
-                          progress: Callable[[RecordedLog], None] | None = None) -> list[RecordedLog]:
+                          progress: Callable[[RecordedLog], None] | None = None,
+                          overwrite: bool = False) -> list[RecordedLog]:
     """Write `episodes` logs of each kind of demonstration to `out/<kind>-<i>.mcap`.
 
     Episode i of kind k draws from a generator seeded by (seed, k, i), so the same seed gives the
-    same message data, and each log starts an hour after the previous one on a fixed epoch.
+    same message data, and each log starts an hour after the previous one on a fixed epoch. A log
+    already there is refused before anything is recorded, unless `overwrite`.
     """
     demos = demonstrations_of(env, p)
     if kinds:
@@ -50,6 +52,12 @@ def record_demonstrations(env: gym.Env, p: Pipeline, out: Path, *, episodes: int
             if kind not in known:
                 raise UsageError(f"no demonstration kind '{kind}' ({did_you_mean(kind, known)})", where="--kind")
         demos = tuple(known[k] for k in kinds)
+    there = [out / f"{demo.kind}-{i:03d}.mcap" for demo in demos for i in range(episodes)]
+    there = [path for path in there if path.exists()]
+    if there and not overwrite:
+        more = f" and {len(there) - 1} more of the logs it would write" if len(there) > 1 else ""
+        raise UsageError(f"{there[0]} already exists{more}", where="--out",
+                         hint="add --overwrite to replace them, or record into another folder")
     written: list[RecordedLog] = []
     for k, demo in enumerate(demos):
         for i in range(episodes):

@@ -12,7 +12,7 @@ import numpy as np
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, ValidationError, field_validator
 
-from ichain_cli.errors import SpecError, did_you_mean
+from ichain_cli.errors import SpecError, did_you_mean, first_of
 from ichain_cli.resources import builtin_pipelines
 from ichain_cli.yamlio import load_yaml
 
@@ -512,18 +512,11 @@ def pipeline_from_dict(data: Any, *, source: Path | None = None) -> Pipeline:
     try:
         p = Pipeline.model_validate(data)
     except ValidationError as err:
-        first = err.errors()[0]
-        where, what = _describe(first)
-        more = len(err.errors()) - 1
-        raise SpecError(what + (f" (and {more} more problem{'s' * (more > 1)})" if more else ""),
-                        file=fname, where=where) from err
+        raise first_of(SpecError, [_describe(e) for e in err.errors()], file=fname) from err
     p._source = source.resolve() if source else None
     problems = _check_references(p)
     if problems:
-        where, what = problems[0]
-        if len(problems) > 1:
-            what += f" (and {len(problems) - 1} more problem{'s' * (len(problems) > 2)})"
-        raise SpecError(what, file=fname, where=where)
+        raise first_of(SpecError, problems, file=fname)
     return p
 
 

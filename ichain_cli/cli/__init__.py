@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import sys
+
 import typer
+import typer.core
 from threadpoolctl import threadpool_limits
 
 from ichain_cli import __version__
@@ -12,8 +15,18 @@ from ichain_cli.cli.executing import execute
 from ichain_cli.cli.planning import plan
 from ichain_cli.cli.inspect import inspect
 from ichain_cli.cli.label import label
-from ichain_cli.cli.common import state
+from ichain_cli.cli.common import emit_json, state
 from ichain_cli.cli.record import record
+
+_display_type = typer.core.TyperOption.display_type_rich
+
+
+def _no_flag_type(self: typer.core.TyperOption, ctx: typer.Context) -> str | None:
+    """typer 0.29 shows every flag's type as `<bool>`, as if --json took a value: flags show none."""
+    return None if self.is_flag else _display_type(self, ctx)
+
+
+typer.core.TyperOption.display_type_rich = _no_flag_type  # type: ignore[method-assign]
 
 app = typer.Typer(
     name="ichain",
@@ -60,4 +73,20 @@ app.add_typer(pipeline.app, name="pipeline")
 
 
 def main() -> None:
-    app()
+    args = sys.argv[1:]
+    if "--debug" in args[1:]:          # --debug anywhere on the line, not only before the command
+        args = ["--debug", *(a for a in args if a != "--debug")]
+    try:
+        app(args=args)
+    except SystemExit as done:
+        # typer's own errors (an option out of range, an unknown one) end before handles_errors sees the
+        # command; under --json they too leave their one JSON object on stdout
+        cause = done.__context__
+        if isinstance(cause, typer.TyperException) and hasattr(cause, "format_message") and "--json" in args:
+            param = getattr(cause, "param", None)
+            where = "/".join(param.opts) if param is not None and getattr(param, "opts", None) else None
+            what = cause.format_message()
+            emit_json({"error": {"message": what, "file": None, "where": where, "hint": "see --help",
+                                 "problems": [{"where": where, "what": what, "hint": "see --help"}]},
+                       "exit_code": cause.exit_code})
+        raise

@@ -28,7 +28,9 @@ state = {"debug": False}
 def handles_errors(fn: F) -> F:
     """The one place IchainErrors become a one-line message and their exit code (2: bad input).
 
-    With --debug the traceback is printed too. Anything else is a bug and keeps its traceback.
+    With --debug the traceback is printed too. Anything else is a bug and keeps its traceback. Under
+    --json the error is also the one JSON object on stdout, `{"error": {...}, "exit_code": N}`
+    (docs/cli.md), so a script reading stdout is never left with nothing.
     """
 
     @functools.wraps(fn)
@@ -39,6 +41,8 @@ def handles_errors(fn: F) -> F:
             if state["debug"]:
                 err_console.print_exception()
             print(f"error: {err}", file=sys.stderr)
+            if kwargs.get("json_out"):
+                emit_json({"error": err.as_json(), "exit_code": err.exit_code})
             raise typer.Exit(err.exit_code) from None
         except KeyboardInterrupt:
             print("interrupted", file=sys.stderr)

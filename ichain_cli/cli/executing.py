@@ -118,7 +118,7 @@ def execute(
                                             lambda row: f"waypoints[{row}]")
                 track_name = Path(made.track or plan_file).name  # type: ignore[arg-type]
             else:
-                track_path = resolve_track(spec, track, task)
+                track_path = resolve_track(spec, track, task, plan_option=True)
                 waypoints, track_name = load_track(track_path, spec, levels[-1].obj), track_path.name
             controller = build_track_controller(spec, st.manifest, st.model, waypoints, controller_kind,
                                                 support=st.support, cache=TensorCache(st.root / "cache" / "tables"))

@@ -11,7 +11,7 @@ import typer
 from ichain_cli.cli.common import (
     JsonOption, emit_json, err_console, handles_errors, out_console, pipeline_of_log, progress_bar,
 )
-from ichain_cli.errors import LogError, UsageError, did_you_mean
+from ichain_cli.errors import UsageError, did_you_mean
 from ichain_cli.learn.suggest import intervals_to_rows, iou, suggest_labels
 from ichain_cli.logs.labels import LabelFile, load_labels, save_labels, sidecar_path, with_interval
 from ichain_cli.logs.frames import Episode
@@ -29,6 +29,9 @@ def label(
     on: float | None = typer.Option(None, "--on", help="Seconds from the log's start at which the edge switches on."),
     off: float | None = typer.Option(None, "--off", help="Seconds from the log's start at which it switches off."),
     clear: bool = typer.Option(False, "--clear", help="Remove every interval of --edge from the sidecar file."),
+    replace: bool = typer.Option(
+        False, "--replace", help="With --on/--off: the interval replaces the edge's labels (without it, it is added "
+                                 "to them — to the log's own label topic's, copied into the sidecar first)."),
     suggest: bool = typer.Option(
         False, "--suggest", help="Propose intervals where an object's passive dynamics are visibly perturbed "
                                  "(paper Sect. 4.1); with labels already there, say how well they agree."),
@@ -40,8 +43,10 @@ def label(
     The sidecar is the alternative to label topics (and wins for the edges it names): per edge a list
     of [start, end) intervals in seconds from the log's start, during which the edge is active.
 
-    With no option, shows each log's labels. --edge E --on S --off S appends an interval; --edge E
-    --clear removes the edge's intervals. --suggest proposes intervals from the logged states alone,
+    With no option, shows each log's labels and where each edge's come from (topic or sidecar). --edge E
+    --on S --off S adds an interval to the edge's labels (a log's label topic's intervals are copied into
+    the sidecar first, so none is lost; --replace starts afresh); --edge E --clear removes the edge's
+    sidecar intervals (its label topic, if any, applies again). --suggest proposes intervals from the logged states alone,
     for you to check (and --accept to keep).
 
     Example: ichain label run.mcap --edge hand/cup --on 3.2 --off 7.9
@@ -56,11 +61,13 @@ def label(
     editing = on is not None or clear
     if editing and (suggest or len(paths) != 1 or edge is None):
         raise UsageError("--on/--off and --clear take one log and an --edge, without --suggest")
+    if replace and on is None:
+        raise UsageError("--replace goes with --on and --off", where="--replace")
     if suggest:
         _suggest(paths, pipeline, edge, accept, json_out)
         return
     if editing:
-        _edit(paths[0], pipeline, edge, on, off, clear, json_out)  # type: ignore[arg-type]
+        _edit(paths[0], pipeline, edge, on, off, clear, replace, json_out)  # type: ignore[arg-type]
         return
     shown = [_labels_of(path) for path in paths]
     if json_out:
@@ -80,15 +87,8 @@ def _check_edge(p: Pipeline, edge: str) -> None:
                          f"is not a labelled edge of {p.name} ({did_you_mean(edge, p.labelled_edges)})"))
 
 
-def _log_start_s(path: Path) -> float:
-    span = read_raw(path).span_ns()
-    if span is None:
-        raise LogError("log has no messages", file=str(path))
-    return span[0] / 1e9
-
-
 def _edit(path: Path, pipeline: str | None, edge: str, on: float | None, off: float | None, clear: bool,
-          json_out: bool) -> None:
+          replace: bool, json_out: bool) -> None:
     p = pipeline_of_log(path, pipeline)
     _check_edge(p, edge)
     labels = load_labels(path) or LabelFile()
@@ -99,9 +99,21 @@ def _edit(path: Path, pipeline: str | None, edge: str, on: float | None, off: fl
         assert on is not None and off is not None
         if not 0 <= on < off:
             raise UsageError(f"--on {on:g} --off {off:g}: need 0 <= on < off (seconds from the log's start)")
-        shift = _log_start_s(path) if labels.time == "absolute" else 0.0
+        shown = _labels_of(path)
+        length = shown["end_s"]
+        if off > length + 1e-9:
+            raise UsageError(f"--on {on:g} --off {off:g}: the log is {length:g} s long", where="--off" if on < length
+                             else "--on", hint="times are seconds from the log's start (ichain logs info shows its length)")
+        shift = shown["start_s"] if labels.time == "absolute" else 0.0
+        # a sidecar's edge hides the log's label topic for it: start from the topic's intervals
+        copied = not replace and edge not in labels.edges and shown["origin"].get(edge) == "topic"
+        if replace or copied:
+            start = [(a + shift, b + shift) for a, b in shown["edges"][edge]] if copied else []
+            labels = LabelFile(time=labels.time, edges={**labels.edges, edge: start})
         labels = with_interval(labels, edge, on + shift, off + shift)
-        what = f"{edge} active [{on:g}, {off:g}) s"
+        what = f"{edge} active [{on:g}, {off:g}) s" + (" (replacing its labels)" if replace else "")
+        if copied:
+            what += f", added to the {len(shown['edges'][edge])} intervals of its label topic"
     written = save_labels(path, labels)
     if json_out:
         emit_json({"sidecar": str(written), "edges": {e: [list(i) for i in v] for e, v in labels.edges.items()}})
@@ -135,7 +147,7 @@ def _labels_of(path: Path) -> dict[str, Any]:
         for name, intervals in sidecar.edges.items():
             edges[name], origin[name] = [(a - shift, b - shift) for a, b in intervals], "sidecar"
     return {"path": str(path), "sidecar": str(sidecar_path(path)) if sidecar else None,
-            "edges": dict(sorted(edges.items())), "origin": origin}
+            "edges": dict(sorted(edges.items())), "origin": origin, "start_s": start / 1e9, "end_s": (end - start) / 1e9}
 
 
 def _suggest(paths: list[Path], pipeline: str | None, edge: str | None, accept: bool, json_out: bool) -> None:

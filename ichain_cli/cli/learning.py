@@ -74,6 +74,20 @@ def _fmt(x: float | None, spec: str = ".3g") -> str:
     return "-" if x is None else format(x, spec)
 
 
+def edge_status(e: EdgeEntry) -> str:
+    """"reused", "fitted", or "no data": an edge without a forward model was learned from nothing (its
+    classifiers alone, fitted on steps where it never worked, cannot move anything)."""
+    if "forward" not in e.models:
+        return "no data"
+    return "reused" if e.reused else "fitted"
+
+
+def _no_data_warning(name: str, e: EdgeEntry) -> str:
+    why = e.missing.get("forward", "no steps with the edge active")
+    return (f"warning: edge {name} has no data ({why}): nothing can be planned through it; logs in which "
+            f"{e.from_} and {e.to} are both logged and the edge is active (labelled) would cover it")
+
+
 def _edge_row(name: str, e: EdgeEntry) -> list[str]:
     fwd, inv = e.models.get("forward"), e.models.get("inverse")
     act, deact = e.models.get("activation"), e.models.get("deactivation")
@@ -82,7 +96,7 @@ def _edge_row(name: str, e: EdgeEntry) -> list[str]:
             _fmt(_mean(fwd.metrics.get("rmse")) if fwd else None), _fmt(_mean(fwd.metrics.get("r2")) if fwd else None),
             _fmt(_mean(inv.metrics.get("rmse")) if inv else None), _fmt(_mean(inv.metrics.get("r2")) if inv else None),
             " / ".join(_fmt(b, ".3f") for b in ba) or "-",
-            "reused" if e.reused else ("fitted" if e.models else "missing: " + "; ".join(e.missing.values()))]
+            edge_status(e) + ("" if "forward" in e.models else ": " + "; ".join(e.missing.values()))]
 
 
 def fit_store(spec: Pipeline, logs: list[str] | None, store: Path, *, refit: bool, quiet: bool,
@@ -133,13 +147,17 @@ def learn(
     spec = load_pipeline(pipeline)
     saved, result, paths = fit_store(spec, logs, store, refit=refit, quiet=json_out, recover=recover)
     m = saved.manifest
+    empty = [name for name, e in m.edges.items() if edge_status(e) == "no data"]
+    for name in empty:
+        err_console.print(_no_data_warning(name, m.edges[name]), markup=False)
     if json_out:
         emit_json({"store": str(store), "pipeline": spec.name, "logs": len(paths),
                    "edges": [{"from": e.from_, "to": e.to, "n_samples": e.models["forward"].n_samples
                               if "forward" in e.models else 0,
                               **{role: _summary(e.models.get(role)) for role in
                                  ("forward", "inverse", "activation", "deactivation")},
-                              "missing": e.missing, "reused": e.reused} for e in m.edges.values()],
+                              "missing": e.missing, "reused": e.reused, "status": edge_status(e)}
+                             for e in m.edges.values()],
                    "passive": {o: _summary(x) for o, x in m.passive.items()},
                    "joint": {k: _summary(x) for k, x in m.joint.items()},
                    "fitted": len(result.fitted), "reused": len(result.reused)})

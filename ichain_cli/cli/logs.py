@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import re
 from typing import Any
 
 import typer
@@ -43,7 +44,7 @@ def info(
     for path in expand_log_paths(logs):
         try:
             raw = read_raw(path, recover=recover, decode=spec.source_topics if spec else ())
-            summary = {**summarize(raw), "recovered": raw.recovery.text() if raw.recovery else None}
+            summary = {**summarize(raw, load_labels(path)), "recovered": raw.recovery.text() if raw.recovery else None}
             if spec is not None:
                 summary["variables"] = _variables(raw, spec)
             summaries.append(summary)
@@ -101,7 +102,8 @@ def _print_info(s: dict[str, Any]) -> None:
                 p(f"    missing  {v['variable']:<28} {v['topic']} {v['field']}: {v.get('problem', 'not in this log')}",
                   markup=False)
     for edge, lab in s["labels"].items():
-        p(f"  label {edge:<28} active {100 * lab['active_fraction']:5.1f} % of the log ({lab['messages']} labels)")
+        count = f"{lab['messages']} labels" if lab["source"] == "topic" else f"{lab['intervals']} intervals, sidecar"
+        p(f"  label {edge:<28} active {100 * lab['active_fraction']:5.1f} % of the log ({count})", markup=False)
     if s["decode_problems"]:
         p(f"  [red]{s['decode_problems']} message(s) could not be decoded[/] (ichain logs validate shows them)")
 
@@ -128,6 +130,8 @@ def validate(
                                   "period_s": 1 / spec.rate_hz}
         try:
             raw = read_raw(path, recover=recover, decode=spec.source_topics)
+            span = raw.span_ns()
+            result["start_ns"] = span[0] if span else None
             native = reads_natively(raw, spec)
             problems = check_log(raw, spec) if native else raw.problems
             result["problems"] = [{"what": q.what, "where": q.where, "hint": q.hint, "fatal": q.fatal}
@@ -159,6 +163,14 @@ def validate(
         raise typer.Exit(EXIT_BAD_INPUT)
 
 
+def _from_start(where: str, start_ns: int | None) -> str:
+    """'TOPIC at 1767225600333333333 ns' as 'TOPIC at 0.333 s' from the log's start, for people (--json
+    keeps the log time itself)."""
+    if start_ns is None:
+        return where
+    return re.sub(r"\bat (\d+) ns\b", lambda m: f"at {(int(m[1]) - start_ns) / 1e9:.3f} s", where)
+
+
 def _print_validation(r: dict[str, Any]) -> None:
     if r["ok"]:
         objects = ", ".join(r.get("objects", []))
@@ -166,7 +178,7 @@ def _print_validation(r: dict[str, Any]) -> None:
     else:
         err_console.print(f"FAIL  {r['path']}  ({len(r['problems'])} problem{'s' * (len(r['problems']) > 1)})")
         for q in r["problems"][:SHOWN_PROBLEMS]:
-            where = f"{q['where']}: " if q["where"] else ""
+            where = f"{_from_start(q['where'], r.get('start_ns'))}: " if q["where"] else ""
             hint = f" (hint: {q['hint']})" if q["hint"] else ""
             err_console.print(f"      {where}{q['what']}{hint}", markup=False)
         if len(r["problems"]) > SHOWN_PROBLEMS:

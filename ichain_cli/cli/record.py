@@ -22,6 +22,8 @@ def record(
     steps: int = typer.Option(None, "--steps", min=1, help="Control steps per episode (default: each kind's own)."),
     pipeline: str = typer.Option(None, "--pipeline", help="Pipeline spec of a module:Class simulator "
                                                           "(default: the built-in named by its `pipeline`)."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace logs of the same names already in --out "
+                                                              "(without it, they are refused before recording)."),
     json_out: bool = JsonOption,
 ) -> None:
     """Record labelled demonstrations (ichain-log/1 MCAP) with the simulator's scripted demonstrators.
@@ -39,7 +41,7 @@ def record(
     with progress_bar(json_out) as bar:
         task = bar.add_task(f"recording {spec.name}", total=total)
         logs = record_demonstrations(env, spec, out, episodes=episodes, seed=seed, kinds=kind or None,
-                                     steps=steps, progress=lambda log: bar.advance(task))
+                                     steps=steps, progress=lambda log: bar.advance(task), overwrite=overwrite)
     if json_out:
         emit_json({"pipeline": spec.name, "out": str(out), "seed": seed,
                    "logs": [{"path": str(l.path), "kind": l.kind, "source": l.source, "steps": l.steps}
@@ -47,4 +49,5 @@ def record(
         return
     for log in logs:
         err_console.print(f"wrote {log.path}  ({log.kind}, {log.source}, {log.steps} steps)")
-    err_console.print(f"{len(logs)} logs in {out}; see them with: ichain logs info {out}")
+    held = len(list(out.glob("*.mcap")))
+    err_console.print(f"wrote {len(logs)} logs ({held} in {out}); see them with: ichain logs info {out}")

@@ -44,17 +44,19 @@ RerunOption = typer.Option(
          "(default: save next to --record, none with --json or without --record).")
 
 
-def resolve_track(spec: Pipeline, track: str | None, task: str | None) -> Path:
-    """The track file of --track, or of a --task that names one."""
+def resolve_track(spec: Pipeline, track: str | None, task: str | None, *, plan_option: bool = False) -> Path:
+    """The track file of --track, or of a --task that names one (`plan_option`: the command also takes --plan)."""
     if (track is None) == (task is None):
-        raise UsageError("give exactly one of --track CSV or --task NAME", where="--track/--task")
+        choices = "--track CSV, --task NAME or --plan FILE" if plan_option else "--track CSV or --task NAME"
+        raise UsageError(f"give exactly one of {choices}", where="--track/--task")
     if task is None:
         return Path(track)  # type: ignore[arg-type]
     if task not in spec.tasks:
         raise UsageError(f"pipeline {spec.name} has no task '{task}' ({did_you_mean(task, spec.tasks)})", where="--task")
     if spec.tasks[task].track is None:
         raise UsageError(f"task '{task}' is a goal task, not a track; trajectory following needs a track",
-                         where="--task")
+                         where="--task", hint=f"plan it with --method collapsed (ichain plan {spec.name} --task {task} "
+                                              "--method collapsed ...), or give a track task")
     return spec.resolve(spec.tasks[task].track)  # type: ignore[arg-type]
 
 

@@ -41,7 +41,7 @@ from sklearn.pipeline import Pipeline
 from sklearn.preprocessing import PolynomialFeatures, StandardScaler
 from sklearn.tree import DecisionTreeClassifier, DecisionTreeRegressor
 
-from ichain_cli.errors import SpecError, did_you_mean
+from ichain_cli.errors import SpecError, did_you_mean, first_of
 from ichain_cli.spec import CLASSIFIERS as CLASSIFIER_NAMES
 from ichain_cli.spec import ESTIMATORS as ESTIMATOR_NAMES
 from ichain_cli.spec import Pipeline as SpecPipeline
@@ -413,10 +413,7 @@ def check_estimator_params(p: SpecPipeline) -> None:
     """Raise SpecError for the first of `estimator_param_problems` (saying how many more there are)."""
     problems = estimator_param_problems(p)
     if problems:
-        where, what = problems[0]
-        more = len(problems) - 1
-        raise SpecError(what + (f" (and {more} more problem{'s' * (more > 1)})" if more else ""),
-                        file=p.source.name if p.source else p.name, where=where)
+        raise first_of(SpecError, problems, file=p.source.name if p.source else p.name)
 
 
 def final_estimator(model: Any) -> Any:

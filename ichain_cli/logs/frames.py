@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from ichain_cli.errors import LogError, did_you_mean
+from ichain_cli.errors import LogError, did_you_mean, first_of
 from ichain_cli.logs.decode import Decoders
 from ichain_cli.logs.labels import LabelFile, sidecar_path
 from ichain_cli.logs.schemas import COMMAND_TOPIC, INTERACTION_PREFIX, STATE_PREFIX
@@ -178,8 +178,10 @@ def first_problem(fatal: list[Problem], shown: str) -> LogError:
     first = fatal[0]
     if len(fatal) == 1:
         return first.error(shown)
-    return LogError(first.what + f" (and {len(fatal) - 1} more problem{'s' * (len(fatal) > 2)}; "
-                    "ichain logs validate lists them)", file=shown, where=first.where, hint=first.hint)
+    err = first_of(LogError, [(f.where, f.what) for f in fatal], file=shown, hint=first.hint,
+                   more_hint="; ichain logs validate lists them")
+    err.problems = [{"where": f.where, "what": f.what, "hint": f.hint} for f in fatal]
+    return err
 
 
 MAX_GRID = 10_000_000   # control steps one log may hold: 28 hours at 100 Hz

@@ -7,6 +7,7 @@ from typing import Any
 import numpy as np
 
 from ichain_cli.logs.frames import RawLog
+from ichain_cli.logs.labels import LabelFile
 
 
 def label_coverage(times_ns: list[int], messages: list[Any], span: tuple[int, int]) -> float:
@@ -22,8 +23,38 @@ def label_coverage(times_ns: list[int], messages: list[Any], span: tuple[int, in
     return active_ns / (end - start)
 
 
-def summarize(raw: RawLog) -> dict[str, Any]:
-    """What a log holds, as plain data."""
+def sidecar_coverage(intervals: list[tuple[float, float]], span: tuple[int, int], shift_s: float) -> float:
+    """Fraction of the log's span inside a sidecar's [start, end) intervals (seconds, minus `shift_s`:
+    the log's start for a sidecar of absolute times). Overlapping intervals count once."""
+    length = (span[1] - span[0]) / 1e9
+    if length <= 0:
+        return 0.0
+    active, reached = 0.0, 0.0
+    for a, b in sorted((max(a - shift_s, 0.0), min(b - shift_s, length)) for a, b in intervals):
+        a = max(a, reached)
+        if b > a:
+            active, reached = active + b - a, b
+    return active / length
+
+
+def _labels(raw: RawLog, span: tuple[int, int] | None, sidecar: LabelFile | None) -> dict[str, dict[str, Any]]:
+    """Each labelled edge: from a label topic, or from the sidecar (which wins for the edges it names)."""
+    if not span:
+        return {}
+    out: dict[str, dict[str, Any]] = {
+        edge: {"source": "topic", "messages": t.count,
+               "active_fraction": round(label_coverage(t.times_ns, t.messages, span), 4)}
+        for edge, t in raw.label_topics.items()}
+    if sidecar is not None:
+        shift = span[0] / 1e9 if sidecar.time == "absolute" else 0.0
+        for edge, intervals in sidecar.edges.items():
+            out[edge] = {"source": "sidecar", "intervals": len(intervals),
+                         "active_fraction": round(sidecar_coverage(intervals, span, shift), 4)}
+    return dict(sorted(out.items()))
+
+
+def summarize(raw: RawLog, sidecar: LabelFile | None = None) -> dict[str, Any]:
+    """What a log holds, as plain data; `sidecar`: its sidecar labels, if it has a file of them."""
     span = raw.span_ns()
     topics = []
     for name, topic in sorted(raw.topics.items()):
@@ -50,10 +81,7 @@ def summarize(raw: RawLog) -> dict[str, Any]:
         "messages": sum(t.count for t in raw.topics.values()),
         "objects": sorted(raw.state_topics),
         "has_command": raw.command_topic is not None,
-        "labels": {
-            edge: {"messages": t.count, "active_fraction": round(label_coverage(t.times_ns, t.messages, span), 4)}
-            for edge, t in sorted(raw.label_topics.items())
-        } if span else {},
+        "labels": _labels(raw, span, sidecar),
         "other_topics": sorted(n for n in raw.topics if not n.startswith("/ichain/")),
         "topics": topics,
         "decode_problems": len(raw.problems),

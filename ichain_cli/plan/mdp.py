@@ -53,21 +53,8 @@ class ChainMDP:
         self.expected = []
         for i, (t, r) in enumerate(zip(self.T, self.R)):
             lead = self.actions if i == 0 else self.sizes[i - 1]
-            want = (lead, self.sizes[i], self.sizes[i])
-            for name, x in ((f"T{i + 1}", t), (f"R{i + 1}", r)):
-                if _shape(x) != want:
-                    raise ValueError(f"{name} has shape {_shape(x)}, expected {want}")
-            if isinstance(t, np.ndarray):
-                ok = np.allclose(t.sum(axis=2), 1.0, atol=1e-9) and not (t < 0).any()
-            else:
-                ok = all(np.allclose(m.sum(axis=1), 1.0, atol=1e-9) and not (m.data < 0).any() for m in t)
-            if not ok:
-                raise ValueError(f"T{i + 1}: every row must be a distribution over its last axis")
-            if isinstance(t, np.ndarray) and isinstance(r, np.ndarray):
-                self.expected.append((t * r).sum(axis=2))
-            else:
-                self.expected.append(np.stack([np.asarray(tm.multiply(r[p]).sum(axis=1)).ravel()
-                                               for p, tm in enumerate(t)]))
+            _check_level(f"T{i + 1}", t, r, (lead, self.sizes[i], self.sizes[i]), reward=f"R{i + 1}")
+            self.expected.append(_expected(t, r))
 
     @property
     def joint_size(self) -> int:
@@ -96,6 +83,26 @@ def _shape(x: Level) -> tuple[int, ...]:
     return (len(x), *next(iter(shapes))) if len(shapes) == 1 else (len(x), -1, -1)
 
 
+def _check_level(name: str, t: Level, r: Level, want: tuple[int, ...], reward: str | None = None) -> None:
+    """A level's transition and reward have shape `want` and every row of the transition is a distribution."""
+    for label, x in ((name, t), (reward or f"{name}'s reward", r)):
+        if _shape(x) != want:
+            raise ValueError(f"{label} has shape {_shape(x)}, expected {want}")
+    if isinstance(t, np.ndarray):
+        ok = np.allclose(t.sum(axis=2), 1.0, atol=1e-9) and not (t < 0).any()
+    else:
+        ok = all(np.allclose(m.sum(axis=1), 1.0, atol=1e-9) and not (m.data < 0).any() for m in t)
+    if not ok:
+        raise ValueError(f"{name}: every row must be a distribution over its last axis")
+
+
+def _expected(t: Level, r: Level) -> np.ndarray:
+    """sum over s' of T * R, per leading index and state: (lead, S)."""
+    if isinstance(t, np.ndarray) and isinstance(r, np.ndarray):
+        return (t * r).sum(axis=2)
+    return np.stack([np.asarray(sp.csr_array(tm).multiply(r[p]).sum(axis=1)).ravel() for p, tm in enumerate(t)])
+
+
 def _dense(x: Level) -> np.ndarray:
     return x if isinstance(x, np.ndarray) else np.stack([m.toarray() for m in x])
 
@@ -105,7 +112,8 @@ def _contract(T: Level, u: np.ndarray, out: np.ndarray) -> None:
     A dense level is contracted without transposing an operand or the result in memory (strided
     passes over 10^7 states cost more than the products): with nothing before it (a = 1: the robot's
     level, the one above it) T[p] @ u[0, p] batched through BLAS; with nothing after it (s = 1: the
-    top level) u[:, p] @ T[p]^T written into the result's own layout; between them einsum. A sparse
+    top level) u[:, p] @ T[p]^T written into the result's own layout; with one table T[0] @ u[a] batched;
+    otherwise einsum. A sparse
     level: one sparse product per leading index (`_sparse_contract`)."""
     pre, lead, size, post = u.shape
     if not isinstance(T, np.ndarray):
@@ -114,6 +122,8 @@ def _contract(T: Level, u: np.ndarray, out: np.ndarray) -> None:
         np.matmul(T, u[0], out=out[0])
     elif post == 1:
         np.matmul(u[..., 0].transpose(1, 0, 2), T.transpose(0, 2, 1), out=out[..., 0].transpose(1, 0, 2))
+    elif lead == 1:                       # one table (a graph's passive dynamics): T @ u[a] batched over a
+        np.matmul(T[0], u[:, 0], out=out[:, 0])
     else:
         np.einsum("apks,pjk->apjs", u, T, out=out, optimize=True)
 
@@ -204,15 +214,22 @@ def q_values(chain: ChainMDP, V: np.ndarray, gamma: float, rewards: bool = True,
         U = out                                                     # s'_i is now s_i
     Q = pool.take((chain.actions, *sizes), dtype)
     flat = Q.reshape(chain.actions, sizes[0], -1)
-    if isinstance(levels[0], np.ndarray):                           # the robot's level: one product, all actions
-        np.matmul(levels[0].reshape(-1, sizes[0]), U.reshape(sizes[0], -1), out=flat.reshape(-1, flat.shape[2]))
-    else:
-        u = U.reshape(1, 1, sizes[0], -1)                           # lead axis = action
-        _contract(levels[0], np.broadcast_to(u, (1, chain.actions, sizes[0], u.shape[3])), flat[None])
+    _robot(levels[0], U, chain.actions, flat)
     pool.give(U)
     if rewards:
         flat += chain.expected[0][:, :, None]
     return Q
+
+
+def _robot(level: Level, U: np.ndarray, actions: int, flat: np.ndarray) -> None:
+    """flat[a, s, rest] = sum_k T[a, s, k] U[k, rest]: the robot's level for every action at once — one
+    BLAS product when dense, one sparse product per action (lead axis = action) when sparse."""
+    size = flat.shape[1]
+    if isinstance(level, np.ndarray):
+        np.matmul(level.reshape(-1, size), U.reshape(size, -1), out=flat.reshape(-1, flat.shape[2]))
+    else:
+        u = U.reshape(1, 1, size, -1)
+        _contract(level, np.broadcast_to(u, (1, actions, size, u.shape[3])), flat[None])
 
 
 def solve_chain(chain: ChainMDP, gamma: float = 0.95, tol: float = 1e-8, max_iter: int = 100_000,
@@ -259,19 +276,23 @@ def flat_value_iteration(P: np.ndarray, R: np.ndarray, gamma: float, tol: float 
 
 # --- Interaction graphs (paper Sect. 4.2.1) ---------------------------------------------------------
 
+SPARSE_SHARE = 0.25         # a dense table with at most this share of non-zero entries is multiplied as scipy.sparse
+FACTOR_CACHE_BYTES = 1 << 30   # the bits' probabilities (`_bit_factor`) are kept between sweeps up to this size
+
 
 @dataclass
 class GraphEdge:
     """An edge src -> dst of an interaction graph with its tabular models (Sect. 4): the active
-    transition T_ij[s_src, s_dst, s_dst'] and its reward, and the classifiers over (s_src, s_dst):
+    transition T_ij[s_src, s_dst, s_dst'] (dense, or one scipy.sparse S_dst x S_dst matrix per source
+    state) and its reward in either form, and the classifiers over (s_src, s_dst):
     `activate[s_src, s_dst]` the probability that an inactive edge is active at the next step
     (alpha_ij; booleans for a hard classifier), `deactivate[s_src, s_dst]` that an active one is not
     (delta_ij). An always-active edge is activate = 1, deactivate = 0."""
 
     src: int
     dst: int
-    T: np.ndarray
-    R: np.ndarray
+    T: Level
+    R: Level
     activate: np.ndarray
     deactivate: np.ndarray
 
@@ -279,8 +300,9 @@ class GraphEdge:
 @dataclass
 class GraphMDP:
     """An interaction graph as a tabular MDP (paper Sect. 4.2.1). Object 0 is the robot:
-    `T[0]`, `R[0]` shaped (A, S0, S0), driven by the action. Object j >= 1: `T[j]`, `R[j]` its
-    passive dynamics T'_j shaped (S_j, S_j), what it does when no edge into it is active.
+    `T[0]`, `R[0]` shaped (A, S0, S0) (or one sparse matrix per action), driven by the action. Object
+    j >= 1: `T[j]`, `R[j]` its passive dynamics T'_j shaped (S_j, S_j) (dense or one sparse matrix),
+    what it does when no edge into it is active.
 
     The joint state is (s_0, ..., s_{n-1}, I_1, ..., I_E), one activation bit per edge in edge
     order, in C order (`sizes` = (S0, ..., S_{n-1}, 2, ..., 2)). One step from (s, I) under a:
@@ -295,34 +317,44 @@ class GraphMDP:
     state of all objects (shaped `objects`), for goals that are a conjunction over several objects
     (the tank hot AND the button let go), which no sum of per-object rewards expresses. With at most
     one active edge per object this is the paper's T_* = prod T_true_ij Q_ij.
+
+    Tables given dense with few non-zero entries (at most SPARSE_SHARE: a learned model's Gaussian noise
+    over a grid is exactly zero a few widths away) are multiplied as scipy.sparse in backups; their
+    values are the same.
     """
 
-    T: list[np.ndarray]
-    R: list[np.ndarray]
+    T: list[Level]
+    R: list[Level]
     edges: list[GraphEdge]
     landing: np.ndarray | None = None
     objects: tuple[int, ...] = field(init=False)
     actions: int = field(init=False)
     expected: list[np.ndarray] = field(init=False, repr=False)       # per object: (A, S0) or (S_j,)
     edge_expected: list[np.ndarray] = field(init=False, repr=False)  # per edge: (S_src, S_dst)
+    _ops: list[Level] = field(init=False, repr=False)   # the robot's, each object's passive, each edge's: (lead, S, S)
+    _cast: dict[type, list[Level]] = field(init=False, repr=False, default_factory=dict)
+    _factors: dict[str, np.ndarray] = field(init=False, repr=False, default_factory=dict)
 
     def __post_init__(self) -> None:
         if not self.T or len(self.T) != len(self.R):
             raise ValueError(f"need one reward per object: {len(self.T)} transitions, {len(self.R)} rewards")
-        self.T = [np.asarray(t, dtype=np.float64) for t in self.T]
-        self.R = [np.asarray(r, dtype=np.float64) for r in self.R]
-        self.actions = self.T[0].shape[0]
-        self.objects = tuple(int(t.shape[-1]) for t in self.T)
-        for j, (t, r) in enumerate(zip(self.T, self.R)):
-            want = (self.actions, self.objects[0], self.objects[0]) if j == 0 else (self.objects[j],) * 2
-            _check_table(f"T{j}", t, r, want)
+        self.T = [_level(t) if j == 0 else _matrix(t) for j, t in enumerate(self.T)]
+        self.R = [_level(r) if j == 0 else _matrix(r) for j, r in enumerate(self.R)]
+        self.actions = len(self.T[0])
+        self.objects = tuple(int(_shape(_as_level(t))[-1]) for t in self.T)
+        ops, rewards = [_as_level(t) for t in self.T], [_as_level(r) for r in self.R]
+        for j, (t, r) in enumerate(zip(ops, rewards)):
+            lead = self.actions if j == 0 else 1
+            _check_level(f"T{j}", t, r, (lead, self.objects[j], self.objects[j]))
         n = len(self.objects)
         for k, e in enumerate(self.edges):
             if not (0 <= e.src < n and 1 <= e.dst < n) or e.src == e.dst:
                 raise ValueError(f"edge {k}: {e.src} -> {e.dst} must join two objects of 0..{n - 1}, "
                                  "not into the robot (0) nor onto itself")
-            e.T, e.R = np.asarray(e.T, dtype=np.float64), np.asarray(e.R, dtype=np.float64)
-            _check_table(f"edge {k} T", e.T, e.R, (self.objects[e.src], self.objects[e.dst], self.objects[e.dst]))
+            e.T, e.R = _level(e.T), _level(e.R)
+            _check_level(f"edge {k} T", e.T, e.R, (self.objects[e.src], self.objects[e.dst], self.objects[e.dst]))
+            ops.append(e.T)
+            rewards.append(e.R)
             for name in ("activate", "deactivate"):
                 x = np.asarray(getattr(e, name), dtype=np.float64)
                 if x.shape != (self.objects[e.src], self.objects[e.dst]) or (x < 0).any() or (x > 1).any():
@@ -333,8 +365,10 @@ class GraphMDP:
             self.landing = np.asarray(self.landing, dtype=np.float64)
             if self.landing.shape != self.objects:
                 raise ValueError(f"landing has shape {self.landing.shape}, expected the objects' {self.objects}")
-        self.expected = [(t * r).sum(axis=-1) for t, r in zip(self.T, self.R)]
-        self.edge_expected = [(e.T * e.R).sum(axis=-1) for e in self.edges]
+        means = [_expected(t, r) for t, r in zip(ops, rewards)]
+        self.expected = [means[0]] + [m[0] for m in means[1:n]]
+        self.edge_expected = means[n:]
+        self._ops = [_sparsified(t) for t in ops]
 
     @property
     def sizes(self) -> tuple[int, ...]:
@@ -348,39 +382,70 @@ class GraphMDP:
         """The edges into `obj` that are active under `bits`, in edge order."""
         return [k for k, e in enumerate(self.edges) if e.dst == obj and bits[k]]
 
+    def levels(self, dtype: type = np.float64) -> list[Level]:
+        """The backups' tables in `dtype` (the robot's, each object's passive, each edge's; float32 made once)."""
+        if dtype is np.float64:
+            return self._ops
+        if dtype not in self._cast:
+            self._cast[dtype] = [t.astype(dtype) if isinstance(t, np.ndarray) else [m.astype(dtype) for m in t]
+                                 for t in self._ops]
+        return self._cast[dtype]
 
-def _check_table(name: str, t: np.ndarray, r: np.ndarray, want: tuple[int, ...]) -> None:
-    if t.shape != want or r.shape != want:
-        raise ValueError(f"{name} has shape {t.shape} and its reward {r.shape}, expected {want}")
-    if (t < 0).any() or not np.allclose(t.sum(axis=-1), 1.0, atol=1e-9):
-        raise ValueError(f"{name}: every row must be a distribution over its last axis")
+    def steps(self, bits: tuple[int, ...]) -> list[tuple[int, int, int | None, np.ndarray]]:
+        """The contractions of one backup under next bits `bits`, in order: (object, its table's index in
+        `levels`, the axis of the table's leading index — the edge's source — or None for passive dynamics,
+        the expected reward laid along the objects' axes). Objects from the last down to the robot's
+        successor; an object's active edges from the last applied to the first."""
+        n = len(self.objects)
+        out: list[tuple[int, int, int | None, np.ndarray]] = []
+        for j in range(n - 1, 0, -1):
+            active = self.active_edges(bits, j)
+            if not active:
+                out.append((j, j, None, _along(self.expected[j], j, n)))
+            out += [(j, n + k, self.edges[k].src, _along2(self.edge_expected[k], self.edges[k].src, j, n))
+                    for k in reversed(active)]
+        return out
+
+    def bit_factors(self, dtype: type = np.float64) -> np.ndarray:
+        """`_bit_factor` of every next-bit pattern I' (C order), stacked: (2^E, S0, ..., S_{n-1}, 2^E) over
+        (I', s, I), in `dtype`; kept between calls while it fits in FACTOR_CACHE_BYTES."""
+        key = np.dtype(dtype).str
+        got = self._factors.get(key)
+        if got is None:
+            B = 2 ** len(self.edges)
+            got = np.empty((B, *self.objects, B), dtype)
+            for i, bits in enumerate(np.ndindex(*(2,) * len(self.edges))):
+                got[i] = _bit_factor(self, bits).reshape(*self.objects, B)
+            if got.nbytes <= FACTOR_CACHE_BYTES:
+                self._factors[key] = got
+        return got
+
+    def dense(self) -> GraphMDP:
+        """The same graph with every table dense (for `collapse_graph`'s state-by-state walk)."""
+        def plain(x: Level | sp.csr_array) -> np.ndarray:
+            return x.toarray() if sp.issparse(x) else _dense(x)
+        return GraphMDP(T=[plain(t) for t in self.T], R=[plain(r) for r in self.R],
+                        edges=[GraphEdge(e.src, e.dst, _dense(e.T), _dense(e.R), e.activate, e.deactivate)
+                               for e in self.edges], landing=self.landing)
 
 
-_LETTERS = "abcdefghijklmnopqrstuvwx"
+def _matrix(x: object) -> np.ndarray | sp.csr_array:
+    """An object's passive table: one S x S matrix, dense or scipy.sparse."""
+    return sp.csr_array(x, dtype=np.float64) if sp.issparse(x) else np.asarray(x, dtype=np.float64)
 
 
-def _graph_backup(graph: GraphMDP, U: np.ndarray, bits: tuple[int, ...]) -> np.ndarray:
-    """For next bits I' = `bits`: sum over s' of P(s' | s, a, I') (r + U(s')), shaped (A, S0, ..., S_{n-1}).
-    U's axes are the objects' next states; contracting object j (from the last down to the robot)
-    replaces s_j' by s_j. The axis of an edge's source is the source's next state when the source
-    comes earlier (not yet contracted), its current state when it comes later (already contracted)
-    — exactly the graph's timing convention."""
-    n = len(graph.objects)
-    axes = _LETTERS[:n]
-    for j in range(n - 1, 0, -1):
-        active = graph.active_edges(bits, j)
-        out = axes.replace(axes[j], "z")
-        if not active:  # passive dynamics: sum_k T'[m, k] U[.., k, ..]
-            U = np.einsum(f"{axes},z{axes[j]}->{out}", U, graph.T[j], optimize=True)
-            U = U + _along(graph.expected[j], j, n)
-            continue
-        for k in reversed(active):  # the last transition applied is the first contracted
-            e = graph.edges[k]
-            s = axes[e.src]
-            U = np.einsum(f"{axes},{s}z{axes[j]}->{out}", U, e.T, optimize=True)
-            U = U + _along2(graph.edge_expected[k], e.src, j, n)
-    Q = np.einsum(f"{axes},yz{axes[0]}->y{axes.replace(axes[0], 'z')}", U, graph.T[0], optimize=True)
-    return Q + graph.expected[0].reshape(graph.actions, graph.objects[0], *([1] * (n - 1)))
+def _as_level(x: Level | sp.csr_array) -> Level:
+    """A table as a level (lead, S, S): an S x S matrix gets a leading axis of one."""
+    if sp.issparse(x):
+        return [x]
+    return x[None] if isinstance(x, np.ndarray) and x.ndim == 2 else x
+
+
+def _sparsified(t: Level) -> Level:
+    """A dense level with at most SPARSE_SHARE of its entries non-zero as one csr matrix per leading index."""
+    if isinstance(t, np.ndarray) and t.size and np.count_nonzero(t) <= SPARSE_SHARE * t.size:
+        return [sp.csr_array(m) for m in t]
+    return t
 
 
 def _along(x: np.ndarray, axis: int, n: int) -> np.ndarray:
@@ -396,6 +461,30 @@ def _along2(x: np.ndarray, a: int, b: int, n: int) -> np.ndarray:
     shape = [1] * n
     shape[a], shape[b] = x.shape
     return x.reshape(shape)
+
+
+def _apply(op: Level, U: np.ndarray, obj: int, lead: int | None, pool: _Pool) -> np.ndarray:
+    """U with axis `obj` (a next state k) contracted by op[p, m, k] into the state m, p the index on axis
+    `lead` (None: a table of its own, p = 0). Through `_contract` (BLAS, or threaded sparse products)
+    where the lead's axis is just before obj's; otherwise the lead's axis is moved there and back. The
+    result comes from `pool`; U goes back to it."""
+    sizes = U.shape
+    if lead is None or lead == obj - 1:
+        first = obj if lead is None else lead
+        shape = (int(np.prod(sizes[:first])), 1 if lead is None else sizes[lead], sizes[obj], int(np.prod(sizes[obj + 1:])))
+        out = pool.take(sizes, U.dtype)
+        _contract(op, U.reshape(shape), out.reshape(shape))
+        pool.give(U)
+        return out
+    to = obj - 1 if lead < obj else obj             # where the lead's axis lands, just before obj's
+    moved = pool.take(np.moveaxis(U, lead, to).shape, U.dtype)
+    np.copyto(moved, np.moveaxis(U, lead, to))
+    pool.give(U)
+    done = _apply(op, moved, to + 1, to, pool)
+    out = pool.take(sizes, U.dtype)
+    np.copyto(out, np.moveaxis(done, to, lead))
+    pool.give(done)
+    return out
 
 
 def _bit_factor(graph: GraphMDP, bits: tuple[int, ...]) -> np.ndarray:
@@ -415,25 +504,64 @@ def _bit_factor(graph: GraphMDP, bits: tuple[int, ...]) -> np.ndarray:
     return F
 
 
-def graph_q_values(graph: GraphMDP, V: np.ndarray, gamma: float) -> np.ndarray:
+def graph_q_values(graph: GraphMDP, V: np.ndarray, gamma: float, rewards: bool = True,
+                   dtype: type = np.float64, pool: _Pool | None = None) -> np.ndarray:
     """Q(a, s, I) by one factored backup: for each of the 2^E next-bit patterns I', contract the objects
-    one at a time (as for chains) with the transitions I' selects, then weight by the probability of
-    I' under the classifiers and sum. Never builds the joint transition; memory ~ A x (joint states)."""
-    E = len(graph.edges)
-    V = np.asarray(V, dtype=np.float64).reshape(graph.sizes)
-    Q = np.zeros((graph.actions, *graph.sizes))
-    for bits in np.ndindex(*(2,) * E):
-        U = gamma * V[(Ellipsis, *bits)]
-        W = _graph_backup(graph, U if graph.landing is None else U + graph.landing, bits)
-        Q += W.reshape(W.shape + (1,) * E) * _bit_factor(graph, bits)[None]
+    one at a time (as for chains: `GraphMDP.steps`, `_apply`) with the transitions I' selects; then
+    weight each by the probability of I' under the classifiers (`bit_factors`) and sum, all patterns in
+    one contraction (a pass per pattern cost 8x more at 10^6 states). Never builds the joint transition;
+    memory ~ 2 x A x (joint states). With rewards=False only gamma P_a V, in `dtype` (`_iterate`'s float32
+    sweeps); arrays from `pool` as in `q_values`."""
+    pool = pool or _Pool()
+    E, objects, A = len(graph.edges), graph.objects, graph.actions
+    levels = graph.levels(dtype)
+    V = np.asarray(V).reshape(graph.sizes)
+    B, S = 2 ** E, int(np.prod(objects))
+    W = pool.take((B, A, *objects), dtype)      # per next-bit pattern, the objects' backup
+    for i, bits in enumerate(np.ndindex(*(2,) * E)):
+        U = pool.take(objects, dtype)
+        np.multiply(V[(Ellipsis, *bits)], gamma, out=U)
+        if rewards and graph.landing is not None:
+            U += graph.landing
+        for obj, op, lead, reward in graph.steps(bits):
+            U = _apply(levels[op], U, obj, lead, pool)
+            if rewards:
+                U += reward
+        _robot(levels[0], U, A, W[i].reshape(A, objects[0], -1))
+        pool.give(U)
+    if rewards:
+        W += graph.expected[0].reshape(1, A, objects[0], *([1] * (len(objects) - 1)))
+    Q = pool.take((A, *graph.sizes), dtype)
+    _mix(graph.bit_factors(dtype).reshape(B, S, B), W.reshape(B, A, S), Q.reshape(A, S, B))
+    pool.give(W)
     return Q
+
+
+def _mix(F: np.ndarray, W: np.ndarray, Q: np.ndarray) -> None:
+    """Q[a, s, I] = sum_b F[b, s, I] W[b, a, s], in blocks of CHUNK states shared between the cores (numpy
+    releases the GIL in einsum's loops; a block's operands stay in cache: half the time of one call)."""
+    S = F.shape[1]
+    threads = _workers()._max_workers
+
+    def run(first: int) -> None:
+        for lo in range(first * CHUNK, S, threads * CHUNK):
+            block = slice(lo, lo + CHUNK)
+            np.einsum("bsi,bas->asi", F[:, block], W[:, :, block], out=Q[:, block])
+    if S <= CHUNK or threads == 1:
+        np.einsum("bsi,bas->asi", F, W, out=Q)
+    else:
+        list(_workers().map(run, range(threads)))
 
 
 def solve_graph(graph: GraphMDP, gamma: float = 0.95, tol: float = 1e-8, max_iter: int = 100_000,
                 progress: Callable[[int, float], None] | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Value iteration by factored backups (`graph_q_values`), with solve_chain's stopping bound (`_iterate`).
-    Returns V and the greedy policy, both shaped graph.sizes = (S0, ..., S_{n-1}, 2, ..., 2)."""
-    return _iterate(lambda V: graph_q_values(graph, V, gamma), graph.sizes, gamma, tol, max_iter, progress)
+    """Value iteration by factored backups (`graph_q_values`), with solve_chain's stopping bound and
+    float32 sweeps (`_iterate`). Returns V and the greedy policy, both shaped graph.sizes =
+    (S0, ..., S_{n-1}, 2, ..., 2)."""
+    pool = _Pool()
+    return _iterate(lambda V: graph_q_values(graph, V, gamma, pool=pool), graph.sizes, gamma, tol, max_iter, progress,
+                    linear=lambda W: graph_q_values(graph, W, gamma, rewards=False, dtype=np.float32, pool=pool),
+                    pool=pool)
 
 
 FLOAT32_NOISE = 2.0**-12   # a float32 product's rounding relative to its operand's largest value, with margin
@@ -450,6 +578,9 @@ def _iterate(backup: Callable[[np.ndarray], np.ndarray], sizes: tuple[int, ...],
     c max|d| (so it stops no later), and far less where the values move together — a chain that forgets
     its start in a few steps converges in span long before it converges in value. The policy is greedy
     to V_{k-1}; its value is within twice the bound of V* (the same bounds, for its own evaluation).
+    Actions whose Q differ by less than float32 rounding could have put between them are a tie, and
+    ties go to the first action, as exact ties do in float64 (a task's grid has many: robot points
+    that lead to the same cells), so float32 sweeps do not change which of equal actions is taken.
 
     `linear` (gamma P_a W for every action, without rewards, in float32) makes most sweeps float32 with
     float64's answer: the backup is affine, Q(B + W) = Q(B) + gamma P W exactly, so with a base B whose
@@ -466,7 +597,9 @@ def _iterate(backup: Callable[[np.ndarray], np.ndarray], sizes: tuple[int, ...],
     Q: np.ndarray | None = None    # the last float64 backup, Q(B)
     B: np.ndarray | None = None    # its input, the base of float32 sweeps (None without `linear`)
     fast, last, spread = False, np.inf, (0.0, 0.0)           # spread: the range of V - B
+    noise = 0.0                    # a bound on V's float32 rounding, beyond a constant (for the policy's ties)
     for k in range(1, max_iter + 1):
+        before = noise
         if not fast:
             pool.give(Q if shared else None, None if B is V else B)
             Q, B = backup(V), V if linear is not None else None
@@ -475,8 +608,10 @@ def _iterate(backup: Callable[[np.ndarray], np.ndarray], sizes: tuple[int, ...],
             lo, hi = float(d.min()), float(d.max())
             pool.give(d)
             spread = (lo, hi)                                 # V - B of the next sweep is this d
+            noise = gamma * noise
         else:
             new, (lo, hi), next_spread = _float32_sweep(linear, B, Q, V, gamma, spread, pool)
+            noise = gamma * (noise + FLOAT32_NOISE * (spread[1] - spread[0]) / 2.0)
         bound = c * (hi - lo) / 2.0
         if progress is not None:
             progress(k, bound)
@@ -494,7 +629,9 @@ def _iterate(backup: Callable[[np.ndarray], np.ndarray], sizes: tuple[int, ...],
             pool.give(V)
         V = new
     new += c * (lo + hi) / 2.0
-    return new, _greedy(Q)[1]
+    # Q is the backup of a V rounded by up to `before`: actions within twice that of the best are a tie,
+    # broken as float64 breaks an exact one (the first), not by rounding
+    return new, _greedy(Q, slack=2.0 * gamma * before)[1]
 
 
 CHUNK = 1 << 13   # states per block in `_float32_sweep`: the block's A rows of Q(B) and of the product stay in cache
@@ -539,15 +676,17 @@ def _float32_sweep(linear: Callable[[np.ndarray], np.ndarray], B: np.ndarray, QB
     return new, (change[0], change[1]), (moved[0], moved[1])
 
 
-def _greedy(Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(max over axis 0, argmax over axis 0, first on ties) a slice at a time: numpy's argmax along a
-    leading axis copies Q transposed first (seconds for 5 x 10^7 values, against 0.1 s here)."""
+def _greedy(Q: np.ndarray, slack: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """(max over axis 0, the first action within `slack` of it: first argmax when 0) a slice at a time:
+    numpy's argmax along a leading axis copies Q transposed first (seconds for 5 x 10^7 values, against
+    0.1 s here)."""
     best = Q[0].copy()
-    choice = np.zeros(best.shape, dtype=np.intp)
     for a in range(1, len(Q)):
-        better = Q[a] > best
-        choice[better] = a
         np.maximum(best, Q[a], out=best)
+    floor = best - slack
+    choice = np.full(best.shape, len(Q) - 1, dtype=np.intp)
+    for a in range(len(Q) - 2, -1, -1):             # the last write is the first action that qualifies
+        choice[Q[a] >= floor] = a
     return best, choice
 
 
@@ -556,6 +695,7 @@ def collapse_graph(graph: GraphMDP) -> tuple[np.ndarray, np.ndarray]:
     by state (an independent route from the backward contraction of `graph_q_values`), and R[a, x, x']
     the expected reward of (a, x) whatever x' (a composed transition's reward depends on its
     intermediate state, so only its expectation is a function of x and a). For small graphs."""
+    graph = graph.dense()
     n, E = len(graph.objects), len(graph.edges)
     X = graph.joint_size
     P = np.zeros((graph.actions, X, X))

@@ -12,7 +12,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from ichain_cli.errors import IchainError, SimulatorError
+from ichain_cli.errors import IchainError, SimulatorError, shown
 from ichain_cli.spec import Pipeline, Variable, load_pipeline
 
 
@@ -68,14 +68,14 @@ def check_observation(p: Pipeline, obs: Any, where: str) -> None:
 def _check_value(value: Any, var: Variable, what: str, where: str) -> None:
     if var.type == "bool":
         if not isinstance(value, (bool, np.bool_)):
-            raise SimulatorError(f"{what} = {value!r} is not a bool", where=where)
+            raise SimulatorError(f"{what} = {shown(value)} is not a bool", where=where)
         return
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise SimulatorError(f"{what} = {value!r} is not a number", where=where)
+        raise SimulatorError(f"{what} = {shown(value)} is not a number", where=where)
     if not math.isfinite(float(value)):
-        raise SimulatorError(f"{what} = {value!r} is not finite", where=where)
+        raise SimulatorError(f"{what} = {shown(value)} is not finite", where=where)
     if var.type == "int" and float(value) != int(value):
-        raise SimulatorError(f"{what} = {value!r} is not an integer", where=where)
+        raise SimulatorError(f"{what} = {shown(value)} is not an integer", where=where)
 
 
 def check_info(p: Pipeline, info: Any, where: str, labels: bool = True) -> None:
@@ -86,7 +86,7 @@ def check_info(p: Pipeline, info: Any, where: str, labels: bool = True) -> None:
         raise SimulatorError("info is not a dict", where=where)
     t = info.get("time")
     if isinstance(t, bool) or not isinstance(t, (int, float, np.floating)) or not math.isfinite(float(t)):
-        raise SimulatorError(f'info["time"] = {t!r} is not a number of seconds', where=where)
+        raise SimulatorError(f'info["time"] = {shown(t)} is not a number of seconds', where=where)
     if not labels or "interactions" not in info:
         return
     inter = info["interactions"]
@@ -97,7 +97,7 @@ def check_info(p: Pipeline, info: Any, where: str, labels: bool = True) -> None:
         raise SimulatorError(f'info["interactions"] lacks edge(s) {sorted(missing)}', where=where)
     for name, active in inter.items():
         if not isinstance(active, (bool, np.bool_)):
-            raise SimulatorError(f'info["interactions"]["{name}"] = {active!r} is not a bool', where=where)
+            raise SimulatorError(f'info["interactions"]["{name}"] = {shown(active)} is not a bool', where=where)
 
 
 def call_simulator(fn: Any, where: str, *args: Any, timeout: float | None = None, **kwargs: Any) -> Any:

@@ -58,7 +58,7 @@ def test_info_reports_label_coverage(tmp_path):
              ("/ichain/interaction/power_button/tank", 7 * sec, {"active": False})]
     foreign_log(tmp_path / "l.mcap", msgs, pipeline="water_dispenser", source="robot")
     info = json.loads(run("logs", "info", tmp_path / "l.mcap", "--json").stdout)["logs"][0]
-    assert info["labels"] == {"power_button/tank": {"messages": 2, "active_fraction": 0.5}}
+    assert info["labels"] == {"power_button/tank": {"source": "topic", "messages": 2, "active_fraction": 0.5}}
     human = run("logs", "info", tmp_path / "l.mcap")
     assert "power_button/tank" in human.stdout and "50.0 %" in human.stdout
 
@@ -128,3 +128,48 @@ def test_sim_check_and_record_a_user_simulator(tmp_path, monkeypatch):
     assert result.exit_code == 0 and len(json.loads(result.stdout)["logs"]) == 2
     listing = json.loads(run("sim", "list", "--json").stdout)["simulators"]
     assert {s["id"] for s in listing} == {"ichain/CarGame-v0", "ichain/WaterDispenser-v0", "ichain/Microwave-v0"}
+
+
+def test_record_refuses_to_overwrite_logs_unless_told(tmp_path):
+    """Issue #23: a second record into the same folder replaced self_play-000.mcap silently."""
+    first = run("record", "car_game", "-n", "1", "--steps", "5", "--seed", "1", "--out", tmp_path)
+    assert first.exit_code == 0 and "wrote 2 logs (2 in" in first.stderr
+    before = (tmp_path / "self_play-000.mcap").read_bytes()
+    again = run("record", "car_game", "-n", "1", "--steps", "5", "--seed", "3", "--out", tmp_path)
+    assert again.exit_code == 2 and "Traceback" not in again.stderr
+    assert f"{tmp_path / 'self_play-000.mcap'} already exists and 1 more" in again.stderr
+    assert "--overwrite" in again.stderr
+    assert (tmp_path / "self_play-000.mcap").read_bytes() == before        # nothing recorded, nothing replaced
+    forced = run("record", "car_game", "-n", "1", "--steps", "5", "--seed", "3", "--out", tmp_path, "--overwrite")
+    assert forced.exit_code == 0 and (tmp_path / "self_play-000.mcap").read_bytes() != before
+
+
+def test_json_errors_are_one_object_on_stdout(tmp_path):
+    """Issue #23 item 7: under --json a failing command prints {"error": {...}, "exit_code": N} on stdout
+    (the one line stays on stderr), and a spec with several problems lists every one of them."""
+    spec = tmp_path / "bad.yaml"
+    spec.write_text((FIXTURES.parent.parent / "pipelines" / "car_game.yaml").read_text()
+                    .replace("rate_hz:", "rate_hzz:", 1).replace("robot: hand", "robot: hnd", 1)
+                    .replace("description:", "descriptoin:", 1))
+    result = run("pipeline", "check", spec, "--json")
+    assert result.exit_code == 2 and result.stderr.startswith("error: bad.yaml: ")
+    assert "more problem" in result.stderr
+    got = json.loads(result.stdout)
+    assert got["exit_code"] == 2 and got["error"]["file"] == "bad.yaml"
+    problems = got["error"]["problems"]
+    assert len(problems) >= 3 and problems[0]["where"] == got["error"]["where"]
+    assert any("rate_hzz" in p["what"] for p in problems)
+    missing = json.loads(run("logs", "info", tmp_path / "none.mcap", "--json").stdout)
+    assert missing["exit_code"] == 2 and missing["error"]["message"]
+
+
+def test_json_errors_of_the_option_parser_too(tmp_path):
+    """An option typer itself refuses (a negative seed) never reaches the command: `main` still prints the
+    error object under --json."""
+    import subprocess
+    import sys
+    done = subprocess.run([sys.executable, "-m", "ichain_cli", "record", "car_game", "--seed", "-5", "--out",
+                           str(tmp_path), "--json"], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2 and "Traceback" not in done.stderr
+    got = json.loads(done.stdout)
+    assert got["exit_code"] == 2 and got["error"]["where"] == "--seed" and "--seed" in got["error"]["message"]

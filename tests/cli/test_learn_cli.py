@@ -11,6 +11,7 @@ from typer.testing import CliRunner
 
 from conftest import SEC, foreign_log
 from ichain_cli.cli import app
+from ichain_cli.resources import data_dir
 
 pytestmark = pytest.mark.slow   # learns stores and runs tasks end to end
 
@@ -111,3 +112,20 @@ def test_a_tampered_store_is_one_line_exit_2(car_logs, tmp_path):
     assert len(result.stderr.strip().splitlines()) == 1
     other = run("learn", "water_dispenser", car_logs / "a", "--store", store)
     assert other.exit_code == 2 and "store holds pipeline 'car_game'" in other.stderr
+
+
+def test_an_edge_learned_from_nothing_is_no_data_not_fitted(tmp_path):
+    """Issue #23 item 6: without the press_dispense logs, hand/dispense_button has no forward model; learn
+    warns, naming the edge, and --json says "no data"."""
+    logs = [str(p) for p in sorted((data_dir("sample_logs") / "water_dispenser").glob("*.mcap"))
+            if not p.name.startswith("press_dispense")]
+    result = run("learn", "water_dispenser", *logs, "--store", tmp_path / "store", "--json")
+    assert result.exit_code == 0, result.stderr
+    status = {f"{e['from']}/{e['to']}": e["status"] for e in json.loads(result.stdout)["edges"]}
+    assert status["hand/dispense_button"] == "no data"
+    assert status["hand/cup"] == "fitted" and status["command/hand"] == "fitted"
+    assert "warning: edge hand/dispense_button has no data" in result.stderr
+    assert "hand and dispense_button are both logged" in result.stderr
+    again = run("learn", "water_dispenser", *logs, "--store", tmp_path / "store", "--json")
+    status = {f"{e['from']}/{e['to']}": e["status"] for e in json.loads(again.stdout)["edges"]}
+    assert status["hand/cup"] == "reused" and status["hand/dispense_button"] == "no data"

@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import numpy as np
+import scipy.sparse as sp
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from ichain_cli.plan import mdp
 from ichain_cli.plan.mdp import (
     ChainMDP,
     GraphEdge,
@@ -105,3 +107,50 @@ def test_bad_tables_are_refused_with_their_name():
         GraphMDP(T=g.T, R=g.R, edges=[GraphEdge(0, 1, g.edges[0].T, g.edges[0].R, np.ones((3, 2)), np.zeros((2, 2)))])
     with pytest.raises(ValueError, match="into the robot"):
         GraphMDP(T=g.T, R=g.R, edges=[GraphEdge(1, 0, g.edges[0].T, g.edges[0].R, np.ones((2, 2)), np.zeros((2, 2)))])
+
+
+def _banded(rng: np.random.Generator, lead: int, size: int, band: int) -> np.ndarray:
+    """Rows with their mass within `band` cells of the diagonal: exact zeros elsewhere, as a learned model's
+    Gaussian noise over a grid gives."""
+    t = rng.random((lead, size, size)) + 0.1
+    near = np.abs(np.subtract.outer(np.arange(size), np.arange(size))) <= band
+    t = t * near
+    return t / t.sum(axis=-1, keepdims=True)
+
+
+def sparse_graph(rng: np.random.Generator, sizes: list[int], edges: list[tuple[int, int]], given_sparse: bool,
+                 actions: int = 3) -> GraphMDP:
+    """A graph whose tables are banded (so multiplied as scipy.sparse), given dense or as scipy.sparse."""
+    def table(t: np.ndarray, one: bool):
+        if not given_sparse:
+            return t[0] if one else t
+        return sp.csr_array(t[0]) if one else [sp.csr_array(m) for m in t]
+    T = [table(_banded(rng, actions, sizes[0], 0), False)] + [table(_banded(rng, 1, s, 1), True) for s in sizes[1:]]
+    R = [rng.normal(size=(actions, sizes[0], sizes[0]))] + [rng.normal(size=(s, s)) for s in sizes[1:]]
+    graph_edges = [GraphEdge(src, dst, table(_banded(rng, sizes[src], sizes[dst], 1), False),
+                             rng.normal(size=(sizes[src], sizes[dst], sizes[dst])),
+                             rng.random((sizes[src], sizes[dst])), rng.random((sizes[src], sizes[dst])))
+                   for src, dst in edges]
+    return GraphMDP(T=T, R=R, edges=graph_edges, landing=rng.normal(size=tuple(sizes)))
+
+
+@pytest.mark.parametrize("given_sparse", [False, True])
+def test_sparse_tables_give_the_flat_mdps_backup(given_sparse, monkeypatch):
+    """Banded tables stay sparse in the backups (given as scipy.sparse, or dense with few non-zeros), and
+    every kind of contraction — passive, an edge from the object just before, from an earlier object (its
+    axis moved next to the successor's and back), from a later one — gives the flat MDP's Q, in float64 to
+    1e-10 and in float32 (the linear part only, as `_iterate`'s fast sweeps use it) to float32's rounding."""
+    monkeypatch.setattr(mdp, "SPARSE_SHARE", 0.8)     # tables small enough for the flat MDP are not a quarter zeros
+    rng = np.random.default_rng(7)
+    graph = sparse_graph(rng, [3, 3, 3, 3], [(0, 2), (1, 2), (3, 1)], given_sparse)
+    assert all(not isinstance(op, np.ndarray) for op in graph.levels())      # every table banded: all sparse
+    P, R = collapse_graph(graph)
+    V = rng.normal(size=graph.sizes)
+    flat = ((P * R).sum(axis=2) + 0.9 * P @ V.ravel()).reshape(graph.actions, *graph.sizes)
+    np.testing.assert_allclose(graph_q_values(graph, V, 0.9), flat, atol=1e-10)
+    linear = graph_q_values(graph, V.astype(np.float32), 0.9, rewards=False, dtype=np.float32)
+    assert linear.dtype == np.float32
+    np.testing.assert_allclose(linear, (0.9 * P @ V.ravel()).reshape(linear.shape), atol=1e-5)
+    V_star, policy = solve_graph(graph, gamma=0.9, tol=1e-9)
+    flat_V, _ = flat_value_iteration(P, R, 0.9, tol=1e-10)
+    np.testing.assert_allclose(V_star.ravel(), flat_V, atol=1e-8)
