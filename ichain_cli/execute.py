@@ -20,7 +20,7 @@ from ichain_cli.plan.goals import Goal, NoPlanError, task_goals
 from ichain_cli.plan.sequence import Sequencer
 from ichain_cli.plan.status import InteractionFilter, LabelSource
 from ichain_cli.plan.track_control import SPEEDS, TrackController
-from ichain_cli.sim.protocol import call_simulator, check_info, check_observation
+from ichain_cli.sim.protocol import check_info, check_observation, reset_simulator, step_simulator
 from ichain_cli.spec import DEFAULT_MAX_STEPS, Pipeline, Task
 from ichain_cli.store.manifest import Manifest, ModelEntry
 
@@ -132,7 +132,7 @@ def reset(env: gym.Env, p: Pipeline, seed: int, task: Task | None = None) -> tup
     """Reset the simulator for `seed` — to the task's start (its `initial` state with the `randomise` draws)
     if it sets one — and check what it answers."""
     state = task.reset_state(seed) if task is not None else None
-    obs, info = call_simulator(env.reset, "reset", seed=seed, options={"state": state} if state else None)
+    obs, info = reset_simulator(env, seed=seed, options={"state": state} if state else None)
     check_observation(p, obs, "reset")
     check_info(p, info, "reset", labels=False)
     return obs, info
@@ -191,7 +191,7 @@ def run(env: gym.Env, p: Pipeline, policy: Policy, obs: Obs, info: dict[str, Any
             if observer is not None:
                 observer.on_step(k, steps[-1], planned)
             try:
-                after, _, terminated, truncated, answer = call_simulator(env.step, f"step {k + 1}", command,
+                after, _, terminated, truncated, answer = step_simulator(env, f"step {k + 1}", command,
                                                                          timeout=step_timeout)
                 check_observation(p, after, f"step {k + 1}")
                 check_info(p, answer, f"step {k + 1}", labels=False)

@@ -272,10 +272,30 @@ class Pipeline(_Strict):
     def conditions(self, task: str) -> list[Condition]:
         return [parse_condition(c) for c in self.tasks[task].goal]
 
+    def names_this_domain(self, name: object) -> bool:
+        """Whether `name` — the pipeline a log's metadata or a simulator names — is this spec, or a spec of the
+        same domain under another name (`same_domain`): logs recorded for car_game are read, and its
+        simulator runs, with a renamed copy of car_game.yaml."""
+        if name == self.name:
+            return True
+        if not isinstance(name, str):
+            return False
+        try:
+            return load_pipeline(name).same_domain(self)
+        except SpecError:      # names a pipeline there is no spec of
+            return False
+
     def resolve(self, relative: str) -> Path:
-        """A path from the spec (sample logs, tracks) made absolute against the spec's folder."""
+        """A path from the spec (sample logs, tracks) made absolute against the spec's folder; one that is not
+        there but is among ichain's own pipelines' files (`tracks/circle.csv`, `../sample_logs/car_game`)
+        is that one — a copy of a built-in spec elsewhere still finds its tracks and sample logs."""
         base = self._source.parent if self._source else Path.cwd()
-        return (base / relative).resolve()
+        here = (base / relative).resolve()
+        if not here.exists() and not Path(relative).is_absolute():
+            shipped = (next(iter(builtin_pipelines().values())).parent / relative).resolve()
+            if shipped.exists():
+                return shipped
+        return here
 
 
 def parse_condition(text: str) -> Condition:

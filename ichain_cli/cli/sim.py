@@ -2,25 +2,39 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import gymnasium as gym
 import typer
 
-from ichain_cli.cli.common import JsonOption, emit_json, err_console, handles_errors, out_console
-from ichain_cli.errors import SimulatorError, SpecError
+from ichain_cli.cli.common import (
+    JsonOption,
+    emit_json,
+    err_console,
+    handles_errors,
+    out_console,
+)
+from ichain_cli.errors import SimulatorError
 from ichain_cli.sim.protocol import check_simulator
-from ichain_cli.sim.registry import BUILTIN, BY_PIPELINE, make_simulator, simulator_pipeline
+from ichain_cli.sim.registry import (
+    BUILTIN,
+    BY_PIPELINE,
+    make_simulator,
+    simulator_pipeline,
+)
 from ichain_cli.spec import Pipeline, load_pipeline
 
 app = typer.Typer(rich_markup_mode="markdown", help="Simulators: the built-in ones, and checking your own against docs/simulator-protocol.md.",
                   no_args_is_help=True)
 
 
-def resolve_simulator(name: str, pipeline: str | None) -> tuple[gym.Env, Pipeline]:
-    """The simulator and the pipeline spec it follows (its own `pipeline`, or --pipeline)."""
-    env = make_simulator(name)
+def resolve_simulator(name: str, pipeline: str | None, near: Path | None = None) -> tuple[gym.Env, Pipeline]:
+    """The simulator and the pipeline spec it follows (its own `pipeline`, or --pipeline); a module:Class is
+    also looked for in `near` (the folder of a spec that names it)."""
+    env = make_simulator(name, near)
     declared = simulator_pipeline(env, name)
     spec = load_pipeline(pipeline or declared)
-    if spec.name != declared and not _same_domain(spec, declared):
+    if not spec.names_this_domain(declared):
         raise SimulatorError(f"simulator is for pipeline '{declared}' but the spec is '{spec.name}'", file=name,
                              where="--pipeline", hint="a spec of another name serves when its objects, command "
                                                       "and edges are the simulator's pipeline's")
@@ -30,15 +44,9 @@ def resolve_simulator(name: str, pipeline: str | None) -> tuple[gym.Env, Pipelin
 def simulator_for(spec: Pipeline, sim: str | None = None) -> gym.Env:
     """The simulator a command runs a pipeline's task against: `--sim` if given, else the one the spec
     names, else the built-in of the pipeline's name; checked to follow the spec."""
-    env, _ = resolve_simulator(sim or spec.simulator or spec.name, str(spec.source) if spec.source else None)
+    near = spec.source.parent if spec.source and spec.simulator and not sim else None
+    env, _ = resolve_simulator(sim or spec.simulator or spec.name, str(spec.source) if spec.source else None, near)
     return env
-
-
-def _same_domain(spec: Pipeline, declared: str) -> bool:
-    try:
-        return spec.same_domain(load_pipeline(declared))
-    except SpecError:   # the simulator names a pipeline there is no spec of
-        return False
 
 
 @app.command("list")

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 from scipy.linalg import LinAlgWarning
-from sklearn.base import BaseEstimator
+from sklearn.base import BaseEstimator, clone
 from sklearn.compose import ColumnTransformer, TransformedTargetRegressor
 from sklearn.dummy import DummyClassifier
 from sklearn.ensemble import (
@@ -27,10 +27,10 @@ from sklearn.exceptions import ConvergenceWarning
 from sklearn.gaussian_process import GaussianProcessClassifier, GaussianProcessRegressor
 from sklearn.gaussian_process.kernels import RBF, ConstantKernel, WhiteKernel
 from sklearn.linear_model import LogisticRegression, Ridge
-from sklearn.metrics import balanced_accuracy_score
+from sklearn.metrics import balanced_accuracy_score, mean_squared_error
 from sklearn.model_selection import (
-    GridSearchCV,
     KFold,
+    ParameterGrid,
     StratifiedKFold,
     cross_val_predict,
 )
@@ -275,6 +275,34 @@ def _quiet() -> Iterator[None]:
         yield
 
 
+def _cross_validate(model: BaseEstimator, grid: dict[str, list[Any]], X: np.ndarray, y: np.ndarray, folds: Any,
+                    score: Callable[[np.ndarray, np.ndarray], float]) -> tuple[dict[str, Any], np.ndarray]:
+    """(the grid's best parameters, the out-of-fold predictions made with them): GridSearchCV's choice —
+    the best mean of `score` over the folds, the first of equals, a candidate that cannot be fitted passed
+    over — from the same fits that give the predictions, where GridSearchCV then cross_val_predict fit
+    the chosen candidate's folds twice."""
+    splits = list(folds.split(X, y))
+    candidates = list(ParameterGrid(grid))
+    best: tuple[float, dict[str, Any], np.ndarray] | None = None
+    for candidate in candidates:
+        try:
+            oof = cross_val_predict(clone(model).set_params(**candidate), X, y, cv=splits)
+        except ValueError:
+            if len(candidates) == 1:
+                raise
+            continue            # GridSearchCV's error_score=nan: a candidate that cannot be fitted is passed over
+        mean = float(np.mean([score(y[test], oof[test]) for _, test in splits]))
+        if best is None or mean > best[0]:
+            best = (mean, candidate, oof)
+    if best is None:
+        raise ValueError("no candidate of the cross-validation grid could be fitted")
+    return best[1], best[2]
+
+
+def _neg_mse(y: np.ndarray, pred: np.ndarray) -> float:
+    return -float(mean_squared_error(y, pred))
+
+
 def fit_regressor(name: str, params: dict[str, Any], X: np.ndarray, Y: np.ndarray,
                   types: list[Variable], own: int = 0) -> FittedRegressor:
     """Fit with hyper-parameters by K-fold cross-validation; noise from out-of-fold residuals. `own`: how
@@ -282,14 +310,9 @@ def fit_regressor(name: str, params: dict[str, Any], X: np.ndarray, Y: np.ndarra
     model, grid = regressor(name, params, X.shape[1], len(X), own)
     folds = KFold(n_splits=min(5, len(X)), shuffle=True, random_state=SEED)
     with _quiet():
-        if grid and sum(len(v) for v in grid.values()) > len(grid):
-            search = GridSearchCV(model, grid, cv=folds, scoring="neg_mean_squared_error", refit=False)
-            search.fit(X, Y)
-            best = search.best_params_
-        else:
-            best = {k: v[0] for k, v in grid.items()}
+        best, raw = _cross_validate(model, grid, X, Y, folds, _neg_mse)
+        oof = postprocess(raw, types)
         model.set_params(**best)
-        oof = postprocess(cross_val_predict(model, X, Y, cv=folds), types)
         model.fit(X, Y)
     residual = Y - oof
     cov = np.atleast_2d(np.cov(residual, rowvar=False)) if len(X) > 1 else np.zeros((Y.shape[1], Y.shape[1]))
@@ -331,12 +354,9 @@ def fit_classifier(name: str, params: dict[str, Any], X: np.ndarray, y: np.ndarr
     with _quiet():
         if counts.min() >= 2:
             folds = StratifiedKFold(n_splits=int(min(5, counts.min())), shuffle=True, random_state=SEED)
-            if grid and sum(len(v) for v in grid.values()) > len(grid):
-                search = GridSearchCV(model, grid, cv=folds, scoring="balanced_accuracy", refit=False)
-                search.fit(X, y)
-                best = search.best_params_
+            best, raw = _cross_validate(model, grid, X, y, folds, balanced_accuracy_score)
             model.set_params(**best)
-            oof = cross_val_predict(model, X, y, cv=folds).astype(bool)
+            oof = raw.astype(bool)
         else:
             model.set_params(**best)
         model.fit(X, y)

@@ -312,7 +312,7 @@ def check_log(raw: RawLog, p: Pipeline) -> list[Problem]:
         if md.get("format") != FORMAT:
             problems.append(Problem(f"metadata format is {md.get('format')!r}, expected {FORMAT!r}",
                                     where=METADATA_NAME))
-        if md.get("pipeline") != p.name:
+        if not p.names_this_domain(md.get("pipeline")):
             problems.append(Problem(f"log is for pipeline {md.get('pipeline')!r}, not {p.name!r}",
                                     where=METADATA_NAME, hint="pass the pipeline the log was recorded for"))
         if md.get("source") not in SOURCES:

@@ -11,7 +11,7 @@ import gymnasium as gym
 import numpy as np
 
 from ichain_cli.logs.frames import Command, Step
-from ichain_cli.sim.protocol import sample_command
+from ichain_cli.sim.protocol import gymnasium_answer, sample_command
 from ichain_cli.spec import Pipeline
 
 Policy = Callable[[dict[str, dict[str, Any]], dict[str, Any]], "Command | None"]
@@ -52,13 +52,13 @@ def rollout(env: gym.Env, policy: Policy, *, seed: int, steps: int,
 
     Every state is yielded, the last one with no command.
     """
-    obs, info = env.reset(seed=seed, options=options)
-    for _ in range(steps):
+    obs, info = gymnasium_answer(env.reset(seed=seed, options=options), "reset", "reset")
+    for k in range(steps):
         command = policy(obs, info)
         if command is None:
             break
         yield Step(float(info["time"]), obs, _labels(info), command)
-        obs, _, terminated, truncated, info = env.step(command)
+        obs, _, terminated, truncated, info = gymnasium_answer(env.step(command), "step", f"step {k + 1}")
         if terminated or truncated:
             break
     yield Step(float(info["time"]), obs, _labels(info), None)

@@ -6,14 +6,14 @@ import math
 import queue
 import threading
 import warnings
-from typing import Any
+from typing import Any, Literal
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from ichain_cli.errors import IchainError, SimulatorError, shown
-from ichain_cli.spec import Pipeline, Variable, load_pipeline
+from ichain_cli.errors import SimulatorError, shown
+from ichain_cli.spec import Pipeline, Variable
 
 
 def variable_space(var: Variable) -> spaces.Space:
@@ -100,6 +100,35 @@ def check_info(p: Pipeline, info: Any, where: str, labels: bool = True) -> None:
             raise SimulatorError(f'info["interactions"]["{name}"] = {shown(active)} is not a bool', where=where)
 
 
+GYMNASIUM_API = ("the Gymnasium API (docs/simulator-protocol.md): reset(seed=, options=) returns (observation, info) "
+                 "and step(action) returns (observation, reward, terminated, truncated, info)")
+
+
+def gymnasium_answer(answer: Any, call: Literal["reset", "step"], where: str) -> tuple[Any, ...]:
+    """A simulator's answer to reset or step, checked to be Gymnasium's (observation, info) or its five
+    values — old gym's four (observation, reward, done, info) named as such."""
+    want = 2 if call == "reset" else 5
+    if isinstance(answer, tuple) and len(answer) == want:
+        return answer
+    got = f"{len(answer)} values" if isinstance(answer, tuple) else f"a {type(answer).__name__}"
+    if call == "reset":
+        raise SimulatorError(f"reset returned {got}, not (observation, info)", where=where,
+                             hint="old gym's reset returned the observation alone; follow " + GYMNASIUM_API)
+    old = " (old gym's observation, reward, done, info)" if isinstance(answer, tuple) and len(answer) == 4 else ""
+    raise SimulatorError(f"step returned {got}{old}, not (observation, reward, terminated, truncated, info)",
+                         where=where, hint="follow " + GYMNASIUM_API)
+
+
+def reset_simulator(env: gym.Env, where: str = "reset", **kwargs: Any) -> tuple[Any, ...]:
+    """env.reset through `call_simulator`, its answer checked (`gymnasium_answer`)."""
+    return gymnasium_answer(call_simulator(env.reset, where, **kwargs), "reset", where)
+
+
+def step_simulator(env: gym.Env, where: str, action: Any, timeout: float | None = None) -> tuple[Any, ...]:
+    """env.step through `call_simulator`, its answer checked (`gymnasium_answer`)."""
+    return gymnasium_answer(call_simulator(env.step, where, action, timeout=timeout), "step", where)
+
+
 def call_simulator(fn: Any, where: str, *args: Any, timeout: float | None = None, **kwargs: Any) -> Any:
     """Call into a simulator, turning whatever it raises into a SimulatorError that says where; with
     `timeout` (seconds), a call that has not returned by then is a SimulatorError too (the call is left
@@ -133,28 +162,31 @@ def call_simulator(fn: Any, where: str, *args: Any, timeout: float | None = None
 
 
 def check_simulator(env: gym.Env, p: Pipeline, *, steps: int = 5, seed: int = 0) -> None:
-    """Check `env` against the simulator protocol (docs/simulator-protocol.md): Gymnasium's own
-    `check_env` first, then dict observations of every variable inside the spec's ranges, the info,
+    """Check `env` against the simulator protocol (docs/simulator-protocol.md): a first reset and step
+    answering Gymnasium's shapes, Gymnasium's own `check_env`, then dict observations of every variable inside the spec's ranges, the info,
     `pipeline`, seeded determinism.
 
     Raises SimulatorError naming the first broken rule. Runs two seeded rollouts of `steps` steps.
     """
     name = getattr(env.unwrapped, "pipeline", None)
-    if name != p.name and not (isinstance(name, str) and _names_same_domain(name, p)):
+    if not p.names_this_domain(name):
         raise SimulatorError(f"env.pipeline is {name!r}, expected {p.name!r}",
                              hint="give the simulator class an attribute pipeline = '<name>'")
+    # the answers' shape first: gymnasium's checker unpacks old gym's four values into a bare ValueError
+    reset_simulator(env, seed=seed)
+    step_simulator(env, "step 1", sample_command(p, np.random.default_rng(seed)))
     _check_env(env)
     rollouts = []
     for _ in range(2):
         rng = np.random.default_rng(seed)
-        obs, info = call_simulator(env.reset, "reset", seed=seed)
+        obs, info = reset_simulator(env, seed=seed)
         check_observation(p, obs, "reset")
         _check_ranges(p, obs, "reset")
         check_info(p, info, "reset")
         trace = [(obs, info.get("interactions"), float(info["time"]))]
         for k in range(steps):
             where = f"step {k + 1}"
-            obs, reward, terminated, truncated, info = call_simulator(env.step, where, sample_command(p, rng))
+            obs, reward, terminated, truncated, info = step_simulator(env, where, sample_command(p, rng))
             check_observation(p, obs, where)
             _check_ranges(p, obs, where)
             check_info(p, info, where)
@@ -198,11 +230,3 @@ def _check_ranges(p: Pipeline, obs: dict[str, dict[str, Any]], where: str) -> No
             if not low - 1e-9 * (high - low) <= value <= high + 1e-9 * (high - low):
                 raise SimulatorError(f"observation['{obj}']['{name}'] = {value:g} is outside its range "
                                      f"[{low:g}, {high:g}] in pipeline {p.name}", where=where)
-
-
-def _names_same_domain(name: str, p: Pipeline) -> bool:
-    """Whether the pipeline a simulator names is `p`'s domain under another name (see Pipeline.same_domain)."""
-    try:
-        return load_pipeline(name).same_domain(p)
-    except IchainError:
-        return False

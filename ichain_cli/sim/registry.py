@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import importlib
+import sys
+from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
@@ -34,10 +36,21 @@ def register_builtins() -> None:
         gym.register(id=env_id, entry_point=BUILTIN[env_id], max_episode_steps=longest)
 
 
-def _load_entry(entry: str, shown: str) -> Any:
+def _load_entry(entry: str, shown: str, near: Path | None = None) -> Any:
+    """`module:attr`, imported from sys.path, or else from the folder `near` (a spec's, naming its simulator)."""
     module_name, _, attr = entry.partition(":")
     try:
-        module = importlib.import_module(module_name)
+        try:
+            module = importlib.import_module(module_name)
+        except ModuleNotFoundError as missing:
+            top = module_name.split(".")[0]
+            if near is None or missing.name != top or not ((near / f"{top}.py").is_file() or (near / top).is_dir()):
+                raise
+            sys.path.insert(0, str(near))
+            try:
+                module = importlib.import_module(module_name)
+            finally:
+                sys.path.remove(str(near))
     except ImportError as err:
         raise SimulatorError(f"cannot import module '{module_name}': {err}", file=shown,
                              hint="is the module on PYTHONPATH? use --sim package.module:Class") from err
@@ -49,12 +62,13 @@ def _load_entry(entry: str, shown: str) -> Any:
                              file=shown) from None
 
 
-def make_simulator(name: str) -> gym.Env:
+def make_simulator(name: str, near: Path | None = None) -> gym.Env:
     """A simulator from a registered id (`ichain/CarGame-v0`), a pipeline name (`car_game`), or `module:Class`.
 
     A built-in is made by `gymnasium.make` (its time limit and order checks; Gymnasium's passive checker
     is left to `check_simulator`). `module:Class` may name a class or a factory; it is called with no
-    arguments.
+    arguments. Its module is imported from sys.path, or else from the folder `near` (the spec's, when
+    the spec's `simulator:` names it: `mysim:RoverSim` beside `rover.yaml`).
     """
     env_id = BY_PIPELINE.get(name, name)
     if env_id in BUILTIN:
@@ -63,7 +77,7 @@ def make_simulator(name: str) -> gym.Env:
     if ":" not in name:
         raise SimulatorError("unknown simulator", file=name,
                              hint=did_you_mean(name, [*BUILTIN, *BY_PIPELINE]) + ", or package.module:Class")
-    factory = _load_entry(name, name)
+    factory = _load_entry(name, name, near)
     try:
         env = factory()
     except Exception as err:  # a user simulator may raise anything while constructing
