@@ -343,8 +343,27 @@ def outline_goal_task(env: gym.Env, p: Pipeline, task: str, manifest: Manifest, 
     goals = task_goals(p, p.tasks[task], obs)
     leaves = Sequencer(p, manifest, load, support, goals).outline(
         obs, InteractionFilter(p, manifest, load, support).reset(obs, info))
-    return goals, [{"do": leaf.why[-1], "for": leaf.why[0].removeprefix("goal "), "why": leaf.why[::-1]}
-                   for leaf in leaves]
+    return goals, _unrepeated([{"do": leaf.why[-1], "for": leaf.why[0].removeprefix("goal "), "why": leaf.why[::-1]}
+                               for leaf in leaves], p)
+
+
+def _unrepeated(steps: list[dict[str, Any]], p: Pipeline) -> list[dict[str, Any]]:
+    """The outline without a "switch on E" while E is still on from an earlier one (no other edge from E's
+    source switched on since: the hand has not let the cup go), which each goal's own regression repeats."""
+    held: dict[str, str] = {}      # source object -> the edge it last switched on
+    kept = []
+    for step in steps:
+        verb, _, edge = step["do"].rpartition(" ")
+        if edge in p.edges and verb in ("switch on", "switch off"):
+            source = p.edges[edge].from_
+            if verb == "switch off":
+                held.pop(source, None)
+            elif held.get(source) == edge:
+                continue
+            else:
+                held[source] = edge
+        kept.append(step)
+    return kept
 
 
 def run_goal_task(env: gym.Env, p: Pipeline, task: str, manifest: Manifest, load: Callable[[ModelEntry], Any],

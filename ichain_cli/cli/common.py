@@ -63,10 +63,55 @@ RecoverOption = typer.Option(
                              "damage in a file without footer) and say how many messages were kept and lost.")
 
 
-def progress_bar(quiet: bool) -> Progress:
-    """A progress bar on stderr for long work, gone when done (and absent in --json runs)."""
+def progress_bar(quiet: bool) -> Progress | StageLines:
+    """A progress bar on stderr for long work, gone when done (and absent in --json runs); on a stderr that is
+    not a terminal (a pipe, a log file) one line per stage instead (a live bar there printed blank lines)."""
+    if not quiet and not err_console.is_terminal:
+        return StageLines()
     return Progress(TextColumn("[progress.description]{task.description}"), BarColumn(), MofNCompleteColumn(),
                     console=err_console, disable=quiet, transient=True)
+
+
+class StageLines:
+    """The part of rich's Progress that ichain's commands use, as one line per stage on stderr when it ends:
+    `reading logs: 10 of 10 in 0.4 s`."""
+
+    def __init__(self) -> None:
+        self._tasks: dict[int, dict[str, Any]] = {}
+
+    def __enter__(self) -> StageLines:
+        return self
+
+    def __exit__(self, kind: type[BaseException] | None, *_: object) -> None:
+        for task in list(self._tasks):      # a stage cut short by an error says nothing: the error says it
+            if kind is None:
+                self._end(task)
+
+    def add_task(self, description: str, total: float | None = None, **_: Any) -> int:
+        task = len(self._tasks)
+        self._tasks[task] = {"name": description, "total": total, "done": 0.0, "start": time.perf_counter()}
+        return task
+
+    def advance(self, task: int, advance: float = 1) -> None:
+        self.update(task, advance=advance)
+
+    def update(self, task: int, *, advance: float | None = None, completed: float | None = None,
+               total: float | None = None, **_: Any) -> None:
+        state = self._tasks.get(task)
+        if state is None:
+            return
+        state["done"] = completed if completed is not None else state["done"] + (advance or 0)
+        state["total"] = total if total is not None else state["total"]
+        if state["total"] is not None and state["done"] >= state["total"]:
+            self._end(task)
+
+    def _end(self, task: int) -> None:
+        state = self._tasks.pop(task, None)
+        if state is None:
+            return
+        of = f" of {state['total']:g}" if state["total"] is not None else ""
+        err_console.print(f"{state['name']}: {state['done']:g}{of} in {time.perf_counter() - state['start']:.1f} s",
+                          markup=False)
 
 
 def serve_until_interrupted(url: str | None, what: str) -> None:

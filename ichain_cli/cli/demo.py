@@ -60,7 +60,7 @@ def demo(
         job = track_job(levels, waypoints, controller, name=f"demo {name} seed {seed}", description=f"demo: {name}",
                         max_steps=DEFAULT_MAX_STEPS)
         result, _ = run_job(spec, st, job, env, seed=seed, record=out / "runs" / f"{name}.mcap",
-                            target=RerunTarget("save", str(trace_file)))
+                            target=RerunTarget("save", str(trace_file)), quiet=json_out)
         rows.append({"task": name, "record": str(out / "runs" / f"{name}.mcap"), "rerun": str(trace_file),
                      **result.metrics})
     ok = all(r["success"] for r in rows)

@@ -21,6 +21,7 @@ from ichain_cli.cli.common import (
 from ichain_cli.errors import UsageError
 from ichain_cli.learn.estimators import check_estimator_params
 from ichain_cli.learn.evaluate import evaluate as evaluate_models
+from ichain_cli.learn.evaluate import models_to_score
 from ichain_cli.learn.fit import LearnResult
 from ichain_cli.learn.fit import learn as fit_models
 from ichain_cli.learn.segment import Segments, segment
@@ -191,7 +192,10 @@ def evaluate(
     spec = load_pipeline(pipeline)
     st = open_store(store, spec.name)
     seg, paths = read_segments(spec, logs, json_out)
-    report = evaluate_models(st.manifest, seg, st.model)
+    with progress_bar(json_out) as bar:
+        task = bar.add_task("scoring", total=models_to_score(st.manifest, seg))
+        report = evaluate_models(st.manifest, seg, st.model,
+                                 progress=lambda label: bar.update(task, advance=1, description=f"scoring {label}"))
     if json_out:
         emit_json({"store": str(store), "pipeline": spec.name, "logs": len(paths), **report})
         return

@@ -6,6 +6,7 @@ from __future__ import annotations
 import contextlib
 import signal
 import threading
+import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -18,6 +19,7 @@ import typer
 from ichain_cli.cli.common import emit_json, err_console, serve_until_interrupted, writable_output
 from ichain_cli.errors import EXIT_FAILED, UsageError, did_you_mean
 from ichain_cli.execute import Policy, RunResult, TrackPolicy, reset, run
+from ichain_cli.logs.frames import Step
 from ichain_cli.plan.follow import Level, build_levels, chain_to, chain_top
 from ichain_cli.plan.status import LabelSource
 from ichain_cli.plan.track_control import CONTROLLERS, DEFAULT_CONTROLLER, TrackController
@@ -155,14 +157,71 @@ def sigterm_interrupts() -> Iterator[None]:
         signal.signal(signal.SIGTERM, previous)
 
 
+class StepProgress:
+    """A run's progress on stderr as it goes (a RunObserver beside the trace): steps of the most, ms per step,
+    and how it goes — the path object's distance to the nearest waypoint on a track, the method's latest
+    event (what the sequencer works on) on a goal task. A live line in a terminal; elsewhere a line every
+    PIPED_EVERY_S seconds."""
+
+    PIPED_EVERY_S = 10.0
+
+    def __init__(self, job: Job, quiet: bool, trace: ExecutionTrace | None = None) -> None:
+        self.job, self.quiet, self.trace = job, quiet, trace
+        self.live = err_console.is_terminal
+        self.start = self.last_line = time.perf_counter()
+        self.steps, self.now = 0, ""
+        self.status = err_console.status("", spinner="dots") if self.live and not quiet else None
+        if self.status is not None:
+            self.status.start()
+
+    def on_step(self, k: int, step: Step, planned: dict[str, np.ndarray] | None) -> None:
+        if self.trace is not None:
+            self.trace.on_step(k, step, planned)
+        if self.quiet or step.command is None:
+            return
+        self.steps = k + 1
+        state = step.obs.get(self.job.path_object or "", {})
+        if self.job.waypoints is not None and "x" in state and "y" in state:   # a track is in x, y (docs/cli.md)
+            at = np.array([float(state["x"]), float(state["y"])])
+            self.now = f"{float(np.min(np.linalg.norm(self.job.waypoints - at, axis=1))):.2f} from the nearest waypoint"
+        self._show()
+
+    def on_event(self, text: str) -> None:
+        if self.trace is not None:
+            self.trace.on_event(text)
+        self.now = text
+        self._show()
+
+    def _show(self) -> None:
+        if self.quiet:
+            return
+        seconds = time.perf_counter() - self.start
+        line = (f"{self.job.name}: step {self.steps} of at most {self.job.max_steps}, "
+                f"{1000 * seconds / max(self.steps, 1):.0f} ms/step" + (f"; {self.now}" if self.now else ""))
+        if self.status is not None:
+            self.status.update(line[:200])
+        elif time.perf_counter() - self.last_line >= self.PIPED_EVERY_S:
+            self.last_line = time.perf_counter()
+            err_console.print(line[:200], markup=False)
+
+    def close(self) -> None:
+        if self.status is not None:
+            self.status.stop()
+
+
 def run_job(spec: Pipeline, st: Store, job: Job, env: gym.Env, *, seed: int, record: Path | None, target: RerunTarget,
-            step_timeout: float | None = None) -> tuple[RunResult, ExecutionTrace | None]:
-    """Reset, run the job's policy in the closed loop (execute.run) traced to `target`, record it."""
+            step_timeout: float | None = None, quiet: bool = False) -> tuple[RunResult, ExecutionTrace | None]:
+    """Reset, run the job's policy in the closed loop (execute.run) traced to `target`, record it; its
+    progress on stderr unless `quiet` (`StepProgress`)."""
     with traced(target, spec, st, job.variables, seed=seed, name=job.name, start=job.start, waypoints=job.waypoints,
                 path_object=job.path_object) as trace, sigterm_interrupts():
         obs, info = reset(env, spec, seed, job.task)
-        result = run(env, spec, job.policy, obs, info, status=job.status, max_steps=job.max_steps, observer=trace,
-                     step_timeout=step_timeout)
+        shown = StepProgress(job, quiet, trace)
+        try:
+            result = run(env, spec, job.policy, obs, info, status=job.status, max_steps=job.max_steps,
+                         observer=shown, step_timeout=step_timeout)
+        finally:
+            shown.close()
         if trace is not None:
             trace.finish(result.metrics)
     if record is not None:
@@ -174,7 +233,8 @@ def execute_job(spec: Pipeline, st: Store, job: Job, env: gym.Env, *, seed: int,
                 target: RerunTarget, json_out: bool, step_timeout: float | None = None) -> None:
     """`ichain execute`: run the job, report it (JSON or text), keep a served trace up; exit 1 (or the
     failure's code) unless it succeeded."""
-    result, trace = run_job(spec, st, job, env, seed=seed, record=record, target=target, step_timeout=step_timeout)
+    result, trace = run_job(spec, st, job, env, seed=seed, record=record, target=target, step_timeout=step_timeout,
+                            quiet=json_out)
     m = result.metrics
     if json_out:
         emit_json({"pipeline": spec.name, **job.head, "store": str(st.root), "seed": seed,

@@ -28,16 +28,28 @@ def _score(load: Callable[[ModelEntry], Any], entry: ModelEntry, ts: TrainingSet
     return out
 
 
-def evaluate(manifest: Manifest, seg: Segments, load: Callable[[ModelEntry], Any]) -> dict[str, Any]:
-    """Per edge and role, the stored model's metrics on the held-out segments `seg`."""
+def evaluate(manifest: Manifest, seg: Segments, load: Callable[[ModelEntry], Any],
+             progress: Callable[[str], None] | None = None) -> dict[str, Any]:
+    """Per edge and role, the stored model's metrics on the held-out segments `seg`; `progress(label)` after
+    each model scored (an inverse's effect error runs its forward model on every sample: minutes on many logs)."""
+    def scored(label: str, result: dict[str, Any]) -> dict[str, Any]:
+        if progress is not None:
+            progress(label)
+        return result
     edges = []
     for name, entry in manifest.edges.items():
         data = seg.edges.get(name)
         row: dict[str, Any] = {"from": entry.from_, "to": entry.to, "n_samples": data.forward.n if data else 0}
         for role, model in entry.models.items():
             ts = getattr(data, role, None) if data else None
-            row[role] = _score(load, model, ts, entry.models.get("forward")) if ts is not None else {"n_samples": 0}
+            row[role] = scored(f"{name} {role}", _score(load, model, ts, entry.models.get("forward"))
+                               if ts is not None else {"n_samples": 0})
         edges.append(row)
-    passive = {obj: _score(load, model, seg.passive[obj]) for obj, model in manifest.passive.items()
-               if obj in seg.passive}
+    passive = {obj: scored(f"passive {obj}", _score(load, model, seg.passive[obj]))
+               for obj, model in manifest.passive.items() if obj in seg.passive}
     return {"edges": edges, "passive": passive}
+
+
+def models_to_score(manifest: Manifest, seg: Segments) -> int:
+    """How many models `evaluate` scores (its progress's total)."""
+    return sum(len(e.models) for e in manifest.edges.values()) + sum(o in seg.passive for o in manifest.passive)

@@ -578,9 +578,10 @@ def _iterate(backup: Callable[[np.ndarray], np.ndarray], sizes: tuple[int, ...],
     c max|d| (so it stops no later), and far less where the values move together — a chain that forgets
     its start in a few steps converges in span long before it converges in value. The policy is greedy
     to V_{k-1}; its value is within twice the bound of V* (the same bounds, for its own evaluation).
-    Actions whose Q differ by less than float32 rounding could have put between them are a tie, and
-    ties go to the first action, as exact ties do in float64 (a task's grid has many: robot points
-    that lead to the same cells), so float32 sweeps do not change which of equal actions is taken.
+    Actions whose Q differ by less than float32 rounding could have put between them (at most `tol`)
+    are a tie, and ties go to the first action, as exact ties do in float64 (a task's grid has many:
+    robot points that lead to the same cells), so float32 sweeps do not change which of equal actions
+    is taken.
 
     `linear` (gamma P_a W for every action, without rewards, in float32) makes most sweeps float32 with
     float64's answer: the backup is affine, Q(B + W) = Q(B) + gamma P W exactly, so with a base B whose
@@ -629,9 +630,10 @@ def _iterate(backup: Callable[[np.ndarray], np.ndarray], sizes: tuple[int, ...],
             pool.give(V)
         V = new
     new += c * (lo + hi) / 2.0
-    # Q is the backup of a V rounded by up to `before`: actions within twice that of the best are a tie,
-    # broken as float64 breaks an exact one (the first), not by rounding
-    return new, _greedy(Q, slack=2.0 * gamma * before)[1]
+    # Q is the backup of a V rounded by up to `before`: actions within twice that of the best (and within
+    # tol: the values' own precision, all that can tell actions apart) are a tie, broken as float64 breaks
+    # an exact one (the first), not by rounding
+    return new, _greedy(Q, slack=min(2.0 * gamma * before, tol))[1]
 
 
 CHUNK = 1 << 13   # states per block in `_float32_sweep`: the block's A rows of Q(B) and of the product stay in cache

@@ -112,7 +112,9 @@ def test_ros2_bags_give_the_training_data_and_models_of_the_native_logs(tmp_path
 def test_label_appends_merges_shows_and_clears_sidecar_intervals(tmp_path):
     log = tmp_path / "c.mcap"
     shutil.copy(NATIVE / "carry_cup-000.mcap", log)
-    assert run("label", log, "--edge", "hand/cup", "--on", 3.2, "--off", 7.9).exit_code == 0
+    # --replace: the edge's labels are this interval alone (without it, the label topic's are kept too:
+    # tests/cli/test_label_cli.py)
+    assert run("label", log, "--edge", "hand/cup", "--on", 3.2, "--off", 7.9, "--replace").exit_code == 0
     result = run("label", log, "-e", "hand/cup", "--on", 7, "--off", 9, "--json")
     assert json.loads(result.stdout)["edges"] == {"hand/cup": [[3.2, 9.0]]}
     sidecar = yaml.safe_load((tmp_path / "c.labels.yaml").read_text())
