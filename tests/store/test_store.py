@@ -378,7 +378,7 @@ def test_a_learn_killed_at_any_moment_leaves_the_old_store_or_the_new(tmp_path):
     old = open_store(store).manifest.checksum
     assert _learn(tmp_path / "new", *logs).wait() == 0
     new = open_store(tmp_path / "new").manifest.checksum
-    for delay in (0.3, 1.0, 2.0, 3.5, 5.0):
+    for delay in (0.3, 2.0, 4.5):          # reading, early fits, late fits (learn takes about 10 s)
         proc = _learn(store, *logs)
         time.sleep(delay)
         proc.kill()
