@@ -8,7 +8,7 @@ import json
 import os
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -72,9 +72,28 @@ def progress_bar(quiet: bool) -> Progress | StageLines:
                     console=err_console, disable=quiet, transient=True)
 
 
+@contextlib.contextmanager
+def stage(description: str, quiet: bool) -> Iterator[None]:
+    """One piece of work without steps to count, on stderr: a spinner with `description` in a terminal, a
+    line when it ends elsewhere (`regressing the goals: done in 2.1 s`); nothing when `quiet` or on error."""
+    if quiet:
+        yield
+        return
+    if err_console.is_terminal:
+        with err_console.status(description):
+            yield
+        return
+    start = time.perf_counter()
+    yield
+    err_console.print(f"{description}: done in {time.perf_counter() - start:.1f} s", markup=False)
+
+
 class StageLines:
     """The part of rich's Progress that ichain's commands use, as one line per stage on stderr when it ends:
-    `reading logs: 10 of 10 in 0.4 s`."""
+    `fitting: 8 of 8 in 8.9 s` — for stages of at least MIN_S seconds (a quick one is no news, and a
+    one-line error stays one line)."""
+
+    MIN_S = 1.0
 
     def __init__(self) -> None:
         self._tasks: dict[int, dict[str, Any]] = {}
@@ -109,9 +128,10 @@ class StageLines:
         state = self._tasks.pop(task, None)
         if state is None:
             return
-        of = f" of {state['total']:g}" if state["total"] is not None else ""
-        err_console.print(f"{state['name']}: {state['done']:g}{of} in {time.perf_counter() - state['start']:.1f} s",
-                          markup=False)
+        seconds = time.perf_counter() - state["start"]
+        if seconds >= self.MIN_S:
+            of = f" of {state['total']:g}" if state["total"] is not None else ""
+            err_console.print(f"{state['name']}: {state['done']:g}{of} in {seconds:.1f} s", markup=False)
 
 
 def serve_until_interrupted(url: str | None, what: str) -> None:

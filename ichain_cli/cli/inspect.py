@@ -114,12 +114,16 @@ def _items(kinds: list[tuple[Path, str]], pipeline: str | None, quiet: bool, rec
                     task, advance=1, description=f"explaining {label}"))
             items.append(("store", path, spec, (st, views)))
             continue
-        for log in expand_log_paths([path]):
-            spec = pipeline_of_log(log, pipeline, recover=recover)
-            episode = read_episode(log, spec, recover=recover)
-            if episode.recovery is not None and not quiet:
-                err_console.print(f"{log}: {episode.recovery.text()}", markup=False)
-            items.append(("log", log, spec, episode))
+        logs = expand_log_paths([path])
+        with progress_bar(quiet) as bar:
+            task = bar.add_task("reading logs", total=len(logs))
+            for log in logs:
+                spec = pipeline_of_log(log, pipeline, recover=recover)
+                episode = read_episode(log, spec, recover=recover)
+                if episode.recovery is not None and not quiet:
+                    err_console.print(f"{log}: {episode.recovery.text()}", markup=False)
+                items.append(("log", log, spec, episode))
+                bar.advance(task)
     return items
 
 

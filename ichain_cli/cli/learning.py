@@ -227,7 +227,9 @@ def show(
     """
     st = open_store(store)
     if verify:
-        st.verify()
+        with progress_bar(json_out) as bar:
+            task = bar.add_task("verifying models", total=sum(1 for _ in st.manifest.entries()))
+            st.verify(progress=lambda: bar.advance(task))
     m = st.manifest
     drift = {k: (v, library_versions().get(k)) for k, v in m.versions.items() if library_versions().get(k) != v}
     if json_out:

@@ -4,11 +4,20 @@ from __future__ import annotations
 
 import dataclasses
 import re
+from pathlib import Path
 from typing import Any
 
 import typer
 
-from ichain_cli.cli.common import JsonOption, RecoverOption, emit_json, err_console, handles_errors, out_console
+from ichain_cli.cli.common import (
+    JsonOption,
+    RecoverOption,
+    emit_json,
+    err_console,
+    handles_errors,
+    out_console,
+    progress_bar,
+)
 from ichain_cli.errors import EXIT_BAD_INPUT, LogError
 from ichain_cli.logs.labels import load_labels
 from ichain_cli.logs.reader import check_log, episode_from_log, expand_log_paths, read_raw, reads_natively
@@ -41,16 +50,12 @@ def info(
     spec = load_pipeline(pipeline) if pipeline else None
     summaries: list[dict[str, Any]] = []
     failed = 0
-    for path in expand_log_paths(logs):
-        try:
-            raw = read_raw(path, recover=recover, decode=spec.source_topics if spec else ())
-            summary = {**summarize(raw, load_labels(path)), "recovered": raw.recovery.text() if raw.recovery else None}
-            if spec is not None:
-                summary["variables"] = _variables(raw, spec)
-            summaries.append(summary)
-        except LogError as err:
-            failed += 1
-            summaries.append({"path": str(path), "error": str(err)})
+    paths = expand_log_paths(logs)
+    with progress_bar(json_out) as bar:
+        task = bar.add_task("reading logs", total=len(paths))
+        for path in paths:
+            failed += _summarize(path, spec, recover, summaries)
+            bar.advance(task)
     if json_out:
         emit_json({"logs": summaries, "ok": failed == 0})
     else:
@@ -108,6 +113,20 @@ def _print_info(s: dict[str, Any]) -> None:
         p(f"  [red]{s['decode_problems']} message(s) could not be decoded[/] (ichain logs validate shows them)")
 
 
+def _summarize(path: Path, spec: Pipeline | None, recover: bool, into: list[dict[str, Any]]) -> int:
+    """One log's summary appended to `into`; 1 if it could not be read (its error is the summary), else 0."""
+    try:
+        raw = read_raw(path, recover=recover, decode=spec.source_topics if spec else ())
+        summary = {**summarize(raw, load_labels(path)), "recovered": raw.recovery.text() if raw.recovery else None}
+        if spec is not None:
+            summary["variables"] = _variables(raw, spec)
+        into.append(summary)
+        return 0
+    except LogError as err:
+        into.append({"path": str(path), "error": str(err)})
+        return 1
+
+
 @app.command()
 @handles_errors
 def validate(
@@ -124,33 +143,13 @@ def validate(
     Example: ichain logs validate car_game sample_logs/car_game
     """
     spec = load_pipeline(pipeline)
-    results = []
-    for path in expand_log_paths(logs):
-        result: dict[str, Any] = {"path": str(path), "problems": [], "gaps": [], "transitions": None,
-                                  "period_s": 1 / spec.rate_hz}
-        try:
-            raw = read_raw(path, recover=recover, decode=spec.source_topics)
-            span = raw.span_ns()
-            result["start_ns"] = span[0] if span else None
-            native = reads_natively(raw, spec)
-            problems = check_log(raw, spec) if native else raw.problems
-            result["problems"] = [{"what": q.what, "where": q.where, "hint": q.hint, "fatal": q.fatal}
-                                  for q in problems]
-            if raw.recovery is not None:  # damaged, though what is left is checked too
-                result["problems"].insert(0, {"what": raw.recovery.text(), "where": None, "fatal": False,
-                                              "hint": "the file is damaged; the rest of this list is about what was read"})
-            if not any(q["fatal"] for q in result["problems"]):
-                ep = episode_from_log(raw, spec, load_labels(path))
-                result["transitions"] = ep.n_transitions
-                result["objects"] = list(ep.objects)
-                result["gaps"] = [{"topic": g.topic, "start_ns": g.start_ns, "end_ns": g.end_ns,
-                                   "seconds": g.seconds} for g in ep.gaps]
-                if not native:
-                    result["topics"] = [dataclasses.asdict(r) for r in topic_reports(raw, spec, ep)]
-        except LogError as err:
-            result["problems"].append({"what": err.what, "where": err.where, "hint": err.hint, "fatal": True})
-        result["ok"] = not result["problems"]
-        results.append(result)
+    paths = expand_log_paths(logs)
+    with progress_bar(json_out) as bar:
+        task = bar.add_task("validating logs", total=len(paths))
+        results = []
+        for path in paths:
+            results.append(_validate(path, spec, recover))
+            bar.advance(task)
     ok = all(r["ok"] for r in results)
     if json_out:
         emit_json({"pipeline": spec.name, "logs": results, "ok": ok})
@@ -161,6 +160,35 @@ def validate(
         err_console.print(f"{len(results) - bad} of {len(results)} logs valid for pipeline {spec.name}")
     if not ok:
         raise typer.Exit(EXIT_BAD_INPUT)
+
+
+def _validate(path: Path, spec: Pipeline, recover: bool) -> dict[str, Any]:
+    """One log's validation: its problems, gaps and what it covers (docs/cli.md)."""
+    result: dict[str, Any] = {"path": str(path), "problems": [], "gaps": [], "transitions": None,
+                              "period_s": 1 / spec.rate_hz}
+    try:
+        raw = read_raw(path, recover=recover, decode=spec.source_topics)
+        span = raw.span_ns()
+        result["start_ns"] = span[0] if span else None
+        native = reads_natively(raw, spec)
+        problems = check_log(raw, spec) if native else raw.problems
+        result["problems"] = [{"what": q.what, "where": q.where, "hint": q.hint, "fatal": q.fatal}
+                              for q in problems]
+        if raw.recovery is not None:  # damaged, though what is left is checked too
+            result["problems"].insert(0, {"what": raw.recovery.text(), "where": None, "fatal": False,
+                                          "hint": "the file is damaged; the rest of this list is about what was read"})
+        if not any(q["fatal"] for q in result["problems"]):
+            ep = episode_from_log(raw, spec, load_labels(path))
+            result["transitions"] = ep.n_transitions
+            result["objects"] = list(ep.objects)
+            result["gaps"] = [{"topic": g.topic, "start_ns": g.start_ns, "end_ns": g.end_ns,
+                               "seconds": g.seconds} for g in ep.gaps]
+            if not native:
+                result["topics"] = [dataclasses.asdict(r) for r in topic_reports(raw, spec, ep)]
+    except LogError as err:
+        result["problems"].append({"what": err.what, "where": err.where, "hint": err.hint, "fatal": True})
+    result["ok"] = not result["problems"]
+    return result
 
 
 def _from_start(where: str, start_ns: int | None) -> str:

@@ -9,7 +9,7 @@ import typer
 
 from ichain_cli.cli.collapsed import plan_collapsed
 from ichain_cli.cli.collapsed_graph import is_graph, plan_collapsed_graph
-from ichain_cli.cli.common import JsonOption, emit_json, handles_errors, out_console, writable_output
+from ichain_cli.cli.common import JsonOption, emit_json, handles_errors, out_console, stage, writable_output
 from ichain_cli.cli.runs import StoreOption, TaskOption, TrackOption, open_chain, resolve_track
 from ichain_cli.cli.sim import simulator_for
 from ichain_cli.errors import UsageError, did_you_mean
@@ -95,7 +95,8 @@ def plan(
     if method != "follow":
         raise UsageError(f"unknown method '{method}' (available: follow, collapsed, sequence)", where="--method")
     track_path = resolve_track(spec, track, task)
-    _, levels = open_chain(spec, store)
+    with stage(f"loading the chain's models from {store}", json_out):
+        _, levels = open_chain(spec, store)
     waypoints = load_track(track_path, spec, levels[-1].obj)
     made = Plan(pipeline=spec.name, task=task, track=str(track_path), waypoints=[tuple(w) for w in waypoints],
                 chain=[lv.obj for lv in levels], levels=plan_levels(levels), margin=MARGIN, store=str(store))
@@ -119,7 +120,8 @@ def plan_sequence(spec: Pipeline, task: str | None, st: Store, seed: int, out: P
         raise UsageError(f"--method sequence needs a goal task ({did_you_mean(task or '', goal_tasks)})",
                          where="--task")
     env = simulator_for(spec)
-    goals, steps = outline_goal_task(env, spec, task, st.manifest, st.model, st.support, seed=seed)
+    with stage(f"regressing {task}'s goals through the learned effects", json_out):
+        goals, steps = outline_goal_task(env, spec, task, st.manifest, st.model, st.support, seed=seed)
     made = SequencePlan(pipeline=spec.name, task=task, seed=seed, store=str(st.root),
                         store_fingerprint=st.manifest.checksum, goals=[g.text() for g in goals],
                         steps=[PlanStep.model_validate(s) for s in steps])

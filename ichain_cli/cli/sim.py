@@ -13,6 +13,7 @@ from ichain_cli.cli.common import (
     err_console,
     handles_errors,
     out_console,
+    stage,
 )
 from ichain_cli.errors import SimulatorError
 from ichain_cli.sim.protocol import check_simulator
@@ -86,7 +87,8 @@ def check(
     Example: ichain sim check mypackage.sims:MyCarGame --pipeline my_car.yaml
     """
     env, spec = resolve_simulator(sim, pipeline)
-    check_simulator(env, spec, steps=steps, seed=seed)
+    with stage(f"checking {sim}: Gymnasium's checker, then two rollouts of {steps} steps", json_out):
+        check_simulator(env, spec, steps=steps, seed=seed)
     if json_out:
         emit_json({"simulator": sim, "pipeline": spec.name, "ok": True, "steps": steps})
     else:

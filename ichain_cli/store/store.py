@@ -211,11 +211,14 @@ class Store:
         """Whether every file of the entry is still in the store (so it can be reused)."""
         return all((self.root / f).is_file() for f in entry.files())
 
-    def verify(self) -> None:
-        """Load every model and array: raises StoreError on the first damaged or untrusted file."""
+    def verify(self, progress: Callable[[], None] | None = None) -> None:
+        """Load every model and array: raises StoreError on the first damaged or untrusted file; `progress()`
+        after each model."""
         for entry in self.manifest.entries():
             self.model(entry)
             self.support(entry)
+            if progress is not None:
+                progress()
 
 
 def open_store(root: str | Path, pipeline: str | None = None, *, hint: str | None = None) -> Store:

@@ -78,11 +78,12 @@ def test_the_outline_switches_an_edge_on_once_while_it_stays_on(water_store, tmp
 def test_piped_progress_is_one_line_per_stage_and_a_run_reports_as_it_goes(learned_car_store, tmp_path, monkeypatch):
     """A pipe gets no blank lines from live bars: a line per stage as it ends; a long run a line every
     PIPED_EVERY_S seconds (0 here: a line a step)."""
-    recorded = ichain("record", "car_game", "-n", "1", "--steps", "5", "--out", tmp_path / "logs")
-    assert recorded.returncode == 0, recorded.stderr
+    from ichain_cli.cli import common, runs
+    monkeypatch.setattr(common.StageLines, "MIN_S", 0.0)         # every stage, however quick
+    recorded = run("record", "car_game", "-n", "1", "--steps", "5", "--out", tmp_path / "logs")
+    assert recorded.exit_code == 0, recorded.output
     lines = recorded.stderr.splitlines()
     assert "" not in lines and any(line.startswith("recording car_game: 2 of 2 in ") for line in lines)
-    from ichain_cli.cli import runs
     monkeypatch.setattr(runs.StepProgress, "PIPED_EVERY_S", 0.0)
     done = run("execute", "car_game", "--task", "circle", "--store", learned_car_store)
     assert done.exit_code == 0, done.output
