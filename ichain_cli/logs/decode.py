@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import importlib
+import io
 import json
 from collections.abc import Callable
 from typing import Any
@@ -50,7 +52,10 @@ class Decoders:
                 raise LogError(f"topic {channel.topic} is {what}; decoding it needs the '{extra}' extra",
                                file=self._shown, hint=f"pip install 'ichain[{extra}]'") from err
         try:
-            decoder = factory.decoder_for(encoding, schema)
+            # rosidl's parser prints its own "Error with: ..." line to stderr before raising: the one line
+            # ichain prints is the error below
+            with contextlib.redirect_stderr(io.StringIO()):
+                decoder = factory.decoder_for(encoding, schema)
         except Exception as err:  # a schema the library cannot parse: its own exception types vary
             raise LogError(f"topic {channel.topic}: cannot parse its {what} schema "
                            f"{getattr(schema, 'name', '')!r}: {err}", file=self._shown) from err

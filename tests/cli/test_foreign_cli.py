@@ -213,11 +213,16 @@ def test_a_bag_of_a_built_in_domain_needs_no_pipeline_argument(tmp_path, talker)
     assert "its topics match no built-in sources: mapping (hint: give one with --pipeline)" in unknown.stderr
 
 
-REAL_BAGS = sorted((Path(__file__).parent.parent / "fixtures" / "real_bags").glob("*.mcap"))
+REAL_BAG_DIR = Path(__file__).parent.parent / "fixtures" / "real_bags"
+REAL_BAGS = sorted(REAL_BAG_DIR.rglob("*.mcap"))
 
 
-@pytest.mark.skipif(not REAL_BAGS, reason="no real bags in tests/fixtures/real_bags (see its README)")
-@pytest.mark.parametrize("bag", REAL_BAGS, ids=lambda p: p.name)
+def test_the_real_bags_are_here():
+    """rosbag2's own test bags (tests/fixtures/real_bags/README.md): the tests below must not pass vacuously."""
+    assert len(REAL_BAGS) == 6 and (REAL_BAG_DIR / "LICENSE").read_text().lstrip().startswith("Apache License")
+
+
+@pytest.mark.parametrize("bag", REAL_BAGS, ids=lambda p: f"{p.parent.name}/{p.name}")
 def test_real_bags_from_other_projects_are_listed_and_a_missing_field_is_one_line(tmp_path, bag):
     info = run("logs", "info", bag, "--json")
     assert info.exit_code == 0, info.output
@@ -261,3 +266,56 @@ def test_a_renamed_spec_of_the_same_domain_is_served_by_its_simulator():
     assert check.exit_code == 0, check.output
     wrong = run("sim", "check", "ichain/WaterDispenser-v0", "--pipeline", "car_game")
     assert wrong.exit_code == 2 and "simulator is for pipeline 'water_dispenser' but the spec is 'car_game'" in wrong.stderr
+
+
+@pytest.mark.parametrize("bag", [b for b in REAL_BAGS if (b.parent / "metadata.yaml").exists()],
+                         ids=lambda p: p.parent.name)
+def test_logs_info_gives_what_rosbag2s_metadata_says(bag):
+    """Each topic, its type and its message count as rosbag2 wrote them in the bag's metadata.yaml."""
+    meta = yaml.safe_load((bag.parent / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    want = {t["topic_metadata"]["name"]: (t["topic_metadata"]["type"], t["message_count"])
+            for t in meta["topics_with_message_count"]}
+    info = run("logs", "info", bag, "--json")
+    assert info.exit_code == 0, info.output
+    got = json.loads(info.stdout)["logs"][0]
+    topics = {t["topic"]: (t["schema"], t["messages"]) for t in got["topics"]}
+    assert {name: topics.get(name) for name in want} == want
+    assert got["messages"] == meta["message_count"]
+    assert got["start_ns"] == meta["starting_time"]["nanoseconds_since_epoch"]
+
+
+def test_a_sources_mapping_reads_the_numbers_a_real_bag_holds(tmp_path):
+    """cdr_test (test_msgs BasicTypes and Arrays, written by rosbag2): scalar fields, array elements and a
+    field of a nested message, each read as the bag holds it (the values rosbag2's test wrote: 123, the
+    defaults' 3.1415, -3.1415, -32768, 2147483647 and 1.125)."""
+    bag = REAL_BAG_DIR / "cdr_test" / "cdr_test_0.mcap"
+    fields = {"i32": ("/test_topic", "int32_value", "int", [0, 1000]),
+              "pi": ("/array_topic", "float64_values_default[0]", "float", [-4, 4]),
+              "minus_pi": ("/array_topic", "float64_values_default[2]", "float", [-4, 4]),
+              "i16_min": ("/array_topic", "int16_values_default[2]", "int", [-40000, 40000]),
+              "i32_max": ("/array_topic", "int32_values_default[1]", "int", [0, 2**32]),
+              "nested": ("/array_topic", "defaults_values[1].float32_value", "float", [0, 2])}
+    spec = {"name": "cdr_probe", "rate_hz": 40, "robot": "probe",
+            "objects": {"probe": {"variables": {k: {"type": t, "range": r} for k, (_, _, t, r) in fields.items()}}},
+            "command": {"i32": {"range": [0, 1000]}},
+            "sources": {"probe": {k: {"topic": topic, "field": f} for k, (topic, f, _, _) in fields.items()}}}
+    path = tmp_path / "cdr_probe.yaml"
+    path.write_text(yaml.safe_dump(spec))
+    from mcap_ros2.reader import read_ros2_messages
+    held = {}                                   # what the bag holds, decoded by mcap_ros2 alone
+    for m in read_ros2_messages(str(bag)):
+        if m.channel.topic == "/test_topic":
+            held["i32"] = m.ros_msg.int32_value
+        else:
+            d = m.ros_msg
+            held.update(pi=d.float64_values_default[0], minus_pi=d.float64_values_default[2],
+                        i16_min=d.int16_values_default[2], i32_max=d.int32_values_default[1],
+                        nested=d.defaults_values[1].float32_value)
+    assert held == {"i32": 123, "pi": 3.1415, "minus_pi": -3.1415, "i16_min": -32768, "i32_max": 2147483647,
+                    "nested": 1.125}
+    ep = next(iter_episodes([bag], load_pipeline(path)))
+    assert len(ep.frame) >= 3
+    for name, value in held.items():
+        assert (ep.frame[f"probe.{name}"] == value).all(), (name, ep.frame[f"probe.{name}"].tolist())
+    checked = run("logs", "validate", path, bag, "--json")
+    assert json.loads(checked.stdout)["logs"][0]["problems"] == []
