@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import gc
 import json
 import math
 import struct
@@ -13,9 +15,14 @@ from typing import IO, Any
 import numpy as np
 import pandas as pd
 import zstandard
-from mcap.exceptions import EndOfFile, InvalidMagic, McapError, RecordLengthLimitExceeded
-from mcap.reader import SeekingReader
 from mcap.data_stream import ReadDataStream
+from mcap.exceptions import (
+    EndOfFile,
+    InvalidMagic,
+    McapError,
+    RecordLengthLimitExceeded,
+)
+from mcap.reader import SeekingReader
 from mcap.records import Channel, Chunk, Header, Message, Metadata, Schema
 from mcap.stream_reader import CRCValidationError, StreamReader, breakup_chunk
 
@@ -81,14 +88,30 @@ def read_raw(path: str | Path, *, recover: bool = False, decode: Iterable[str] =
             for record in _records(reader.iter_metadata()):
                 if record.name == METADATA_NAME:
                     raw.metadata = dict(record.metadata)
-            for schema, channel, message in _iter_messages(f, summary, size, shown):
-                _take(raw, schema, channel, message)
+            with _cyclic_gc_paused():
+                for schema, channel, message in _iter_messages(f, summary, size, shown):
+                    _take(raw, schema, channel, message)
         except _Damaged as damaged:
             failure = _translate(damaged.err, shown)
             if not recover or failure.what.startswith("not an MCAP"):
                 raise failure from damaged.err
             return _salvage(f, raw, failure.what, size)
     return raw
+
+
+@contextlib.contextmanager
+def _cyclic_gc_paused() -> Iterator[None]:
+    """Python's cycle collector off while a log's messages are read: every decoded message is kept, and each
+    collection walked all those kept so far — a third of the time reading the ROS 2 sample bags (4.4 s
+    against 3.0 s). Decoded messages hold no cycles; refcounting frees the rest as before."""
+    if not gc.isenabled():
+        yield
+        return
+    gc.disable()
+    try:
+        yield
+    finally:
+        gc.enable()
 
 
 # What mcap and zstandard raise on a damaged file, from inside their own code: their own errors, and the
@@ -161,7 +184,11 @@ def _iter_messages(f: IO[bytes], summary: Any, size: int, file: str) -> Iterator
 def _chunk_messages(chunk: Any, schemas: dict[int, Any], channels: dict[int, Any], file: str,
                     offset: int) -> Iterator[tuple[Any, Any, Any]]:
     for record in _library(breakup_chunk, chunk, validate_crc=True):
-        yield from _placed(record, schemas, channels, file, offset)
+        channel = channels.get(record.channel_id) if type(record) is Message else None
+        if channel is not None:           # the common case inline: a generator per message cost 2 us of 15
+            yield schemas.get(channel.schema_id), channel, record
+        else:
+            yield from _placed(record, schemas, channels, file, offset)
 
 
 def _placed(record: Any, schemas: dict[int, Any], channels: dict[int, Any], file: str,

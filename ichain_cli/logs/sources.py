@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import functools
 import math
+import operator
 import re
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any
 
@@ -136,6 +137,10 @@ def quaternion_angle(q: Any, which: str) -> float:
             x, y, z, w = (_number(_child(q, k)) for k in "xyzw")
         except MissingField as err:
             raise MissingField(f"not a quaternion: {err.what}", err.available) from None
+    return _angle(x, y, z, w, which)
+
+
+def _angle(x: float, y: float, z: float, w: float, which: str) -> float:
     if which == "roll":
         return math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
     if which == "pitch":
@@ -235,24 +240,50 @@ class _Series:
 
 def _extract(topic: Topic, owner: str, var: str, source: Source, shown: str) -> _Series:
     steps = parse_field(source.field)
-    times, values = [], []
-    for log_ns, message in zip(topic.times_ns, topic.messages):
-        where = f"{topic.name} at {log_ns} ns"
+    angle = source.derive if source.derive in ("roll", "pitch", "yaw") else None
+
+    def checked(log_ns: int, message: Any) -> tuple[int, float]:
+        """One message, every step checked: its time and value, or the LogError that says what is wrong."""
         what = f"field '{source.field}'"
         try:
             raw = get_field(message, steps)
-            value = quaternion_angle(raw, source.derive) if source.derive in ("roll", "pitch", "yaw") else _number(raw)
+            value = quaternion_angle(raw, angle) if angle else _number(raw)
             what = f"stamp '{source.stamp}'"
-            times.append(log_ns if source.stamp == "log" else message_time_ns(message, source.stamp))
+            t = log_ns if source.stamp == "log" else message_time_ns(message, source.stamp)
         except MissingField as err:
             kind = f" of {topic.schema_name}" if topic.schema_name else ""
             names = f" ({did_you_mean(err.name, err.available)})" if err.available else ""
-            raise LogError(f"{what}{kind}: {err.what}{names}", file=shown, where=where,
+            raise LogError(f"{what}{kind}: {err.what}{names}", file=shown, where=f"{topic.name} at {log_ns} ns",
                            hint=f"sources.{owner}.{var} in the pipeline") from None
+        return t, value
+
+    # the messages of a topic share one schema: the first, read with every check, tells which getters
+    # serve the rest (C-speed attribute lookups); a message they do not serve is read with every check
+    first = topic.messages[0] if topic.messages else None
+    fast = _plain_getter(steps, first) if first is not None else None
+    to_value: Callable[[Any], float] = _number
+    if angle:
+        to_value = functools.partial(quaternion_angle, which=angle)
+        q = fast(first) if fast is not None else None
+        if q is not None and not isinstance(q, (dict, list, tuple)) and set("xyzw") <= set(field_names(q)):
+            parts = operator.attrgetter("x", "y", "z", "w")      # a quaternion record: its parts by attribute
+            to_value = lambda q, which=angle: _angle(*map(_number, parts(q)), which)  # noqa: E731
+    stamp = _stamp_getter(source.stamp, first) if first is not None and source.stamp != "log" else None
+    times, values = [], []
+    for log_ns, message in zip(topic.times_ns, topic.messages):
+        try:
+            if fast is None or (source.stamp != "log" and stamp is None):
+                raise LookupError
+            value = to_value(fast(message))
+            t = log_ns if stamp is None else stamp(message)
+        except (LookupError, AttributeError, TypeError, MissingField):
+            t, value = checked(log_ns, message)
         mapped = value * source.scale + source.offset
         if not math.isfinite(mapped):
             raise LogError(f"field '{source.field}': {value:g} * scale {source.scale:g} + offset {source.offset:g} "
-                           "is not a finite number", file=shown, where=where, hint=f"sources.{owner}.{var} in the pipeline")
+                           "is not a finite number", file=shown, where=f"{topic.name} at {log_ns} ns",
+                           hint=f"sources.{owner}.{var} in the pipeline")
+        times.append(t)
         values.append(mapped)
     t = np.asarray(times, dtype=np.int64)
     v = np.asarray(values, dtype=np.float64)
@@ -260,6 +291,77 @@ def _extract(topic: Topic, owner: str, var: str, source: Source, shown: str) -> 
         order = np.argsort(t, kind="stable")
         t, v = t[order], v[order]
     return _Series(t, v)
+
+
+def _plain_getter(steps: tuple[Step, ...], sample: Any) -> Callable[[Any], Any] | None:
+    """For a path that resolves in `sample`: a getter of it on messages like it, without `get_field`'s checks
+    (a message it does not serve raises LookupError, AttributeError or TypeError): operator.attrgetter for
+    plain names; else a walk by attribute or key, [index], and [key=value] at the index `value` had beside
+    it in `sample` (checked to be `value` in each message). None for selectors over lists of records."""
+    try:
+        get_field(sample, steps)
+    except MissingField:
+        return None
+    if not any(step.selectors for step in steps) and not isinstance(sample, dict):
+        return operator.attrgetter(".".join(step.name for step in steps))
+    plan: list[tuple[str, bool, list[tuple[Any, ...]]]] = []     # (name, by key, selectors)
+    value = sample
+    for step in steps:
+        parent, by_key = value, isinstance(value, dict)
+        value = _child(parent, step.name)
+        selectors: list[tuple[Any, ...]] = []
+        for sel in step.selectors:
+            if isinstance(sel, int):
+                selectors.append(("index", sel))
+                value = value[sel]
+                continue
+            key, want = sel
+            if any(field_names(v) for v in value):
+                return None
+            names = [str(n) for n in _child(parent, key)]
+            selectors.append(("beside", key, want, names.index(want)))
+            value = value[names.index(want)]
+        plan.append((step.name, by_key, selectors))
+
+    def walk(message: Any) -> Any:
+        value = message
+        for name, by_key, selectors in plan:
+            parent = value
+            value = value[name] if by_key else getattr(value, name)
+            for sel in selectors:
+                if sel[0] == "beside":
+                    _, key, want, at = sel
+                    if str((parent[key] if by_key else getattr(parent, key))[at]) != want:
+                        raise LookupError(want)     # the names moved: read this message with every check
+                    sel = ("index", at)
+                value = value[sel[1]]
+        return value
+    return walk
+
+
+def _stamp_getter(stamp: str, sample: Any) -> Callable[[Any], int] | None:
+    """A message's time (`message_time_ns`) for messages like `sample`: the stamp path that serves it, read
+    as {sec, nanosec} by attribute where it is that; None where `sample`'s stamp does not resolve."""
+    paths = _STAMP_PATHS if stamp == "header" else (parse_field(stamp),)
+    for path in paths:
+        getter = _plain_getter(path, sample)
+        if getter is None:
+            continue
+        value = getter(sample)
+        if isinstance(value, dict) or not {"sec", "nanosec"} <= set(field_names(value)):
+            return lambda message, getter=getter: time_ns(getter(message))
+
+        def ros_time(message: Any, getter: Callable[[Any], Any] = getter) -> int:
+            value = getter(message)
+            sec, nanosec = value.sec, value.nanosec
+            if type(sec) is not int or type(nanosec) is not int:
+                return time_ns(value)
+            ns = sec * 1_000_000_000 + nanosec
+            if abs(ns) > _INT64:
+                raise MissingField("beyond any time an MCAP log holds", [])
+            return ns
+        return ros_time
+    return None
 
 
 def _to_grid(series: _Series, var: Variable, source: Source, grid: np.ndarray, tol: int, linear: bool) -> np.ndarray:

@@ -612,3 +612,33 @@ def test_logs_validate_reports_a_nan_from_a_mapped_source_and_exits_2(tmp_path):
     result = CliRunner().invoke(app, ["logs", "validate", str(tmp_path / "arm.yaml"), str(log)])
     assert result.exit_code == 2 and "Traceback" not in result.output
     assert "is nan, not a finite number" in result.output
+
+
+class _Joints:
+    """A decoded message of a typed schema (fields as __slots__, as mcap_ros2's classes have them)."""
+    __slots__ = ("name", "position")
+
+    def __init__(self, name: list[str], position: list[float]) -> None:
+        self.name, self.position = name, position
+
+
+@pytest.mark.parametrize("make", [lambda n, p: {"name": n, "position": p}, _Joints], ids=["json", "typed"])
+def test_the_fast_getters_give_what_get_field_gives_or_hand_the_message_back(make):
+    """`_extract` reads a topic's messages with getters made from its first (issue #20: the mapping at the
+    speed of the decoder); a message they do not serve — the names reordered, a list cut short — raises
+    for the checked path instead of giving another element."""
+    from ichain_cli.logs.sources import _plain_getter
+    steps = parse_field("position[name=wrist]")
+    first = make(["elbow", "wrist"], [0.1, 0.2])
+    get = _plain_getter(steps, first)
+    assert get is not None and get(first) == get_field(first, steps) == 0.2
+    assert get(make(["elbow", "wrist"], [0.3, 0.4])) == 0.4
+    reordered = make(["wrist", "elbow"], [0.5, 0.6])
+    with pytest.raises(LookupError):
+        get(reordered)
+    assert get_field(reordered, steps) == 0.5                   # the checked path's answer for it
+    indexed = _plain_getter(parse_field("position[1]"), first)
+    assert indexed(first) == 0.2
+    with pytest.raises(LookupError):
+        indexed(make(["elbow"], [0.7]))
+    assert _plain_getter(parse_field("nothing"), first) is None   # does not resolve: every message checked
