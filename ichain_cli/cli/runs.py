@@ -167,10 +167,9 @@ class StepProgress:
 
     def __init__(self, job: Job, quiet: bool, trace: ExecutionTrace | None = None) -> None:
         self.job, self.quiet, self.trace = job, quiet, trace
-        self.live = err_console.is_terminal
         self.start = self.last_line = time.perf_counter()
         self.steps, self.now = 0, ""
-        self.status = err_console.status("", spinner="dots") if self.live and not quiet else None
+        self.status = err_console.status("", spinner="dots") if err_console.is_terminal and not quiet else None
         if self.status is not None:
             self.status.start()
 

@@ -62,12 +62,16 @@ class ChainMDP:
 
     def levels(self, dtype: type = np.float64) -> list[Level]:
         """The transitions in `dtype` (float64 as given; other types made once and kept)."""
-        if dtype is np.float64:
-            return self.T
-        if dtype not in self._cast:
-            self._cast[dtype] = [t.astype(dtype) if isinstance(t, np.ndarray) else [m.astype(dtype) for m in t]
-                                 for t in self.T]
-        return self._cast[dtype]
+        return _in_dtype(self.T, dtype, self._cast)
+
+
+def _in_dtype(levels: list[Level], dtype: type, cache: dict[type, list[Level]]) -> list[Level]:
+    """`levels` in `dtype`: as they are for float64; in another type made once and kept in `cache`."""
+    if dtype is np.float64:
+        return levels
+    if dtype not in cache:
+        cache[dtype] = [t.astype(dtype) if isinstance(t, np.ndarray) else [m.astype(dtype) for m in t] for t in levels]
+    return cache[dtype]
 
 
 def _level(x: Level | Sequence[object]) -> Level:
@@ -384,12 +388,7 @@ class GraphMDP:
 
     def levels(self, dtype: type = np.float64) -> list[Level]:
         """The backups' tables in `dtype` (the robot's, each object's passive, each edge's; float32 made once)."""
-        if dtype is np.float64:
-            return self._ops
-        if dtype not in self._cast:
-            self._cast[dtype] = [t.astype(dtype) if isinstance(t, np.ndarray) else [m.astype(dtype) for m in t]
-                                 for t in self._ops]
-        return self._cast[dtype]
+        return _in_dtype(self._ops, dtype, self._cast)
 
     def steps(self, bits: tuple[int, ...]) -> list[tuple[int, int, int | None, np.ndarray]]:
         """The contractions of one backup under next bits `bits`, in order: (object, its table's index in
