@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 
@@ -91,3 +92,19 @@ def test_piped_progress_is_one_line_per_stage_and_a_run_reports_as_it_goes(learn
     assert len(steps) >= 20 and "ms/step" in steps[-1] and "from the nearest waypoint" in steps[-1]
     quiet = run("execute", "car_game", "--task", "circle", "--store", learned_car_store, "--json")
     assert "step 1 of" not in quiet.stderr
+
+
+def test_the_cli_holds_every_thread_pool_to_one_thread():
+    """Issue #23 item 1: BLAS and OpenMP pools spin on a busy machine (learn took 45 s instead of 12 with
+    another process on the cores); every command runs with them at one thread. bench/bench_threads.py
+    measures it under load."""
+    probe = ("from threadpoolctl import threadpool_info\n"
+             "import numpy, sklearn.ensemble\n"          # load the BLAS and OpenMP libraries first
+             "from ichain_cli.cli import app\n"
+             "app(['pipeline', 'list', '--json'], standalone_mode=False)\n"
+             "import sys; print('pools', [p['num_threads'] for p in threadpool_info()], file=sys.stderr)\n")
+    done = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=60,
+                          env={**os.environ, "OMP_NUM_THREADS": "2", "OPENBLAS_NUM_THREADS": "2"})
+    assert done.returncode == 0, done.stderr
+    pools = json.loads(done.stderr.split("pools", 1)[1].strip())
+    assert pools and set(pools) == {1}, pools
