@@ -226,6 +226,7 @@ class Pipeline(_Strict):
     tasks: dict[Name, Task] = Field(default_factory=dict)
 
     _source: Path | None = PrivateAttr(default=None)
+    _domains: dict[str, bool] = PrivateAttr(default_factory=dict)   # names_this_domain's answers, by name
 
     @property
     def source(self) -> Path | None:
@@ -280,10 +281,12 @@ class Pipeline(_Strict):
             return True
         if not isinstance(name, str):
             return False
-        try:
-            return load_pipeline(name).same_domain(self)
-        except SpecError:      # names a pipeline there is no spec of
-            return False
+        if name not in self._domains:     # asked once per log read: the named spec is loaded once
+            try:
+                self._domains[name] = load_pipeline(name).same_domain(self)
+            except SpecError:  # names a pipeline there is no spec of
+                self._domains[name] = False
+        return self._domains[name]
 
     def resolve(self, relative: str) -> Path:
         """A path from the spec (sample logs, tracks) made absolute against the spec's folder; one that is not

@@ -269,12 +269,13 @@ def _extract(topic: Topic, owner: str, var: str, source: Source, shown: str) -> 
             parts = operator.attrgetter("x", "y", "z", "w")      # a quaternion record: its parts by attribute
             to_value = lambda q, which=angle: _angle(*map(_number, parts(q)), which)  # noqa: E731
     stamp = _stamp_getter(source.stamp, first) if first is not None and source.stamp != "log" else None
+    served = fast is not None and (source.stamp == "log" or stamp is not None)
     times, values = [], []
     for log_ns, message in zip(topic.times_ns, topic.messages):
         try:
-            if fast is None or (source.stamp != "log" and stamp is None):
-                raise LookupError
-            value = to_value(fast(message))
+            if not served:
+                raise LookupError               # no getters for this topic: every message checked
+            value = to_value(fast(message))     # type: ignore[misc]
             t = log_ns if stamp is None else stamp(message)
         except (LookupError, AttributeError, TypeError, MissingField):
             t, value = checked(log_ns, message)
