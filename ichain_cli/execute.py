@@ -237,7 +237,7 @@ class TrackPolicy:
         self.executed: list[np.ndarray] = []
 
     def observe(self, obs: Obs) -> None:
-        top = self.controller.levels[-1].obj
+        top = self.controller.top
         self.executed.append(np.array([float(obs[top]["x"]), float(obs[top]["y"])]))
 
     def act(self, obs: Obs, labels: dict[str, bool]) -> Action | None:

@@ -52,6 +52,8 @@ def record_demonstrations(env: gym.Env, p: Pipeline, out: Path, *, episodes: int
             if kind not in known:
                 raise UsageError(f"no demonstration kind '{kind}' ({did_you_mean(kind, known)})", where="--kind")
         demos = tuple(known[k] for k in kinds)
+    else:
+        demos = tuple(d for d in demos if d.default) or demos
     there = [out / f"{demo.kind}-{i:03d}.mcap" for demo in demos for i in range(episodes)]
     there = [path for path in there if path.exists()]
     if there and not overwrite:

@@ -9,7 +9,7 @@ import typer.core
 from threadpoolctl import threadpool_limits
 
 from ichain_cli import __version__
-from ichain_cli.cli import learning, logs, pipeline, sim
+from ichain_cli.cli import experiment, learning, logs, pipeline, sim
 from ichain_cli.cli.demo import demo
 from ichain_cli.cli.executing import execute
 from ichain_cli.cli.planning import plan
@@ -70,6 +70,7 @@ app.command(no_args_is_help=True)(label)
 app.add_typer(logs.app, name="logs")
 app.add_typer(sim.app, name="sim")
 app.add_typer(pipeline.app, name="pipeline")
+app.add_typer(experiment.app, name="experiment")
 
 
 def main() -> None:

@@ -29,7 +29,9 @@ def record(
     """Record labelled demonstrations (ichain-log/1 MCAP) with the simulator's scripted demonstrators.
 
     car_game writes robot self-play logs (hand, joystick, command; no car) and human-driving logs
-    (joystick, car; no hand), as the paper's Sect. 5.1 learned each chain level from a different source.
+    (joystick, car; no hand), as the paper's Sect. 5.1 learned each chain level from a different source;
+    `--kind end_to_end` writes the robot babbling while the car moves, everything logged (the data of
+    the monolithic baselines of `ichain experiment`).
     water_dispenser and microwave write short unordered skill demonstrations (Sect. 5.2, Sect. 4),
     labelled from the simulator's ground truth. A simulator without demonstrators of its own gets random babbling.
 
@@ -37,7 +39,7 @@ def record(
     """
     env, spec = resolve_simulator(sim, pipeline)
     demos = demonstrations_of(env, spec)
-    total = episodes * (len(kind) if kind else len(demos))
+    total = episodes * (len(kind) if kind else len([d for d in demos if d.default]) or len(demos))
     with progress_bar(json_out) as bar:
         task = bar.add_task(f"recording {spec.name}", total=total)
         logs = record_demonstrations(env, spec, out, episodes=episodes, seed=seed, kinds=kind or None,

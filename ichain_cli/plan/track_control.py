@@ -387,10 +387,10 @@ class SpeedProfile:
 
 
 class TrackController(Protocol):
-    """Follows one track: `command(obs)` is (the robot command, the next state planned per level), or
-    (None, {}) once the path is finished; `tracker` says how far along the path the top object is."""
+    """Follows one track: `command(obs)` is (the robot command, the next state planned per object), or
+    (None, {}) once the path is finished; `tracker` says how far along the path the top object (`top`) is."""
 
-    levels: list[Level]
+    top: str
     tracker: PathTracker
 
     def command(self, obs: dict[str, dict[str, Any]]) -> tuple[dict[str, Any] | None, dict[str, np.ndarray]]: ...
@@ -426,6 +426,7 @@ class FollowController:
         self.residuals = chain.residuals() if adapt else None
         self._last: list[np.ndarray] | None = None
         self.levels = chain.levels
+        self.top = chain.levels[-1].obj
         self.p = chain.p
         self.step_map = chain.step_map
         self.tracker = PathTracker(waypoints, self.step_map.vmax)
@@ -504,6 +505,7 @@ class MPCController:
                  iterations: int = 4, elites: int = 12, progress_weight: float = 0.1, seed: int = 0) -> None:
         self.chain = chain
         self.levels = chain.levels
+        self.top = chain.levels[-1].obj
         self.p = chain.p
         vmax = chain.step_map.vmax
         self.tracker = PathTracker(waypoints, vmax)
@@ -564,6 +566,7 @@ class GreedyController:
                  waypoints: np.ndarray, margin: float = MARGIN) -> None:
         self.inner = ChainController(p, levels, load, margin=margin)
         self.levels = levels
+        self.top = levels[-1].obj
         self.tracker = PathTracker(waypoints, float(np.min(levels[-1].limits)) * margin)
         self.xy = track_axes(p, levels[-1])
 

@@ -49,6 +49,9 @@ class CarGame(InteractionEnv):
     - `max_speed_px` (3.0): the car's speed per game frame at full deflection, px.
     - `ticks` (10): game frames per control step.
     - `car_noise_px` (0.5): standard deviation of the car's position noise per control step and axis, px.
+    - `rotation_deg` (0.0): the car's motion turned by this angle from the stick's direction
+      (counter-clockwise as seen on the screen): a vehicle mounted at an angle behind the same joystick,
+      the changed game of `ichain experiment transfer`; 180 mirrors both axes.
 
     Invalid parameters (a negative noise, an unknown curve, a dead zone not below the saturation, a
     non-positive step, speed, gain or exponent, ...) raise ValueError naming the parameter.
@@ -60,11 +63,11 @@ class CarGame(InteractionEnv):
                  joystick_noise: float = 0.01, dead_zone_cm: float = 0.3, gain: float = 0.6,
                  saturation_cm: float = 4.0, max_speed_px: float = 3.0, ticks: int = 10,
                  car_noise_px: float = 0.5, curve: str = "tanh", exponent: float = 1.0,
-                 cross_talk: float = 0.0) -> None:
+                 cross_talk: float = 0.0, rotation_deg: float = 0.0) -> None:
         _check_parameters(max_step_cm=max_step_cm, hand_noise_cm=hand_noise_cm, joystick_noise=joystick_noise,
                           dead_zone_cm=dead_zone_cm, gain=gain, saturation_cm=saturation_cm,
                           max_speed_px=max_speed_px, ticks=ticks, car_noise_px=car_noise_px, curve=curve,
-                          exponent=exponent, cross_talk=cross_talk)
+                          exponent=exponent, cross_talk=cross_talk, rotation_deg=rotation_deg)
         super().__init__()
         self.max_step_cm = float(max_step_cm)
         self.hand_noise_cm = float(hand_noise_cm)
@@ -78,6 +81,7 @@ class CarGame(InteractionEnv):
         self.curve = curve
         self.exponent = float(exponent)
         self.cross_talk = float(cross_talk)
+        self.rotation_deg = float(rotation_deg)
         self.hand = np.zeros(2)
         self.stick = np.zeros(2)
         self.car = np.array(CAR_START)
@@ -148,9 +152,22 @@ class CarGame(InteractionEnv):
         noise = self.np_random.normal(0.0, self.joystick_noise, 2)
         self.stick_reading = np.clip(self.stick + noise, -1.0, 1.0)
 
+    def velocity(self, stick: np.ndarray) -> np.ndarray:
+        """The car's velocity on the screen (px per game frame) with the stick at `stick` (lr, fb)."""
+        # y grows downward, so forward (fb > 0) is -y
+        return self.turned(self.max_speed_px * np.array([stick[0], -stick[1]]), self.rotation_deg)
+
+    @staticmethod
+    def turned(v: np.ndarray, degrees: float) -> np.ndarray:
+        """Screen vector `v` (y down) turned counter-clockwise as seen on the screen by `degrees`."""
+        if degrees == 0.0:  # as is, so the default game's arithmetic is exactly the old one
+            return v
+        c, s = math.cos(math.radians(degrees)), math.sin(math.radians(degrees))
+        return np.array([c * v[0] + s * v[1], -s * v[0] + c * v[1]])
+
     def _run_game(self) -> None:
-        # The game integrates at its own frame rate; y grows downward, so forward (fb > 0) is -y.
-        velocity = self.max_speed_px * np.array([self.stick[0], -self.stick[1]])
+        # The game integrates at its own frame rate, the stick held for the whole control step.
+        velocity = self.velocity(self.stick)
         noise = self.np_random.normal(0.0, self.car_noise_px, 2)
         self.car = np.clip(self.car + self.ticks * velocity + noise, (0.0, 0.0), SCREEN)
 
@@ -215,6 +232,8 @@ def _human_drive(env: gym.Env, rng: np.random.Generator, steps: int) -> Iterator
         if np.hypot(*error) < 30 or rng.random() < 0.05:
             goal = rng.uniform((60, 60), (740, 540))
             strength = rng.uniform(0.1, 1.0)
+        # A person who sees the car move at an angle to the stick steers at that angle (a rotated game).
+        error = game.turned(error, -game.rotation_deg)
         # Screen y points down and forward is up: the stick's fb axis is -error_y.
         wanted = strength * np.clip(np.array([error[0], -error[1]]) / 60.0, -1.0, 1.0)
         stick = np.clip(0.5 * stick + 0.5 * wanted + rng.normal(0.0, 0.05, 2), -1.0, 1.0)
@@ -222,9 +241,45 @@ def _human_drive(env: gym.Env, rng: np.random.Generator, steps: int) -> Iterator
     yield Step(float(info["time"]), obs, dict(info["interactions"]), None)
 
 
+END_TO_END_WALL_PX = 100.0   # the babbling robot steers away from a screen edge nearer than this
+
+
+def _end_to_end(env: gym.Env, rng: np.random.Generator, steps: int) -> Iterator[Step]:
+    """The robot babbles with the joystick while the car moves, everything logged: random hand targets held
+    for a few steps as in self-play, the car started at a random spot. A target that would drive the car
+    into a screen edge it is near is drawn again (the car would only stand against the edge): a babbler
+    that watches the screen, not one that knows how to follow a path."""
+    game: CarGame = env.unwrapped  # type: ignore[assignment]
+    state: dict[str, Any] = {"target": None, "held": 0}
+    low, high = np.full(2, END_TO_END_WALL_PX), np.array(SCREEN) - END_TO_END_WALL_PX
+
+    def into_a_wall(car: np.ndarray, target: np.ndarray) -> bool:
+        move = game.velocity(game.stick_for(target))
+        return bool(np.any((car < low) & (move < 0)) or np.any((car > high) & (move > 0)))
+
+    def policy(obs: dict, info: dict) -> dict[str, float]:
+        hand = np.array([obs["hand"]["x"], obs["hand"]["y"]])
+        car = np.array([obs["car"]["x"], obs["car"]["y"]])
+        target = state["target"]
+        if target is None or state["held"] >= 4 or np.hypot(*(hand - target)) < 0.1 or into_a_wall(car, target):
+            for _ in range(20):
+                target = rng.uniform(-HAND_LIMIT, HAND_LIMIT, 2)
+                if not into_a_wall(car, target):
+                    break
+            state["target"], state["held"] = target, 0
+        state["held"] += 1
+        return {"x": float(target[0]), "y": float(target[1])}
+
+    start = {"car": {"x": float(rng.uniform(150, 650)), "y": float(rng.uniform(120, 480))}}
+    yield from rollout(env, policy, seed=int(rng.integers(2**31)), steps=steps, options={"state": start})
+
+
 CarGame.demonstrations = (
     Demonstration("self_play", "robot", "the robot plays with the joystick: random hand positions",
                   _self_play, objects=("hand", "joystick"), log_command=True, steps=100),
     Demonstration("human_drive", "human", "a person drives the car with the joystick, the robot watches",
                   _human_drive, objects=("joystick", "car"), log_command=False, steps=100),
+    Demonstration("end_to_end", "robot", "the robot babbles with the joystick while the car moves, everything "
+                  "logged (the monolithic baselines' data; recorded only when asked for with --kind)",
+                  _end_to_end, steps=100, default=False),
 )

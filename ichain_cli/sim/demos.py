@@ -22,7 +22,8 @@ class Demonstration:
     """A kind of demonstration a domain offers, like the paper's data sources (Sect. 5).
 
     `run(env, rng, steps)` yields the episode's Steps; `objects` are the objects its logs cover (None:
-    all), `log_command` whether the robot command is logged, `steps` the default episode length.
+    all), `log_command` whether the robot command is logged, `steps` the default episode length,
+    `default` whether `ichain record` writes it when no --kind is given.
     """
 
     kind: str
@@ -32,6 +33,7 @@ class Demonstration:
     objects: tuple[str, ...] | None = None
     log_command: bool = True
     steps: int = 100
+    default: bool = True
 
 
 class DemonstrationsOf:

@@ -1,0 +1,203 @@
+"""`ichain experiment`: the paper's claims measured — factored against monolithic, and transfer to a changed game."""
+
+from __future__ import annotations
+
+import shlex
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import typer
+
+from ichain_cli.cli.common import JsonOption, emit_json, err_console, handles_errors, out_console, progress_bar
+from ichain_cli.errors import UsageError
+from ichain_cli.experiments.grid import (
+    BASE_STEPS,
+    CHANGES,
+    METHODS,
+    QUICK_STEPS,
+    QUICK_TRANSFER_LOGS,
+    SAMPLE_STEPS,
+    TRANSFER_LOGS,
+    check_methods,
+    experiment_tracks,
+    sample_efficiency,
+    transfer,
+)
+from ichain_cli.experiments.report import EXPERIMENTS, LABELS, check_rows, report, rows_of
+from ichain_cli.spec import load_pipeline
+
+app = typer.Typer(rich_markup_mode="markdown", no_args_is_help=True, help=(
+    "The paper's claims measured on the car game: factored models against monolithic ones on the same data "
+    "budget (sample-efficiency), and relearning one edge of a changed game against relearning everything "
+    "(transfer). Each writes its rows (JSON), a table (markdown) and a plot (PNG, with the `report` extra) "
+    "into --out."))
+
+OutOption = typer.Option(Path("out/experiments"), "--out", "-o", help="Folder for the results (and work/: the logs "
+                                                                     "and stores each point learned).")
+QuickOption = typer.Option(False, "--quick", help="A reduced grid (one seed, two budgets, the bundled tracks): a few "
+                                                  "minutes, to see it work.")
+SeedsOption = typer.Option(None, "--seeds", min=1, help="Seeds per point, 0..N-1 (default 5; 1 with --quick).")
+MethodOption = typer.Option(None, "--method", metavar="|".join(METHODS),
+                            help="Only these methods (repeatable; default all): factored (ichain's chain), monolithic "
+                                 "(one inverse of the whole chain), bc (behaviour cloning).")
+RandomTracksOption = typer.Option(None, "--random-tracks", min=0, help="Random tracks beside the bundled ones "
+                                                                       "(default 2; 0 with --quick).")
+JobsOption = typer.Option(1, "--jobs", "-j", min=1, help="Points run in this many processes at once.")
+
+
+def _budgets(text: str | None, default: tuple[int, ...], option: str) -> tuple[int, ...]:
+    if text is None:
+        return default
+    try:
+        values = tuple(int(v) for v in text.split(",") if v.strip())
+    except ValueError as err:
+        raise UsageError(f"{text!r} is not a comma-separated list of whole numbers", where=option,
+                         hint="e.g. 50,100,200") from err
+    if not values or any(v < 0 for v in values):
+        raise UsageError(f"{text!r}: give one or more numbers >= 0", where=option, hint="e.g. 50,100,200")
+    return values
+
+
+def _finish(experiment: str, rows: list[dict[str, Any]], out: Path, extra: dict[str, Any], json_out: bool,
+            seconds: float) -> None:
+    made = report(experiment, rows, out, extra)
+    if json_out:
+        emit_json({"experiment": experiment, **extra, "rows": rows, "reach": made["reach"], "plot": made["plot"],
+                   "table": made["table"], "wall_s": seconds})
+        return
+    key = EXPERIMENTS[experiment][0]
+    out_console.print(f"{'method':<20} {key:>6} {'median error':>13} {'quartiles':>13} {'finished':>9}")
+    for s in made["summary"]:
+        quartiles = "-" if s["q1_error_px"] is None or s["q3_error_px"] is None else \
+            f"{s['q1_error_px']:.2f}-{s['q3_error_px']:.2f}"
+        median = "-" if s["median_error_px"] is None else f"{s['median_error_px']:.3f} px"
+        out_console.print(f"{LABELS.get(s['method'], s['method']):<20} {s[key]:>6} {median:>13} {quartiles:>13} "
+                          f"{100 * s['finished']:>8.0f}%")
+    for method, budget in made["reach"].items():
+        out_console.print(f"{LABELS.get(method, method)} reaches 0.79 px on every bundled track "
+                          + (f"from {budget} {key}" if budget is not None else "at no budget run"))
+    err_console.print(f"wrote {made['table']}" + (f" and {made['plot']}" if made["plot"] else
+                      " (no plot: matplotlib is missing; pip install 'ichain[report]')") + f" in {seconds:.0f} s")
+
+
+def _command() -> str:
+    return "ichain " + " ".join(shlex.quote(a) for a in sys.argv[1:] if a != "--json")
+
+
+@app.command("sample-efficiency")
+@handles_errors
+def sample_efficiency_cmd(
+    quick: bool = QuickOption,
+    seeds: int = SeedsOption,
+    steps: str = typer.Option(None, "--steps", help="Data budgets, comma-separated control steps (default "
+                                                    + ",".join(map(str, SAMPLE_STEPS)) + "; "
+                                                    + ",".join(map(str, QUICK_STEPS)) + " with --quick)."),
+    method: list[str] = MethodOption,
+    random_tracks: int = RandomTracksOption,
+    jobs: int = JobsOption,
+    out: Path = OutOption,
+    json_out: bool = JsonOption,
+) -> None:
+    """Tracking error against the number of demonstration steps: factored against monolithic.
+
+    For each budget of N control steps and each seed: the factored method learns its store from N/2 steps
+    of robot self-play and N/2 of human driving (as the paper's Sect. 5.1) and follows each track with the
+    chain controller; the monolithic inverse and behaviour cloning learn from N steps of end-to-end logs
+    (the robot babbling while the car moves). Every method then follows the bundled tracks (and random
+    ones) in the same closed loop; the table gives the median error over seeds and the budget at which
+    each method reaches the paper's 0.79 px.
+
+    Example: ichain experiment sample-efficiency --quick --out out/experiments
+    """
+    budgets = _budgets(steps, QUICK_STEPS if quick else SAMPLE_STEPS, "--steps")
+    if min(budgets) < 2:
+        raise UsageError(f"a budget of {min(budgets)} steps leaves the factored method's two kinds of "
+                         "demonstration nothing", where="--steps", hint="budgets of 2 steps or more")
+    methods = check_methods(method or METHODS)
+    p = load_pipeline("car_game")
+    tracks = experiment_tracks(p, random_tracks if random_tracks is not None else (0 if quick else 2))
+    seed_list = list(range(seeds or (1 if quick else 5)))
+    start = time.perf_counter()
+    with progress_bar(json_out) as bar:
+        task = bar.add_task("sample-efficiency", total=len(budgets) * len(seed_list))
+        rows = sample_efficiency(p, steps=budgets, seeds=seed_list, tracks=tracks, work=out / "work" / "sample-efficiency",
+                                 methods=methods, jobs=jobs,
+                                 progress=lambda text: bar.update(task, advance=1, description=f"sample-efficiency: {text}"))
+    extra = {"command": _command(), "tracks": [t.name for t in tracks], "seeds": len(seed_list)}
+    _finish("sample-efficiency", rows, out, extra, json_out, time.perf_counter() - start)
+
+
+@app.command("transfer")
+@handles_errors
+def transfer_cmd(
+    quick: bool = QuickOption,
+    change: str = typer.Option("rotated", "--change", metavar="|".join(CHANGES),
+                               help="How the game changes behind the same joystick: rotated (the car moves at right "
+                                    "angles to the stick), mirrored (both axes reversed), half_speed."),
+    logs: str = typer.Option(None, "--logs", help="Numbers of new logs (100 steps each) on the changed game, "
+                                                  "comma-separated (default " + ",".join(map(str, TRANSFER_LOGS))
+                                                  + "; " + ",".join(map(str, QUICK_TRANSFER_LOGS)) + " with --quick)."),
+    base_steps: int = typer.Option(BASE_STEPS, "--base-steps", min=2, help="Steps every method first learns the "
+                                                                           "unchanged game from."),
+    seeds: int = SeedsOption,
+    method: list[str] = MethodOption,
+    random_tracks: int = RandomTracksOption,
+    jobs: int = JobsOption,
+    out: Path = OutOption,
+    json_out: bool = JsonOption,
+) -> None:
+    """Transfer to a changed game: relearn only joystick -> vehicle, against relearning the monolithic baselines.
+
+    Every method first learns the sample game from --base-steps steps (half self-play, half human driving
+    for the factored store; end-to-end logs for the baselines). Then the vehicle behind the joystick
+    changes (--change) and each method gets N new logs of it: the factored store relearns joystick -> car
+    from N human-driving logs, its hand -> joystick reused unchanged; the monolithic baselines relearn from
+    N end-to-end logs. N = 0 runs the old models on the new game. The table gives the error against N.
+
+    Example: ichain experiment transfer --quick --change rotated --out out/experiments
+    """
+    counts = _budgets(logs, QUICK_TRANSFER_LOGS if quick else TRANSFER_LOGS, "--logs")
+    methods = check_methods(method or METHODS)
+    p = load_pipeline("car_game")
+    tracks = experiment_tracks(p, random_tracks if random_tracks is not None else (0 if quick else 2))
+    seed_list = list(range(seeds or (1 if quick else 5)))
+    start = time.perf_counter()
+    with progress_bar(json_out) as bar:
+        task = bar.add_task("transfer", total=len(seed_list))
+        rows = transfer(p, change=change, logs=counts, seeds=seed_list, tracks=tracks, work=out / "work" / "transfer",
+                        methods=methods, base_steps=base_steps, jobs=jobs,
+                        progress=lambda text: bar.update(task, advance=1, description=f"transfer: {text}"))
+    extra = {"command": _command(), "change": change, "tracks": [t.name for t in tracks], "seeds": len(seed_list),
+             "base_steps": base_steps}
+    _finish("transfer", rows, out, extra, json_out, time.perf_counter() - start)
+
+
+@app.command("report")
+@handles_errors
+def report_cmd(
+    results: Path = typer.Argument(..., help="A results file an experiment wrote (out/experiments/transfer.json)."),
+    out: Path = typer.Option(None, "--out", "-o", help="Folder for the table and plot (default: the file's folder)."),
+    json_out: bool = JsonOption,
+) -> None:
+    """Redraw an experiment's table and plot from the rows it wrote, without running it again.
+
+    Example: ichain experiment report out/experiments/sample-efficiency.json
+    """
+    try:
+        experiment, rows, extra = rows_of(results)
+    except FileNotFoundError as err:
+        raise UsageError("no such results file", where=str(results),
+                         hint="an experiment writes one into its --out folder") from err
+    except (ValueError, KeyError, TypeError) as err:
+        raise UsageError(f"not an experiment's results ({type(err).__name__}: {err})", where=str(results),
+                         hint="a JSON file written by ichain experiment") from err
+    if experiment not in EXPERIMENTS:
+        raise UsageError(f"unknown experiment {experiment!r} in the file", where=str(results),
+                         hint=f"one of {', '.join(EXPERIMENTS)}")
+    problems = check_rows(rows)
+    if problems:
+        raise UsageError(f"{problems[0]}" + (f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""),
+                         where=str(results), hint="a JSON file written by ichain experiment")
+    _finish(experiment, rows, out or results.parent, extra, json_out, 0.0)

@@ -1,0 +1,1 @@
+"""`ichain experiment`: the paper's claims measured on the car game — factored against monolithic, transfer."""
