@@ -94,7 +94,9 @@ def markdown_table(summary: list[dict[str, Any]], key: str, unit: str) -> str:
             if s is None:
                 cells.append("")
                 continue
-            spread = f" ({_fmt(s['q1_error_px'])}-{_fmt(s['q3_error_px'])})" if s["seeds"] > 1 else ""
+            # an upper quartile past the seeds that finished is unbounded
+            spread = f" ({_fmt(s['q1_error_px'])}-{_fmt(s['q3_error_px']) if s['q3_error_px'] is not None else 'inf'})" \
+                if s["seeds"] > 1 and s["median_error_px"] is not None else ""
             cells.append(f"{_fmt(s['median_error_px'])}{spread}, {100 * s['finished']:.0f}%")
         lines.append(f"| {LABELS.get(method, method)} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
@@ -108,6 +110,7 @@ def plot(summary: list[dict[str, Any]], key: str, xlabel: str, title: str, path:
         import matplotlib
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
+        from matplotlib.ticker import FuncFormatter, NullFormatter
     except ImportError:
         return None
     fig, (top, bottom) = plt.subplots(2, 1, figsize=(7, 6), sharex=True, gridspec_kw={"height_ratios": [3, 1.3]})
@@ -130,8 +133,15 @@ def plot(summary: list[dict[str, Any]], key: str, xlabel: str, title: str, path:
     bottom.set_ylim(-5, 105)
     bottom.set_xlabel(xlabel)
     bottom.grid(True, alpha=0.3)
+    plain = FuncFormatter(lambda v, _: f"{v:g}")
+    top.yaxis.set_major_formatter(plain)
+    top.yaxis.set_minor_formatter(plain)
     if log_x:
         bottom.set_xscale("log")
+    budgets = sorted({s[key] for s in summary})
+    bottom.set_xticks(budgets)
+    bottom.xaxis.set_major_formatter(plain)
+    bottom.xaxis.set_minor_formatter(NullFormatter())
     fig.tight_layout()
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp.png")
     fig.savefig(tmp, dpi=110)

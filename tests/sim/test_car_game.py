@@ -91,7 +91,8 @@ def test_noise_levels():
 def test_demonstrators_cover_their_levels():
     env = CarGame()
     kinds = {d.kind: d for d in env.demonstrations}
-    assert set(kinds) == {"self_play", "human_drive"}
+    assert set(kinds) == {"self_play", "human_drive", "end_to_end"}
+    assert [d.kind for d in env.demonstrations if d.default] == ["self_play", "human_drive"]   # the paper's two
     play = list(kinds["self_play"].run(env, np.random.default_rng(0), 100))
     assert kinds["self_play"].objects == ("hand", "joystick") and kinds["self_play"].log_command
     hand = np.array([[s.obs["hand"]["x"], s.obs["hand"]["y"]] for s in play])
@@ -174,6 +175,7 @@ def test_cross_talk_mixes_the_axes_with_known_answers():
     ({"cross_talk": 1.0}, "cross_talk must lie in (-1, 1)"),
     ({"ticks": 0}, "ticks must be a positive whole number"),
     ({"ticks": 2.5}, "ticks must be a positive whole number"),
+    ({"rotation_deg": float("inf")}, "rotation_deg must be a finite number"),
     ({"gain": float("nan")}, "gain must be a finite number"),
     ({"max_step_cm": "2"}, "max_step_cm must be a finite number"),
 ])
@@ -189,9 +191,44 @@ def test_invalid_parameters_raise(params, words):
     {"gain": 1.2, "dead_zone_cm": 0.6, "saturation_cm": 4.5, "cross_talk": 0.1, "joystick_noise": 0.02,
      "hand_noise_cm": 0.03, "max_speed_px": 4.0},
     {"hand_noise_cm": 0.0, "joystick_noise": 0.0, "car_noise_px": 0.0, "ticks": 3, "cross_talk": -0.05},
+    {"rotation_deg": 90.0, "max_speed_px": 1.5},
 ])
 def test_non_default_games_follow_the_protocol(car, params):
     check_simulator(CarGame(**params), car, steps=30)
     env = CarGame(**params)
     for kind in env.demonstrations:   # the demonstrators run on any game of the family
         assert len(list(kind.run(env, np.random.default_rng(1), 20))) == 21
+
+
+def test_end_to_end_demonstrations_log_everything_and_keep_the_car_off_the_edges():
+    env = CarGame()
+    kind = next(d for d in env.demonstrations if d.kind == "end_to_end")
+    assert kind.objects is None and kind.log_command and kind.source == "robot"
+    steps = list(kind.run(env, np.random.default_rng(0), 300))
+    assert len(steps) == 301 and all(s.command is not None for s in steps[:-1])
+    car = np.array([[s.obs["car"]["x"], s.obs["car"]["y"]] for s in steps])
+    hand = np.array([[s.obs["hand"]["x"], s.obs["hand"]["y"]] for s in steps])
+    assert hand.min() < -3.5 and hand.max() > 3.5                    # babbles over the workspace
+    assert np.ptp(car[:, 0]) > 300 and np.ptp(car[:, 1]) > 200        # the car goes places
+    at_edge = (car[:, 0] <= 1) | (car[:, 0] >= 799) | (car[:, 1] <= 1) | (car[:, 1] >= 599)
+    assert at_edge.mean() < 0.05                                       # and seldom stands against an edge
+
+
+@pytest.mark.parametrize("degrees, expected", [(90.0, (0.0, -3.0)), (180.0, (-3.0, 0.0)), (-90.0, (0.0, 3.0))])
+def test_a_rotated_game_turns_the_cars_motion_counter_clockwise_on_the_screen(degrees, expected):
+    game = CarGame(rotation_deg=degrees)
+    np.testing.assert_allclose(game.velocity(np.array([1.0, 0.0])), expected, atol=1e-12)   # stick right
+    np.testing.assert_allclose(CarGame().velocity(np.array([0.5, 0.5])), (1.5, -1.5))       # unrotated: fb up
+
+
+def test_the_person_driving_a_rotated_game_steers_at_its_angle():
+    """A person sees the car move at right angles to the stick and steers accordingly: the car goes places
+    and never ends against an edge (the transfer experiment's new human-driving logs; a driver steering as
+    on the sample game circled its goals into the walls)."""
+    def drive(game):
+        kind = next(d for d in game.demonstrations if d.kind == "human_drive")
+        car = np.array([[s.obs["car"]["x"], s.obs["car"]["y"]] for s in kind.run(game, np.random.default_rng(3), 300)])
+        at_edge = (car[:, 0] <= 1) | (car[:, 0] >= 799) | (car[:, 1] <= 1) | (car[:, 1] >= 599)
+        return at_edge.mean(), np.ptp(car, axis=0)
+    edge, spread = drive(CarGame(rotation_deg=90.0))
+    assert edge == 0.0 and spread.min() > 200
