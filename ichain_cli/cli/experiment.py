@@ -20,13 +20,15 @@ from ichain_cli.experiments.grid import (
     QUICK_TRANSFER_LOGS,
     SAMPLE_STEPS,
     TRANSFER_LOGS,
+    Game,
+    check_game,
     check_methods,
     experiment_tracks,
     sample_efficiency,
     transfer,
 )
 from ichain_cli.experiments.report import EXPERIMENTS, LABELS, check_rows, report, rows_of
-from ichain_cli.spec import load_pipeline
+from ichain_cli.spec import Pipeline, load_pipeline
 
 app = typer.Typer(rich_markup_mode="markdown", no_args_is_help=True, help=(
     "The paper's claims measured on the car game: factored models against monolithic ones on the same data "
@@ -45,6 +47,9 @@ MethodOption = typer.Option(None, "--method", metavar="|".join(METHODS),
 RandomTracksOption = typer.Option(None, "--random-tracks", min=0, help="Random tracks beside the bundled ones "
                                                                        "(default 2; 0 with --quick).")
 JobsOption = typer.Option(1, "--jobs", "-j", min=1, help="Points run in this many processes at once.")
+SimOption = typer.Option(None, "--sim", help="Run on this car game instead of the built-in: package.module:Class of a "
+                                            "simulator of the car_game pipeline (a CarGame subclass: its "
+                                            "demonstrators record the logs each method learns from).")
 
 
 def _budgets(text: str | None, default: tuple[int, ...], option: str) -> tuple[int, ...]:
@@ -82,6 +87,13 @@ def _finish(experiment: str, rows: list[dict[str, Any]], out: Path, extra: dict[
                       " (no plot: matplotlib is missing; pip install 'ichain[report]')") + f" in {seconds:.0f} s")
 
 
+def _game(sim: str | None) -> tuple[Pipeline, Game]:
+    p = load_pipeline("car_game")
+    game = Game(sim)
+    check_game(p, game)
+    return p, game
+
+
 def _command() -> str:
     return "ichain " + " ".join(shlex.quote(a) for a in sys.argv[1:] if a != "--json")
 
@@ -96,6 +108,7 @@ def sample_efficiency_cmd(
                                                     + ",".join(map(str, QUICK_STEPS)) + " with --quick)."),
     method: list[str] = MethodOption,
     random_tracks: int = RandomTracksOption,
+    sim: str = SimOption,
     jobs: int = JobsOption,
     out: Path = OutOption,
     json_out: bool = JsonOption,
@@ -116,16 +129,16 @@ def sample_efficiency_cmd(
         raise UsageError(f"a budget of {min(budgets)} steps leaves the factored method's two kinds of "
                          "demonstration nothing", where="--steps", hint="budgets of 2 steps or more")
     methods = check_methods(method or METHODS)
-    p = load_pipeline("car_game")
+    p, game = _game(sim)
     tracks = experiment_tracks(p, random_tracks if random_tracks is not None else (0 if quick else 2))
     seed_list = list(range(seeds or (1 if quick else 5)))
     start = time.perf_counter()
     with progress_bar(json_out) as bar:
         task = bar.add_task("sample-efficiency", total=len(budgets) * len(seed_list))
         rows = sample_efficiency(p, steps=budgets, seeds=seed_list, tracks=tracks, work=out / "work" / "sample-efficiency",
-                                 methods=methods, jobs=jobs,
+                                 methods=methods, game=game, jobs=jobs,
                                  progress=lambda text: bar.update(task, advance=1, description=f"sample-efficiency: {text}"))
-    extra = {"command": _command(), "tracks": [t.name for t in tracks], "seeds": len(seed_list)}
+    extra = {"command": _command(), "sim": sim, "tracks": [t.name for t in tracks], "seeds": len(seed_list)}
     _finish("sample-efficiency", rows, out, extra, json_out, time.perf_counter() - start)
 
 
@@ -144,6 +157,7 @@ def transfer_cmd(
     seeds: int = SeedsOption,
     method: list[str] = MethodOption,
     random_tracks: int = RandomTracksOption,
+    sim: str = SimOption,
     jobs: int = JobsOption,
     out: Path = OutOption,
     json_out: bool = JsonOption,
@@ -160,16 +174,17 @@ def transfer_cmd(
     """
     counts = _budgets(logs, QUICK_TRANSFER_LOGS if quick else TRANSFER_LOGS, "--logs")
     methods = check_methods(method or METHODS)
-    p = load_pipeline("car_game")
+    p, game = _game(sim)
+    game.changed(change)()        # an unknown change, or a simulator that cannot be changed, before any work
     tracks = experiment_tracks(p, random_tracks if random_tracks is not None else (0 if quick else 2))
     seed_list = list(range(seeds or (1 if quick else 5)))
     start = time.perf_counter()
     with progress_bar(json_out) as bar:
         task = bar.add_task("transfer", total=len(seed_list))
         rows = transfer(p, change=change, logs=counts, seeds=seed_list, tracks=tracks, work=out / "work" / "transfer",
-                        methods=methods, base_steps=base_steps, jobs=jobs,
+                        methods=methods, base_steps=base_steps, game=game, jobs=jobs,
                         progress=lambda text: bar.update(task, advance=1, description=f"transfer: {text}"))
-    extra = {"command": _command(), "change": change, "tracks": [t.name for t in tracks], "seeds": len(seed_list),
+    extra = {"command": _command(), "sim": sim, "change": change, "tracks": [t.name for t in tracks], "seeds": len(seed_list),
              "base_steps": base_steps}
     _finish("transfer", rows, out, extra, json_out, time.perf_counter() - start)
 
@@ -177,7 +192,7 @@ def transfer_cmd(
 @app.command("report")
 @handles_errors
 def report_cmd(
-    results: Path = typer.Argument(..., help="A results file an experiment wrote (out/experiments/transfer.json)."),
+    results: Path = typer.Argument(..., help="A results file an experiment wrote (out/experiments/transfer-rotated.json)."),
     out: Path = typer.Option(None, "--out", "-o", help="Folder for the table and plot (default: the file's folder)."),
     json_out: bool = JsonOption,
 ) -> None:

@@ -26,7 +26,6 @@ import time
 from collections.abc import Callable, Iterable
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
-from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -51,7 +50,8 @@ from ichain_cli.plan.track_control import ChainModel, FollowController, TrackCon
 from ichain_cli.plan.tracks import KINDS, path_length, random_track
 from ichain_cli.record import record_demonstrations
 from ichain_cli.sim.car_game import CarGame
-from ichain_cli.spec import Pipeline
+from ichain_cli.sim.registry import make_simulator, simulator_pipeline
+from ichain_cli.spec import DEFAULT_MAX_STEPS, Pipeline
 from ichain_cli.store.store import Store, open_store, save_store
 
 METHODS = ("factored", "monolithic", "bc")
@@ -63,12 +63,56 @@ LOG_STEPS = 100                 # control steps per demonstration log, as `ichai
 BASE_STEPS = 1000               # the transfer's first game: the paper's 500 steps per edge
 PAPER_ERROR_PX = 0.790          # Sect. 5.1, its first trajectory (1.248 and 1.866 px on the other two)
 COVERED = 0.99                  # of the path: a run that got this far finished it
+DEMONSTRATIONS = ("self_play", "human_drive", "end_to_end")   # the kinds the methods learn from
 # the changed games of the transfer experiment: the same joystick, another vehicle behind it
 CHANGES: dict[str, dict[str, Any]] = {
     "rotated": {"rotation_deg": 90.0},       # the car moves at right angles to the stick
     "mirrored": {"rotation_deg": 180.0},     # both axes reversed
     "half_speed": {"max_speed_px": 1.5},     # half the sample game's 3 px per frame
 }
+
+
+@dataclass(frozen=True)
+class Game:
+    """The car game a point runs on, made afresh for every recording and run: the built-in CarGame, or a
+    simulator of the car_game pipeline named as `ichain --sim` names one (`package.module:Class`), with
+    keyword `params` (a changed game). Plain data, so it crosses into worker processes."""
+
+    sim: str | None = None
+    params: tuple[tuple[str, Any], ...] = ()
+
+    def __call__(self) -> Any:
+        kwargs = dict(self.params)
+        if self.sim is None:
+            return CarGame(**kwargs)
+        cls = type(make_simulator(self.sim).unwrapped)
+        try:
+            return cls(**kwargs)
+        except TypeError as err:
+            raise UsageError(f"{cls.__name__} does not take the changed game's parameters {sorted(kwargs)}: {err}",
+                             where="--sim", hint="the transfer experiment changes a CarGame's rotation_deg or "
+                                                 "max_speed_px; give a CarGame subclass") from err
+
+    def changed(self, change: str) -> Game:
+        if change not in CHANGES:
+            raise UsageError(f"unknown change '{change}' ({did_you_mean(change, CHANGES)})", where="--change")
+        return Game(self.sim, tuple({**dict(self.params), **CHANGES[change]}.items()))
+
+
+def check_game(p: Pipeline, game: Game) -> None:
+    """A UsageError unless the game follows the car_game pipeline and records the demonstrations the methods
+    learn from (self_play, human_drive, end_to_end)."""
+    env = game()
+    declared = simulator_pipeline(env, game.sim or "CarGame")
+    if not p.names_this_domain(declared):
+        raise UsageError(f"the experiments run on the car game; this simulator is for pipeline '{declared}'",
+                         where="--sim", hint="a simulator of the car_game pipeline (a CarGame subclass)")
+    kinds = {d.kind for d in getattr(env.unwrapped, "demonstrations", ()) or ()}
+    missing = [k for k in DEMONSTRATIONS if k not in kinds]
+    if missing:
+        raise UsageError(f"the simulator records no {', '.join(missing)} demonstrations (it has: "
+                         f"{', '.join(sorted(kinds)) or 'none'})", where="--sim",
+                         hint="subclass ichain_cli.sim.car_game.CarGame, whose demonstrators record them")
 
 
 @dataclass(frozen=True)
@@ -118,7 +162,7 @@ class Method:
 
 
 # -- learning each method ------------------------------------------------------------------------
-def record(game: Callable[[], CarGame], p: Pipeline, out: Path, kinds: list[str], steps: int, seed: int) -> int:
+def record(game: Game, p: Pipeline, out: Path, kinds: list[str], steps: int, seed: int) -> int:
     """Record `steps` control steps of each of `kinds` into `out` (replacing what is there); the transitions written."""
     logs, per_log = split_budget(steps)
     written = record_demonstrations(game(), p, out, episodes=logs, seed=seed, kinds=kinds, steps=per_log,
@@ -176,14 +220,17 @@ def _controller(p: Pipeline, chain: list[str], policy: Callable[[list[np.ndarray
 
 
 # -- running -------------------------------------------------------------------------------------
-def max_steps_for(game: CarGame, waypoints: np.ndarray) -> int:
-    """Control steps a run of the track gets: three times what it takes at the game's full speed, plus 20.
-    The harness knows the game it runs; no method sees this beyond being stopped by it."""
-    full = game.max_speed_px * game.ticks
-    return int(math.ceil(3.0 * path_length(waypoints) / full)) + 20
+def max_steps_for(game: Any, waypoints: np.ndarray) -> int:
+    """Control steps a run of the track gets: three times what it takes at the game's full speed, plus 20
+    (DEFAULT_MAX_STEPS for a game that does not say its speed). The harness knows the game it runs; no
+    method sees this beyond being stopped by it."""
+    speed, ticks = getattr(game, "max_speed_px", None), getattr(game, "ticks", None)
+    if not speed or not ticks:
+        return DEFAULT_MAX_STEPS
+    return int(math.ceil(3.0 * path_length(waypoints) / (speed * ticks))) + 20
 
 
-def follow(p: Pipeline, method: Method, track: Track, game: CarGame, seed: int) -> dict[str, Any]:
+def follow(p: Pipeline, method: Method, track: Track, game: Any, seed: int) -> dict[str, Any]:
     """One run of a method on a track from the game's reset for `seed`: the row's metrics."""
     start = time.perf_counter()
     row: dict[str, Any] = {"track": track.name, "bundled": track.bundled}
@@ -205,7 +252,7 @@ def follow(p: Pipeline, method: Method, track: Track, game: CarGame, seed: int) 
 
 # -- the experiments -----------------------------------------------------------------------------
 def sample_efficiency(p: Pipeline, *, steps: Iterable[int], seeds: Iterable[int], tracks: list[Track], work: Path,
-                      methods: tuple[str, ...] = METHODS, game: Callable[[], CarGame] = CarGame, jobs: int = 1,
+                      methods: tuple[str, ...] = METHODS, game: Game = Game(), jobs: int = 1,
                       progress: Callable[[str], None] = lambda text: None) -> list[dict[str, Any]]:
     """Tracking error against the number of demonstration steps, per method (module docstring). Budget n, seed s:
     the factored method learns from n/2 self-play and n/2 human-driving steps, the baselines from n
@@ -216,7 +263,7 @@ def sample_efficiency(p: Pipeline, *, steps: Iterable[int], seeds: Iterable[int]
 
 
 def _sample_point(p: Pipeline, n: int, seed: int, tracks: list[Track], work: Path, methods: tuple[str, ...],
-                  game: Callable[[], CarGame]) -> list[dict[str, Any]]:
+                  game: Game) -> list[dict[str, Any]]:
     head = {"steps": n}
     folder = work / f"steps-{n}" / f"seed-{seed}"
     rows: list[dict[str, Any]] = []
@@ -236,7 +283,7 @@ def _sample_point(p: Pipeline, n: int, seed: int, tracks: list[Track], work: Pat
 
 
 def transfer(p: Pipeline, *, change: str, logs: Iterable[int], seeds: Iterable[int], tracks: list[Track], work: Path,
-             methods: tuple[str, ...] = METHODS, base_steps: int = BASE_STEPS, jobs: int = 1,
+             methods: tuple[str, ...] = METHODS, base_steps: int = BASE_STEPS, game: Game = Game(), jobs: int = 1,
              progress: Callable[[str], None] = lambda text: None) -> list[dict[str, Any]]:
     """Tracking error on a changed game against the number of new logs (module docstring). Per seed, every
     method first learns the sample game from `base_steps` steps (as in `sample_efficiency`); then on the game
@@ -245,15 +292,15 @@ def transfer(p: Pipeline, *, change: str, logs: Iterable[int], seeds: Iterable[i
     data); the baselines relearn from N end-to-end logs (their models hold the whole chain: nothing of the old
     one can be kept apart from the changed part). N = 0 runs the first game's methods on the changed game.
     Seeds run in `jobs` processes."""
-    if change not in CHANGES:
-        raise UsageError(f"unknown change '{change}' ({did_you_mean(change, CHANGES)})", where="--change")
-    points = [(p, change, tuple(int(n) for n in logs), int(seed), tracks, work, methods, base_steps) for seed in seeds]
+    game.changed(change)    # an unknown change is refused before any work
+    points = [(p, change, tuple(int(n) for n in logs), int(seed), tracks, work, methods, base_steps, game)
+              for seed in seeds]
     return run_points(_transfer_point, points, jobs, progress, lambda point: f"{change}, seed {point[3]}")
 
 
 def _transfer_point(p: Pipeline, change: str, logs: tuple[int, ...], seed: int, tracks: list[Track], work: Path,
-                    methods: tuple[str, ...], base_steps: int) -> list[dict[str, Any]]:
-    changed = partial(CarGame, **CHANGES[change])
+                    methods: tuple[str, ...], base_steps: int, game: Game) -> list[dict[str, Any]]:
+    changed = game.changed(change)
     folder = work / change / f"seed-{seed}"
     base_logs, base = folder / "base-factored-logs", folder / "base-store"
     rows: list[dict[str, Any]] = []
@@ -263,7 +310,7 @@ def _transfer_point(p: Pipeline, change: str, logs: tuple[int, ...], seed: int, 
         if "factored" in methods:
             def build_factored(n: int = n) -> list[Method]:
                 if not (base / "manifest.json").exists():
-                    record(CarGame, p, base_logs, ["self_play", "human_drive"], base_steps // 2, seed)
+                    record(game, p, base_logs, ["self_play", "human_drive"], base_steps // 2, seed)
                     learn_store(p, [base_logs], _fresh(base))
                 if n == 0:
                     return [factored(p, open_store(base), 0)]
@@ -278,7 +325,7 @@ def _transfer_point(p: Pipeline, change: str, logs: tuple[int, ...], seed: int, 
             def build_baselines(n: int = n) -> list[Method]:
                 if n == 0:
                     logs_dir = folder / "base-end-to-end-logs"
-                    record(CarGame, p, logs_dir, ["end_to_end"], base_steps, seed)
+                    record(game, p, logs_dir, ["end_to_end"], base_steps, seed)
                 else:
                     logs_dir = folder / f"new-{n}-end-to-end-logs"
                     record(changed, p, logs_dir, ["end_to_end"], n * LOG_STEPS, 1000 + seed)
@@ -288,7 +335,7 @@ def _transfer_point(p: Pipeline, change: str, logs: tuple[int, ...], seed: int, 
 
 
 def learned_runs(p: Pipeline, build: Callable[[], list[Method]], names: tuple[str, ...], tracks: list[Track],
-                 game: Callable[[], CarGame], head: dict[str, Any], seed: int) -> list[dict[str, Any]]:
+                 game: Game, head: dict[str, Any], seed: int) -> list[dict[str, Any]]:
     """The rows of the methods `build` learns, each run on every track; where it cannot learn them (too little
     data for a model at all), rows that say so."""
     try:
@@ -336,6 +383,6 @@ def _fresh(folder: Path) -> Path:
     return folder
 
 
-__all__ = ["BASE_STEPS", "CHANGES", "COVERED", "LOG_STEPS", "METHODS", "Method", "PAPER_ERROR_PX", "QUICK_STEPS",
-           "QUICK_TRANSFER_LOGS", "SAMPLE_STEPS", "TRANSFER_LOGS", "Track", "check_methods", "experiment_tracks",
+__all__ = ["BASE_STEPS", "CHANGES", "COVERED", "DEMONSTRATIONS", "Game", "LOG_STEPS", "METHODS", "Method", "PAPER_ERROR_PX", "QUICK_STEPS",
+           "QUICK_TRANSFER_LOGS", "SAMPLE_STEPS", "TRANSFER_LOGS", "Track", "check_game", "check_methods", "experiment_tracks",
            "sample_efficiency", "split_budget", "transfer"]

@@ -85,7 +85,7 @@ def _fmt(x: float | None, digits: int = 2) -> str:
 def markdown_table(summary: list[dict[str, Any]], key: str, unit: str) -> str:
     """Methods as rows, budgets as columns: median error (quartiles) and the share of runs finished."""
     budgets = sorted({s[key] for s in summary})
-    lines = ["| method | " + " | ".join(f"{b} {unit}" for b in budgets) + " |",
+    lines = ["| method | " + " | ".join(_count(b, unit) for b in budgets) + " |",
              "|---|" + "---|" * len(budgets)]
     for method in dict.fromkeys(s["method"] for s in summary):
         cells = []
@@ -175,19 +175,30 @@ EXPERIMENTS = {
 }
 
 
+def results_stem(experiment: str, extra: dict[str, Any]) -> str:
+    """The name of an experiment's files: `sample-efficiency`, `transfer-rotated` (one set per change)."""
+    return experiment + (f"-{extra['change']}" if extra.get("change") else "")
+
+
+def _count(n: int, unit: str) -> str:
+    return f"{n} {unit[:-1] if n == 1 and unit.endswith('s') else unit}"
+
+
 def report(experiment: str, rows: list[dict[str, Any]], out: Path, extra: dict[str, Any]) -> dict[str, Any]:
-    """Write `<experiment>.json`, `.md` (tables and answers) and `.png` into `out`; the summary and answers."""
+    """Write `<stem>.json`, `.md` (tables and answers) and `.png` into `out` (`results_stem`); the summary and
+    the answers."""
     key, unit, xlabel, log_x = EXPERIMENTS[experiment]
+    stem = results_stem(experiment, extra)
     out.mkdir(parents=True, exist_ok=True)
-    write_text(out / f"{experiment}.json", json.dumps(payload(experiment, rows, **extra), indent=1, default=str) + "\n")
+    write_text(out / f"{stem}.json", json.dumps(payload(experiment, rows, **extra), indent=1, default=str) + "\n")
     bundled, random = summarise(rows, key=key), summarise(rows, key=key, bundled=False)
     reach = {m: budget_to_reach(rows, m, key=key) for m in methods_of(rows)}
     title = "car game: tracking error against data" if experiment == "sample-efficiency" else \
         f"car game changed ({extra.get('change')}): tracking error against new logs"
-    picture = plot(bundled, key, xlabel, title + " (bundled tracks)", out / f"{experiment}.png", log_x=log_x)
-    lines = [f"# {experiment}", "", f"Regenerate: `{extra.get('command', 'ichain experiment ' + experiment)}`", ""]
+    picture = plot(bundled, key, xlabel, title + " (bundled tracks)", out / f"{stem}.png", log_x=log_x)
+    lines = [f"# {stem}", "", f"Regenerate: `{extra.get('command', 'ichain experiment ' + experiment)}`", ""]
     if picture is not None:
-        lines += [f"![{experiment}]({picture.name})", ""]
+        lines += [f"![{stem}]({picture.name})", ""]
     lines += ["Median over seeds of the mean tracking error on the bundled tracks, px (quartiles), and the share of "
               "runs that finished their track; a run that did not finish counts as an infinite error.", "",
               markdown_table(bundled, key, unit), ""]
@@ -196,11 +207,12 @@ def report(experiment: str, rows: list[dict[str, Any]], out: Path, extra: dict[s
                   markdown_table(random, key, unit), ""]
     lines += [f"{unit.capitalize()} needed to reach the paper's {PAPER_ERROR_PX} px on every bundled track (every run "
               "finished, median over seeds per track):", ""]
-    lines += [f"- {LABELS.get(m, m)}: " + (f"{b} {unit}" if b is not None else f"not reached within {max(budgets_of(rows, key))} {unit}")
+    most = max(budgets_of(rows, key))
+    lines += [f"- {LABELS.get(m, m)}: " + (_count(b, unit) if b is not None else f"not reached within {_count(most, unit)}")
               for m, b in reach.items()]
-    write_text(out / f"{experiment}.md", "\n".join(lines) + "\n")
+    write_text(out / f"{stem}.md", "\n".join(lines) + "\n")
     return {"summary": bundled, "summary_random": random, "reach": reach,
-            "plot": str(picture) if picture is not None else None, "table": str(out / f"{experiment}.md")}
+            "plot": str(picture) if picture is not None else None, "table": str(out / f"{stem}.md")}
 
 
 def check_rows(rows: Iterable[dict[str, Any]]) -> list[str]:
@@ -209,4 +221,4 @@ def check_rows(rows: Iterable[dict[str, Any]]) -> list[str]:
 
 
 __all__ = ["EXPERIMENTS", "ROW_KEYS", "budget_to_reach", "check_rows", "finished", "markdown_table", "payload", "plot",
-           "report", "rows_of", "summarise"]
+           "report", "results_stem", "rows_of", "summarise"]

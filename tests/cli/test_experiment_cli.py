@@ -7,6 +7,7 @@ import json
 import pytest
 from typer.testing import CliRunner
 
+from conftest import FIXTURES
 from ichain_cli.cli import app
 from ichain_cli.experiments.grid import METHODS
 from ichain_cli.experiments.report import ROW_KEYS
@@ -72,14 +73,17 @@ def test_transfer_on_a_tiny_grid_reuses_hand_to_joystick(tmp_path):
     assert {(r["logs"], r["steps"]) for r in rows} == {(0, 0), (1, 100)}
     relearned = [r for r in rows if r["method"] == "factored" and r["logs"] == 1]
     assert all(r["info"]["reused"] == ["command/hand", "hand/joystick"] for r in relearned)   # joystick/car refit
-    assert (tmp_path / "transfer.png").exists()
+    assert (tmp_path / "transfer-rotated.png").exists() and (tmp_path / "transfer-rotated.json").exists()
 
 
-def test_bad_grids_and_results_files_are_one_line_errors(tmp_path):
+def test_bad_grids_and_results_files_are_one_line_errors(tmp_path, monkeypatch):
+    monkeypatch.syspath_prepend(str(FIXTURES))
     for args, words in ((["sample-efficiency", "--steps", "ten"], "not a comma-separated list"),
                         (["sample-efficiency", "--steps", "1"], "a budget of 1 steps"),
                         (["sample-efficiency", "--method", "factord"], "did you mean 'factored'"),
                         (["transfer", "--change", "rotate"], "did you mean 'rotated'"),
+                        (["transfer", "--sim", "othercar:OtherCarGame"], "does not take the changed game's parameters"),
+                        (["sample-efficiency", "--sim", "usersim:Slider"], "for pipeline 'slider'"),
                         (["report", tmp_path / "none.json"], "no such results file")):
         done = run("experiment", *args, "--out", tmp_path) if args[0] != "report" else run("experiment", *args)
         assert done.exit_code == 2, done.output
