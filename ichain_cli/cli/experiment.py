@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import contextlib
+import json
 import shlex
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -21,13 +24,23 @@ from ichain_cli.experiments.grid import (
     SAMPLE_STEPS,
     TRANSFER_LOGS,
     Game,
+    Progress,
     check_game,
     check_methods,
     experiment_tracks,
     sample_efficiency,
     transfer,
 )
-from ichain_cli.experiments.report import EXPERIMENTS, LABELS, check_rows, report, rows_of
+from ichain_cli.experiments.report import (
+    EXPERIMENTS,
+    LABELS,
+    check_rows,
+    payload,
+    report,
+    results_stem,
+    rows_of,
+    write_text,
+)
 from ichain_cli.spec import Pipeline, load_pipeline
 
 app = typer.Typer(rich_markup_mode="markdown", no_args_is_help=True, help=(
@@ -87,6 +100,25 @@ def _finish(experiment: str, rows: list[dict[str, Any]], out: Path, extra: dict[
                       " (no plot: matplotlib is missing; pip install 'ichain[report]')") + f" in {seconds:.0f} s")
 
 
+@contextlib.contextmanager
+def _partial(experiment: str, out: Path, extra: dict[str, Any], bar: Any, points: int) -> Iterator[Progress]:
+    """The experiment's progress: the bar advanced per point, and the rows so far kept in
+    `<stem>.partial.json` (atomically, after every point), removed once the run is complete — an interrupted
+    run keeps what it did, and `ichain experiment report` draws it."""
+    partial = out / f"{results_stem(experiment, extra)}.partial.json"
+    task = bar.add_task(experiment, total=points)
+    done: list[dict[str, Any]] = []
+
+    def progress(text: str, rows: list[dict[str, Any]]) -> None:
+        done.extend(rows)
+        out.mkdir(parents=True, exist_ok=True)
+        write_text(partial, json.dumps(payload(experiment, done, **extra, partial=True), default=str) + "\n")
+        bar.update(task, advance=1, description=f"{experiment}: {text}")
+
+    yield progress
+    partial.unlink(missing_ok=True)
+
+
 def _game(sim: str | None) -> tuple[Pipeline, Game]:
     p = load_pipeline("car_game")
     game = Game(sim)
@@ -133,12 +165,11 @@ def sample_efficiency_cmd(
     tracks = experiment_tracks(p, random_tracks if random_tracks is not None else (0 if quick else 2))
     seed_list = list(range(seeds or (1 if quick else 5)))
     start = time.perf_counter()
-    with progress_bar(json_out) as bar:
-        task = bar.add_task("sample-efficiency", total=len(budgets) * len(seed_list))
-        rows = sample_efficiency(p, steps=budgets, seeds=seed_list, tracks=tracks, work=out / "work" / "sample-efficiency",
-                                 methods=methods, game=game, jobs=jobs,
-                                 progress=lambda text: bar.update(task, advance=1, description=f"sample-efficiency: {text}"))
     extra = {"command": _command(), "sim": sim, "tracks": [t.name for t in tracks], "seeds": len(seed_list)}
+    with progress_bar(json_out) as bar, _partial("sample-efficiency", out, extra, bar,
+                                                 len(budgets) * len(seed_list)) as progress:
+        rows = sample_efficiency(p, steps=budgets, seeds=seed_list, tracks=tracks, work=out / "work" / "sample-efficiency",
+                                 methods=methods, game=game, jobs=jobs, progress=progress)
     _finish("sample-efficiency", rows, out, extra, json_out, time.perf_counter() - start)
 
 
@@ -179,13 +210,11 @@ def transfer_cmd(
     tracks = experiment_tracks(p, random_tracks if random_tracks is not None else (0 if quick else 2))
     seed_list = list(range(seeds or (1 if quick else 5)))
     start = time.perf_counter()
-    with progress_bar(json_out) as bar:
-        task = bar.add_task("transfer", total=len(seed_list))
+    extra = {"command": _command(), "sim": sim, "change": change, "tracks": [t.name for t in tracks],
+             "seeds": len(seed_list), "base_steps": base_steps}
+    with progress_bar(json_out) as bar, _partial("transfer", out, extra, bar, len(seed_list)) as progress:
         rows = transfer(p, change=change, logs=counts, seeds=seed_list, tracks=tracks, work=out / "work" / "transfer",
-                        methods=methods, base_steps=base_steps, game=game, jobs=jobs,
-                        progress=lambda text: bar.update(task, advance=1, description=f"transfer: {text}"))
-    extra = {"command": _command(), "sim": sim, "change": change, "tracks": [t.name for t in tracks], "seeds": len(seed_list),
-             "base_steps": base_steps}
+                        methods=methods, base_steps=base_steps, game=game, jobs=jobs, progress=progress)
     _finish("transfer", rows, out, extra, json_out, time.perf_counter() - start)
 
 
@@ -211,7 +240,7 @@ def report_cmd(
     if experiment not in EXPERIMENTS:
         raise UsageError(f"unknown experiment {experiment!r} in the file", where=str(results),
                          hint=f"one of {', '.join(EXPERIMENTS)}")
-    problems = check_rows(rows)
+    problems = check_rows(rows, experiment)
     if problems:
         raise UsageError(f"{problems[0]}" + (f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""),
                          where=str(results), hint="a JSON file written by ichain experiment")

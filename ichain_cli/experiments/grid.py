@@ -251,9 +251,12 @@ def follow(p: Pipeline, method: Method, track: Track, game: Any, seed: int) -> d
 
 
 # -- the experiments -----------------------------------------------------------------------------
+Progress = Callable[[str, list[dict[str, Any]]], None]   # (the point done, its rows)
+
+
 def sample_efficiency(p: Pipeline, *, steps: Iterable[int], seeds: Iterable[int], tracks: list[Track], work: Path,
                       methods: tuple[str, ...] = METHODS, game: Game = Game(), jobs: int = 1,
-                      progress: Callable[[str], None] = lambda text: None) -> list[dict[str, Any]]:
+                      progress: Progress = lambda text, rows: None) -> list[dict[str, Any]]:
     """Tracking error against the number of demonstration steps, per method (module docstring). Budget n, seed s:
     the factored method learns from n/2 self-play and n/2 human-driving steps, the baselines from n
     end-to-end steps, each recorded with seed s (a larger budget's logs begin with a smaller one's); every
@@ -284,7 +287,7 @@ def _sample_point(p: Pipeline, n: int, seed: int, tracks: list[Track], work: Pat
 
 def transfer(p: Pipeline, *, change: str, logs: Iterable[int], seeds: Iterable[int], tracks: list[Track], work: Path,
              methods: tuple[str, ...] = METHODS, base_steps: int = BASE_STEPS, game: Game = Game(), jobs: int = 1,
-             progress: Callable[[str], None] = lambda text: None) -> list[dict[str, Any]]:
+             progress: Progress = lambda text, rows: None) -> list[dict[str, Any]]:
     """Tracking error on a changed game against the number of new logs (module docstring). Per seed, every
     method first learns the sample game from `base_steps` steps (as in `sample_efficiency`); then on the game
     changed by CHANGES[change], with N new logs of LOG_STEPS steps: the factored store relearns joystick -> car
@@ -353,14 +356,15 @@ def learned_runs(p: Pipeline, build: Callable[[], list[Method]], names: tuple[st
 
 
 def run_points(fn: Callable[..., list[dict[str, Any]]], points: list[tuple[Any, ...]], jobs: int,
-               progress: Callable[[str], None], name: Callable[[tuple[Any, ...]], str]) -> list[dict[str, Any]]:
+               progress: Progress, name: Callable[[tuple[Any, ...]], str]) -> list[dict[str, Any]]:
     """fn(*point) for every point, in `jobs` processes (each with one BLAS/OpenMP thread), rows in the points'
-    order whatever order they finish in; `progress` hears of each point done."""
+    order whatever order they finish in; `progress` hears of each point done, with its rows (so that a run
+    cut short keeps what it did)."""
     if jobs <= 1 or len(points) <= 1:
         out = []
         for point in points:
             out.append(fn(*point))
-            progress(name(point))
+            progress(name(point), out[-1])
         return [row for rows in out for row in rows]
     results: dict[int, list[dict[str, Any]]] = {}
     with ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn"),
@@ -369,7 +373,7 @@ def run_points(fn: Callable[..., list[dict[str, Any]]], points: list[tuple[Any, 
         for future in as_completed(futures):
             k = futures[future]
             results[k] = future.result()
-            progress(name(points[k]))
+            progress(name(points[k]), results[k])
     return [row for k in range(len(points)) for row in results[k]]
 
 

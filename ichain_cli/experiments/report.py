@@ -197,6 +197,8 @@ def report(experiment: str, rows: list[dict[str, Any]], out: Path, extra: dict[s
         f"car game changed ({extra.get('change')}): tracking error against new logs"
     picture = plot(bundled, key, xlabel, title + " (bundled tracks)", out / f"{stem}.png", log_x=log_x)
     lines = [f"# {stem}", "", f"Regenerate: `{extra.get('command', 'ichain experiment ' + experiment)}`", ""]
+    if extra.get("partial"):
+        lines += [f"**Partial**: the run was cut short; these are its first {len(rows)} rows.", ""]
     if picture is not None:
         lines += [f"![{stem}]({picture.name})", ""]
     lines += ["Median over seeds of the mean tracking error on the bundled tracks, px (quartiles), and the share of "
@@ -215,9 +217,11 @@ def report(experiment: str, rows: list[dict[str, Any]], out: Path, extra: dict[s
             "plot": str(picture) if picture is not None else None, "table": str(out / f"{stem}.md")}
 
 
-def check_rows(rows: Iterable[dict[str, Any]]) -> list[str]:
-    """What is missing from rows (for the tests and `report` on a hand-edited file): each row needs ROW_KEYS."""
-    return [f"row {k}: no {key}" for k, row in enumerate(rows) for key in ROW_KEYS if key not in row]
+def check_rows(rows: Iterable[dict[str, Any]], experiment: str) -> list[str]:
+    """What is missing from an experiment's rows (`report` on a hand-edited file): each needs ROW_KEYS, whether
+    its track is bundled, and the experiment's budget (transfer: `logs`)."""
+    needed = (*ROW_KEYS, "bundled", EXPERIMENTS[experiment][0])
+    return [f"row {k}: no {key}" for k, row in enumerate(rows) for key in dict.fromkeys(needed) if key not in row]
 
 
 __all__ = ["EXPERIMENTS", "ROW_KEYS", "budget_to_reach", "check_rows", "finished", "markdown_table", "payload", "plot",

@@ -48,6 +48,7 @@ def test_sample_efficiency_on_a_tiny_grid(tmp_path):
     for name in ("sample-efficiency.json", "sample-efficiency.md", "sample-efficiency.png"):
         assert (tmp_path / name).stat().st_size > 0
     assert json.loads((tmp_path / "sample-efficiency.json").read_text())["rows"] == out["rows"]
+    assert not (tmp_path / "sample-efficiency.partial.json").exists()     # complete: no partial file left
     assert sorted(p.name for p in (tmp_path / "work" / "sample-efficiency" / "steps-40" / "seed-0").iterdir()) == \
         ["end-to-end-logs", "factored-logs", "store"]
 
@@ -92,3 +93,19 @@ def test_bad_grids_and_results_files_are_one_line_errors(tmp_path, monkeypatch):
     broken.write_text(json.dumps({"experiment": "transfer", "rows": [{"method": "bc"}]}))
     done = run("experiment", "report", broken)
     assert done.exit_code == 2 and "row 0: no steps" in done.stderr
+
+
+def test_a_run_cut_short_keeps_its_rows_so_far(tmp_path):
+    from ichain_cli.cli.common import StageLines
+    from ichain_cli.cli.experiment import _partial
+
+    with pytest.raises(KeyboardInterrupt):
+        with StageLines() as bar, _partial("transfer", tmp_path, {"change": "rotated"}, bar, 3) as progress:
+            progress("rotated, seed 0", [{"method": "bc", "steps": 0, "logs": 0, "seed": 0, "track": "circle",
+                                          "mean_error_px": 1.0, "coverage": 1.0, "bundled": True}])
+            raise KeyboardInterrupt
+    kept = json.loads((tmp_path / "transfer-rotated.partial.json").read_text())
+    assert kept["partial"] is True and kept["change"] == "rotated" and [r["seed"] for r in kept["rows"]] == [0]
+    drawn = run("experiment", "report", tmp_path / "transfer-rotated.partial.json", "--out", tmp_path / "drawn")
+    assert drawn.exit_code == 0, drawn.output
+    assert "**Partial**" in (tmp_path / "drawn" / "transfer-rotated.md").read_text()

@@ -68,7 +68,9 @@ def test_report_writes_the_rows_the_table_and_the_plot(tmp_path):
 
 
 def test_rows_missing_a_key_are_named():
-    assert check_rows([{"method": "bc"}])[0] == "row 0: no steps"
+    assert check_rows([{"method": "bc"}], "sample-efficiency")[0] == "row 0: no steps"
+    assert check_rows([{k: 0 for k in ("method", "steps", "seed", "track", "mean_error_px", "coverage", "bundled")}],
+                      "transfer") == ["row 0: no logs"]
 
 
 @pytest.mark.parametrize("steps, expected", [(1, (1, 1)), (100, (1, 100)), (101, (2, 51)), (250, (3, 84)),
