@@ -5,7 +5,6 @@ from __future__ import annotations
 import contextlib
 import json
 import shlex
-import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -126,13 +125,26 @@ def _game(sim: str | None) -> tuple[Pipeline, Game]:
     return p, game
 
 
-def _command() -> str:
-    return "ichain " + " ".join(shlex.quote(a) for a in sys.argv[1:] if a != "--json")
+def _command(ctx: typer.Context) -> str:
+    """The command line that reruns this experiment: its options that differ from their defaults (not --json)."""
+    parts = ["ichain", *ctx.command_path.split()[1:]]
+    for param in ctx.command.params:
+        value = ctx.params.get(param.name)
+        if param.name == "json_out" or value is None or value == param.default or value in ([], ()):
+            continue
+        opt = param.opts[0]
+        if getattr(param, "is_flag", False):
+            parts.append(opt)
+        else:
+            for v in value if isinstance(value, (list, tuple)) else [value]:
+                parts += [opt, shlex.quote(str(v))]
+    return " ".join(parts)
 
 
 @app.command("sample-efficiency")
 @handles_errors
 def sample_efficiency_cmd(
+    ctx: typer.Context,
     quick: bool = QuickOption,
     seeds: int = SeedsOption,
     steps: str = typer.Option(None, "--steps", help="Data budgets, comma-separated control steps (default "
@@ -165,7 +177,7 @@ def sample_efficiency_cmd(
     tracks = experiment_tracks(p, random_tracks if random_tracks is not None else (0 if quick else 2))
     seed_list = list(range(seeds or (1 if quick else 5)))
     start = time.perf_counter()
-    extra = {"command": _command(), "sim": sim, "tracks": [t.name for t in tracks], "seeds": len(seed_list)}
+    extra = {"command": _command(ctx), "sim": sim, "tracks": [t.name for t in tracks], "seeds": len(seed_list)}
     with progress_bar(json_out) as bar, _partial("sample-efficiency", out, extra, bar,
                                                  len(budgets) * len(seed_list)) as progress:
         rows = sample_efficiency(p, steps=budgets, seeds=seed_list, tracks=tracks, work=out / "work" / "sample-efficiency",
@@ -176,6 +188,7 @@ def sample_efficiency_cmd(
 @app.command("transfer")
 @handles_errors
 def transfer_cmd(
+    ctx: typer.Context,
     quick: bool = QuickOption,
     change: str = typer.Option("rotated", "--change", metavar="|".join(CHANGES),
                                help="How the game changes behind the same joystick: rotated (the car moves at right "
@@ -210,7 +223,7 @@ def transfer_cmd(
     tracks = experiment_tracks(p, random_tracks if random_tracks is not None else (0 if quick else 2))
     seed_list = list(range(seeds or (1 if quick else 5)))
     start = time.perf_counter()
-    extra = {"command": _command(), "sim": sim, "change": change, "tracks": [t.name for t in tracks],
+    extra = {"command": _command(ctx), "sim": sim, "change": change, "tracks": [t.name for t in tracks],
              "seeds": len(seed_list), "base_steps": base_steps}
     with progress_bar(json_out) as bar, _partial("transfer", out, extra, bar, len(seed_list)) as progress:
         rows = transfer(p, change=change, logs=counts, seeds=seed_list, tracks=tracks, work=out / "work" / "transfer",

@@ -135,7 +135,9 @@ def plot(summary: list[dict[str, Any]], key: str, xlabel: str, title: str, path:
     bottom.grid(True, alpha=0.3)
     plain = FuncFormatter(lambda v, _: f"{v:g}")
     top.yaxis.set_major_formatter(plain)
-    top.yaxis.set_minor_formatter(plain)
+    low, high = top.get_ylim()
+    # minor ticks labelled only where the axis spans little more than a decade, or their labels overlap
+    top.yaxis.set_minor_formatter(plain if high / max(low, 1e-12) < 30 else NullFormatter())
     if log_x:
         bottom.set_xscale("log")
     budgets = sorted({s[key] for s in summary})

@@ -38,6 +38,7 @@ def test_sample_efficiency_on_a_tiny_grid(tmp_path):
     assert done.exit_code == 0, done.output
     out = json.loads(done.stdout)
     assert out["experiment"] == "sample-efficiency" and out["seeds"] == 1
+    assert out["command"] == f"ichain experiment sample-efficiency --quick --steps 40 --random-tracks 1 --out {tmp_path}"
     tracks = ["circle", "square", "figure_eight", "random-0-smooth"]
     assert out["tracks"] == tracks and len(out["rows"]) == len(METHODS) * len(tracks)
     check_rows(out["rows"], tracks)
