@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 from pathlib import Path
 from typing import Any
 
@@ -17,11 +18,13 @@ from ichain_cli.cli.common import (
     handles_errors,
     out_console,
     progress_bar,
+    stage,
 )
 from ichain_cli.errors import UsageError
 from ichain_cli.learn.estimators import check_estimator_params
 from ichain_cli.learn.evaluate import evaluate as evaluate_models
 from ichain_cli.learn.evaluate import models_to_score
+from ichain_cli.learn.distributed import cluster_client, learn_on, parse_cluster, segment_on
 from ichain_cli.learn.fit import LearnResult
 from ichain_cli.learn.fit import learn as fit_models
 from ichain_cli.learn.segment import Segments, segment
@@ -42,11 +45,7 @@ store_app = typer.Typer(rich_markup_mode="markdown", help="Model stores: what a 
 def read_segments(spec: Pipeline, logs: list[str] | None, quiet: bool, recover: bool = False
                   ) -> tuple[Segments, list[Path]]:
     """Read the logs (default: the pipeline's sample logs) with a progress bar, and segment them."""
-    if not logs:
-        if not spec.sample_logs:
-            raise UsageError(f"pipeline {spec.name} names no sample_logs; give LOGS")
-        logs = [str(spec.resolve(s)) for s in spec.sample_logs]
-    paths = expand_log_paths(logs)
+    paths = expand_log_paths(_logs_or_samples(spec, logs))
     episodes = []
     with progress_bar(quiet) as bar:
         task = bar.add_task("reading logs", total=len(paths))
@@ -57,6 +56,14 @@ def read_segments(spec: Pipeline, logs: list[str] | None, quiet: bool, recover: 
         if ep.recovery is not None and not quiet:
             err_console.print(f"{ep.path}: {ep.recovery.text()}", markup=False)
     return segment(spec, episodes), paths
+
+
+def _logs_or_samples(spec: Pipeline, logs: list[str] | None) -> list[str]:
+    if logs:
+        return logs
+    if not spec.sample_logs:
+        raise UsageError(f"pipeline {spec.name} names no sample_logs; give LOGS")
+    return [str(spec.resolve(s)) for s in spec.sample_logs]
 
 
 def _summary(entry: ModelEntry | None) -> dict[str, Any] | None:
@@ -101,27 +108,47 @@ def _edge_row(name: str, e: EdgeEntry) -> list[str]:
 
 
 def fit_store(spec: Pipeline, logs: list[str] | None, store: Path, *, refit: bool, quiet: bool,
-              recover: bool = False) -> tuple[Store, LearnResult, list[Path]]:
-    """Read, segment, fit (reusing what the store already holds) and save: the work of `ichain learn`.
-    The store is held for the whole of it: a second learner on the same store waits."""
+              recover: bool = False, cluster: str | None = None) -> tuple[Store, LearnResult, list[Path]]:
+    """Read, segment, fit (reusing what the store already holds) and save: the work of `ichain learn`, in this
+    process or on a Dask cluster (`learn.distributed`: the same store). The store is held for the whole of
+    it: a second learner on the same store waits."""
     check_estimator_params(spec)   # before the store is touched or any log read
+    if cluster is not None:
+        parse_cluster(cluster)
     with store_lock(store, on_wait=lambda: err_console.print(f"waiting for another ichain learn on {store} ...")):
-        return _fit_store(spec, logs, store, refit=refit, quiet=quiet, recover=recover)
+        if cluster is None:
+            return _fit_store(spec, logs, store, refit=refit, quiet=quiet, recover=recover)
+        with contextlib.ExitStack() as stack:
+            with stage(f"starting the cluster {cluster}", quiet):
+                client = stack.enter_context(cluster_client(cluster))
+            return _fit_store(spec, logs, store, refit=refit, quiet=quiet, recover=recover, client=client)
 
 
 def _fit_store(spec: Pipeline, logs: list[str] | None, store: Path, *, refit: bool, quiet: bool,
-               recover: bool) -> tuple[Store, LearnResult, list[Path]]:
+               recover: bool, client: Any = None) -> tuple[Store, LearnResult, list[Path]]:
     previous = None
     if (store / "manifest.json").exists() and not refit:
         previous = open_store(store, spec.name, hint="use another --store, or --refit to replace it")
-    seg, paths = read_segments(spec, logs, quiet, recover)
+    if client is None:
+        seg, paths = read_segments(spec, logs, quiet, recover)
+    else:
+        paths = expand_log_paths(_logs_or_samples(spec, logs))
+        with progress_bar(quiet) as bar:
+            task = bar.add_task("reading logs on the cluster", total=len(paths))
+            seg, recovered = segment_on(client, spec, paths, recover, lambda: bar.advance(task))
+        for path, recovery in recovered if not quiet else ():
+            err_console.print(f"{path}: {recovery.text()}", markup=False)
     total = sum(1 + 1 + (e.activation is not None) * 2 for e in seg.edges.values()) + len(seg.passive) + len(seg.joint)
     with progress_bar(quiet) as bar:
         task = bar.add_task("fitting", total=total)
-        result = fit_models(spec, seg, previous=previous.manifest if previous else None, refit=refit,
-                            exists=previous.has if previous else (lambda e: False),
-                            load=previous.model if previous else None, logs=[str(p) for p in paths],
-                            progress=lambda label: bar.update(task, advance=1, description=f"fitting {label}"))
+        if client is not None:
+            result = learn_on(client, spec, seg, previous=str(store) if previous else None, refit=refit,
+                              logs=[str(p) for p in paths], advance=lambda n: bar.update(task, advance=n))
+        else:
+            result = fit_models(spec, seg, previous=previous.manifest if previous else None, refit=refit,
+                                exists=previous.has if previous else (lambda e: False),
+                                load=previous.model if previous else None, logs=[str(p) for p in paths],
+                                progress=lambda label: bar.update(task, advance=1, description=f"fitting {label}"))
     saved = save_store(store, result.manifest, result.blobs)
     return saved, result, paths
 
@@ -133,6 +160,10 @@ def learn(
     store: Path = typer.Option(..., "--store", "-s", help="Model store folder (created or updated)."),
     refit: bool = typer.Option(False, "--refit", help="Refit every model, even those whose data is unchanged."),
     recover: bool = RecoverOption,
+    cluster: str = typer.Option(None, "--cluster", metavar="local[:N]|tcp://HOST:PORT",
+                                help="Read and fit on a Dask cluster (the `dask` extra): local:N starts N worker "
+                                     "processes here, tcp://HOST:PORT uses a running `dask scheduler` (its workers "
+                                     "must see the logs and the store at the same paths). The same store as without."),
     json_out: bool = JsonOption,
 ) -> None:
     """Segment the logs by interaction and fit every edge's models into a model store.
@@ -146,7 +177,7 @@ def learn(
     Example: ichain learn car_game --store stores/car
     """
     spec = load_pipeline(pipeline)
-    saved, result, paths = fit_store(spec, logs, store, refit=refit, quiet=json_out, recover=recover)
+    saved, result, paths = fit_store(spec, logs, store, refit=refit, quiet=json_out, recover=recover, cluster=cluster)
     m = saved.manifest
     empty = [name for name, e in m.edges.items() if edge_status(e) == "no data"]
     for name in empty:

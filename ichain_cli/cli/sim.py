@@ -59,12 +59,14 @@ def list_(json_out: bool = JsonOption) -> None:
         env = make_simulator(env_id)
         pipe = simulator_pipeline(env, env_id)
         rows.append({"id": env_id, "entry_point": entry, "pipeline": pipe,
-                     "demonstrations": [d.kind for d in getattr(env.unwrapped, "demonstrations", ())]})
+                     "demonstrations": [d.kind for d in getattr(env.unwrapped, "demonstrations", ())],
+                     "on_request": [d.kind for d in getattr(env.unwrapped, "demonstrations", ()) if not d.default]})
     if json_out:
         emit_json({"simulators": rows})
         return
     for r in rows:
-        out_console.print(f"{r['id']:<26} pipeline {r['pipeline']:<16} demonstrations: {', '.join(r['demonstrations'])}")
+        kinds = [k + (" (with --kind)" if k in r["on_request"] else "") for k in r["demonstrations"]]
+        out_console.print(f"{r['id']:<26} pipeline {r['pipeline']:<16} demonstrations: {', '.join(kinds)}")
     out_console.print(f"Short names: {', '.join(BY_PIPELINE)}; your own: package.module:Class")
 
 
