@@ -8,9 +8,15 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+import sklearn.ensemble  # noqa: F401  (loads the OpenMP runtime first, so that the limit below reaches it)
 from mcap.writer import CompressionType, Writer
+from threadpoolctl import threadpool_limits
 
 from ichain_cli.spec import Pipeline, load_pipeline
+
+# The tests run in two processes (`pytest -n 2`, the README's command): each holds BLAS and OpenMP to one
+# thread, as the CLI does, so that the two share the cores instead of spinning against each other.
+threadpool_limits(1)
 
 FIXTURES = Path(__file__).parent / "fixtures"
 SEC = 1_000_000_000
