@@ -12,6 +12,7 @@ from typing import Any
 
 import typer
 
+from ichain_cli.cli.runs import sigterm_interrupts
 from ichain_cli.cli.common import JsonOption, emit_json, err_console, handles_errors, out_console, progress_bar
 from ichain_cli.errors import UsageError
 from ichain_cli.experiments.grid import (
@@ -178,8 +179,8 @@ def sample_efficiency_cmd(
     seed_list = list(range(seeds or (1 if quick else 5)))
     start = time.perf_counter()
     extra = {"command": _command(ctx), "sim": sim, "tracks": [t.name for t in tracks], "seeds": len(seed_list)}
-    with progress_bar(json_out) as bar, _partial("sample-efficiency", out, extra, bar,
-                                                 len(budgets) * len(seed_list)) as progress:
+    with sigterm_interrupts(), progress_bar(json_out) as bar, \
+            _partial("sample-efficiency", out, extra, bar, len(budgets) * len(seed_list)) as progress:
         rows = sample_efficiency(p, steps=budgets, seeds=seed_list, tracks=tracks, work=out / "work" / "sample-efficiency",
                                  methods=methods, game=game, jobs=jobs, progress=progress)
     _finish("sample-efficiency", rows, out, extra, json_out, time.perf_counter() - start)
@@ -225,7 +226,8 @@ def transfer_cmd(
     start = time.perf_counter()
     extra = {"command": _command(ctx), "sim": sim, "change": change, "tracks": [t.name for t in tracks],
              "seeds": len(seed_list), "base_steps": base_steps}
-    with progress_bar(json_out) as bar, _partial("transfer", out, extra, bar, len(seed_list)) as progress:
+    with sigterm_interrupts(), progress_bar(json_out) as bar, \
+            _partial("transfer", out, extra, bar, len(seed_list)) as progress:
         rows = transfer(p, change=change, logs=counts, seeds=seed_list, tracks=tracks, work=out / "work" / "transfer",
                         methods=methods, base_steps=base_steps, game=game, jobs=jobs, progress=progress)
     _finish("transfer", rows, out, extra, json_out, time.perf_counter() - start)

@@ -367,13 +367,22 @@ def run_points(fn: Callable[..., list[dict[str, Any]]], points: list[tuple[Any, 
             progress(name(point), out[-1])
         return [row for rows in out for row in rows]
     results: dict[int, list[dict[str, Any]]] = {}
-    with ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn"),
-                             initializer=_one_thread) as pool:
+    pool = ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn"),
+                               initializer=_one_thread)
+    try:
         futures = {pool.submit(fn, *point): k for k, point in enumerate(points)}
         for future in as_completed(futures):
             k = futures[future]
             results[k] = future.result()
             progress(name(points[k]), results[k])
+    except BaseException:
+        # interrupted (Ctrl-C, SIGTERM) or a point failed: the workers' points in flight are dropped, not left
+        # running on their own after this process ends
+        for process in list(getattr(pool, "_processes", {}).values()):
+            process.terminate()
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    pool.shutdown()
     return [row for k in range(len(points)) for row in results[k]]
 
 
