@@ -88,7 +88,7 @@ def _finish(experiment: str, rows: list[dict[str, Any]], out: Path, extra: dict[
     key = EXPERIMENTS[experiment][0]
     out_console.print(f"{'method':<20} {key:>6} {'median error':>13} {'quartiles':>13} {'finished':>9}")
     for s in made["summary"]:
-        quartiles = "-" if s["q1_error_px"] is None or s["q3_error_px"] is None else \
+        quartiles = "-" if s["seeds"] < 2 or s["q1_error_px"] is None or s["q3_error_px"] is None else \
             f"{s['q1_error_px']:.2f}-{s['q3_error_px']:.2f}"
         median = "-" if s["median_error_px"] is None else f"{s['median_error_px']:.3f} px"
         out_console.print(f"{LABELS.get(s['method'], s['method']):<20} {s[key]:>6} {median:>13} {quartiles:>13} "
