@@ -24,7 +24,7 @@ from ichain_cli.errors import UsageError
 from ichain_cli.learn.estimators import check_estimator_params
 from ichain_cli.learn.evaluate import evaluate as evaluate_models
 from ichain_cli.learn.evaluate import models_to_score
-from ichain_cli.learn.distributed import cluster_client, learn_on, parse_cluster, segment_on
+from ichain_cli.learn.distributed import cluster_client, fitting_on, parse_cluster, segment_on
 from ichain_cli.learn.fit import LearnResult
 from ichain_cli.learn.fit import learn as fit_models
 from ichain_cli.learn.segment import Segments, segment
@@ -141,10 +141,7 @@ def _fit_store(spec: Pipeline, logs: list[str] | None, store: Path, *, refit: bo
     total = sum(1 + 1 + (e.activation is not None) * 2 for e in seg.edges.values()) + len(seg.passive) + len(seg.joint)
     with progress_bar(quiet) as bar:
         task = bar.add_task("fitting", total=total)
-        if client is not None:
-            result = learn_on(client, spec, seg, previous=str(store) if previous else None, refit=refit,
-                              logs=[str(p) for p in paths], advance=lambda n: bar.update(task, advance=n))
-        else:
+        with fitting_on(client) if client is not None else contextlib.nullcontext():
             result = fit_models(spec, seg, previous=previous.manifest if previous else None, refit=refit,
                                 exists=previous.has if previous else (lambda e: False),
                                 load=previous.model if previous else None, logs=[str(p) for p in paths],

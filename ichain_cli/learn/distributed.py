@@ -1,16 +1,19 @@
-"""Learning on a Dask cluster (`ichain learn --cluster`): each log read and segmented as one task, each edge's models
-(and each object's passive dynamics, each joint model) fitted as one task, on the cluster's workers.
+"""Learning on a Dask cluster (`ichain learn --cluster`): each log read and segmented as one task, and the
+cross-validation fits of the slow estimator families (boosted trees, networks, Gaussian processes) each as
+one task, on the cluster's workers.
 
 The store is the one a single process makes: a log's training rows do not depend on the other logs, so
-the per-log segments are merged in the order `segment` takes the episodes (their contents' digest), and
-an edge's models depend on that edge's rows alone, so fitting edge by edge gives the same models, hashes
-and metrics. Frames stay on the workers; only training rows come back. A worker that dies is replaced
+the per-log segments are merged in the order `segment` takes the episodes (their contents' digest); the
+fitting is driven from the client, each (candidate, fold) fit the one a single process makes, so the same
+models, hashes and metrics. Frames stay on the workers; only training rows come back. One model's
+cross-validation is the bulk of the work (hand->joystick's boosted trees and network: 90 % of learning 2000
+car_game logs); its (candidate, fold) fits run at once, as many as there are workers. A worker that dies is replaced
 (by its nanny) and its tasks run again elsewhere by the scheduler, up to Dask's
 `distributed.scheduler.allowed-failures` deaths per task (3 by default); past that the run stops with
 one line and the store is left as it was (it is written only once everything is fitted).
 
-With a scheduler on another machine, the workers read the logs (and a store being updated) at the paths
-the client gives: a shared file system.
+With a scheduler on another machine, the workers read the logs at the paths the client gives: a shared
+file system.
 """
 
 from __future__ import annotations
@@ -22,13 +25,11 @@ from pathlib import Path
 from typing import Any
 
 from ichain_cli.errors import EXIT_FAILED, IchainError, UsageError
-from ichain_cli.learn.fit import LearnResult, learn
+from ichain_cli.learn.estimators import folds_as_tasks
 from ichain_cli.learn.segment import Segments, TrainingSet, content_digest, empty_segments, segment
 from ichain_cli.logs.frames import Recovery
 from ichain_cli.logs.reader import read_episode
 from ichain_cli.spec import Pipeline
-from ichain_cli.store.manifest import Manifest
-from ichain_cli.store.store import library_versions, open_store
 
 LOCAL = "local"
 CONNECT_TIMEOUT_S = 10
@@ -67,7 +68,8 @@ def cluster_client(text: str) -> Iterator[Any]:
                          hint="pip install 'ichain[dask]'") from err
     if address == LOCAL:
         with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
-                          silence_logs=logging.ERROR) as cluster, Client(cluster) as client:
+                          silence_logs=logging.ERROR, env=ONE_THREAD) as cluster, Client(cluster) as client:
+            client.register_plugin(one_thread_plugin())
             yield client
         return
     try:
@@ -77,7 +79,34 @@ def cluster_client(text: str) -> Iterator[Any]:
                          where="--cluster", hint="start one with: dask scheduler, then dask worker "
                                                  f"{address}") from err
     with client:
+        client.register_plugin(one_thread_plugin())
         yield client
+
+
+ONE_THREAD = {var: "1" for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "BLIS_NUM_THREADS")}
+
+
+def _one_thread_pools() -> None:
+    """BLAS and OpenMP held to one thread in this process, as the CLI holds its own: the OpenMP runtime of the
+    boosted trees loaded first so the limit reaches it. More threads change the trees' sums in the last bits
+    (so the store would not be one process's), and on a busy machine their spin-waits cost 40x."""
+    import sklearn.ensemble  # noqa: F401
+    from threadpoolctl import threadpool_limits
+    threadpool_limits(1)
+
+
+def one_thread_plugin() -> Any:
+    """A worker plugin that runs `_one_thread_pools` on every worker, those that join later included (made here:
+    distributed is imported only when a cluster is asked for)."""
+    from distributed import WorkerPlugin
+
+    class OneThreadPools(WorkerPlugin):
+        name = "ichain-one-thread-pools"
+
+        def setup(self, worker: Any) -> None:
+            _one_thread_pools()
+
+    return OneThreadPools()
 
 
 # -- the tasks (module functions: a worker imports them by name) -------------------------------------
@@ -87,16 +116,6 @@ def segment_log(p: Pipeline, path: str, recover: bool) -> tuple[str, Segments, R
     with threadpool_limits(1):
         episode = read_episode(path, p, recover=recover)
         return content_digest(episode), segment(p, [episode]), episode.recovery
-
-
-def learn_part(p: Pipeline, part: Segments, previous: str | None, refit: bool, logs: list[str]) -> LearnResult:
-    """The models of one part of the segments (an edge, an object's passive dynamics or a joint model), reusing
-    the store at `previous` where its data is unchanged, as `learn` does."""
-    from threadpoolctl import threadpool_limits
-    with threadpool_limits(1):
-        st = open_store(previous) if previous else None
-        return learn(p, part, previous=st.manifest if st else None, refit=refit,
-                     exists=st.has if st else (lambda e: False), load=st.model if st else None, logs=logs)
 
 
 # -- the client's side ---------------------------------------------------------------------------------
@@ -169,46 +188,21 @@ def merge_segments(p: Pipeline, parts: list[Segments]) -> Segments:
     return seg
 
 
-def split_segments(seg: Segments) -> list[tuple[str, Segments, int]]:
-    """The independent parts of the fitting, in `learn`'s order: (label, segments of that part alone, the models
-    it fits at most)."""
-    parts = [(f"edge {name}", Segments({name: data}, {}, {}, seg.episodes, seg.skipped),
-              2 + 2 * (data.activation is not None)) for name, data in seg.edges.items()]
-    parts += [(f"{obj} passive", Segments({}, {obj: ts}, {}, seg.episodes, seg.skipped), 1)
-              for obj, ts in seg.passive.items()]
-    parts += [(f"joint {key}", Segments({}, {}, {key: ts}, seg.episodes, seg.skipped), 1) for key, ts in seg.joint.items()]
-    return parts
+@contextlib.contextmanager
+def fitting_on(client: Any) -> Iterator[None]:
+    """Within it, `learn` (driven from here) runs the cross-validation fits of the slow families
+    (`estimators.folds_as_tasks`) as tasks on `client`'s workers, through joblib's Dask backend: every
+    (candidate, fold) of a model at once. The same fits as in one process, so the same models; the store
+    is read here, not by the workers."""
+    from distributed.scheduler import KilledWorker
+    try:
+        with folds_as_tasks("dask"):
+            yield
+    except KilledWorker as err:
+        raise ClusterError(f"a worker died every time it ran a cross-validation fit ({err}); nothing was written "
+                           "to the store", where="--cluster",
+                           hint="check the workers' memory and logs (dask worker's output)") from err
 
 
-def learn_on(client: Any, p: Pipeline, seg: Segments, *, previous: str | None, refit: bool, logs: list[str],
-             advance: Callable[[int], None]) -> LearnResult:
-    """`learn` with each part (`split_segments`) fitted on the cluster; the parts' results merged in learn's order."""
-    parts = split_segments(seg)
-    futures = [client.submit(learn_part, p, part, previous, refit, logs, pure=False)
-               for _, part, _ in parts]
-    results = _gather(client, futures, lambda k: f"fitting {parts[k][0]}" if k >= 0 else "fitting",
-                      lambda k: advance(parts[k][2]))
-    return merge_results(p, results, logs)
-
-
-def merge_results(p: Pipeline, results: list[LearnResult], logs: list[str]) -> LearnResult:
-    """One LearnResult of the parts' results, in order (the libraries' versions: those that fitted them)."""
-    versions = results[0].manifest.versions if results else library_versions()
-    for r in results[1:]:
-        if r.manifest.versions != versions:
-            raise ClusterError(f"the workers run different libraries ({r.manifest.versions} and {versions}): their "
-                               "models would not be one store's", where="--cluster",
-                               hint="install the same ichain and scikit-learn on every worker")
-    out = LearnResult(Manifest(pipeline=p.name, versions=versions, logs=list(logs)))
-    for r in results:
-        out.manifest.edges.update(r.manifest.edges)
-        out.manifest.passive.update(r.manifest.passive)
-        out.manifest.joint.update(r.manifest.joint)
-        out.blobs.update(r.blobs)
-        out.fitted += r.fitted
-        out.reused += r.reused
-    return out
-
-
-__all__ = ["ClusterError", "LOCAL", "cluster_client", "learn_on", "learn_part", "merge_results",
-           "merge_segments", "parse_cluster", "segment_log", "segment_on", "split_segments"]
+__all__ = ["ClusterError", "LOCAL", "cluster_client", "fitting_on", "merge_segments", "parse_cluster", "segment_log",
+           "segment_on"]

@@ -11,10 +11,12 @@ import re
 import warnings
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from contextvars import ContextVar
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from joblib import Parallel, delayed, parallel_config
 from scipy.linalg import LinAlgWarning
 from sklearn.base import BaseEstimator, clone
 from sklearn.compose import ColumnTransformer, TransformedTargetRegressor
@@ -32,7 +34,6 @@ from sklearn.model_selection import (
     KFold,
     ParameterGrid,
     StratifiedKFold,
-    cross_val_predict,
 )
 from sklearn.multioutput import MultiOutputRegressor
 from sklearn.neighbors import KNeighborsClassifier, KNeighborsRegressor
@@ -276,27 +277,64 @@ def _quiet() -> Iterator[None]:
 
 
 def _cross_validate(model: BaseEstimator, grid: dict[str, list[Any]], X: np.ndarray, y: np.ndarray, folds: Any,
-                    score: Callable[[np.ndarray, np.ndarray], float]) -> tuple[dict[str, Any], np.ndarray]:
+                    score: Callable[[np.ndarray, np.ndarray], float], slow: bool = False
+                    ) -> tuple[dict[str, Any], np.ndarray]:
     """(the grid's best parameters, the out-of-fold predictions made with them): GridSearchCV's choice —
     the best mean of `score` over the folds, the first of equals, a candidate that cannot be fitted passed
     over — from the same fits that give the predictions, where GridSearchCV then cross_val_predict fit
-    the chosen candidate's folds twice."""
+    the chosen candidate's folds twice. Every (candidate, fold) fit is one joblib task: in this process, or,
+    for a `slow` family inside `folds_as_tasks` (a Dask cluster's joblib backend), all of them at once."""
     splits = list(folds.split(X, y))
     candidates = list(ParameterGrid(grid))
+    backend = _FOLD_BACKEND.get() if slow else None
+    with parallel_config(backend=backend or "sequential", n_jobs=-1 if backend else 1):
+        predictions = Parallel()(delayed(_fold_prediction)(clone(model).set_params(**candidate), X, y, train, test)
+                                 for candidate in candidates for train, test in splits)
     best: tuple[float, dict[str, Any], np.ndarray] | None = None
-    for candidate in candidates:
-        try:
-            oof = cross_val_predict(clone(model).set_params(**candidate), X, y, cv=splits)
-        except ValueError:
+    for c, candidate in enumerate(candidates):
+        parts = predictions[c * len(splits):(c + 1) * len(splits)]
+        failed = next((p for p in parts if isinstance(p, ValueError)), None)
+        if failed is not None:
             if len(candidates) == 1:
-                raise
+                raise failed
             continue            # GridSearchCV's error_score=nan: a candidate that cannot be fitted is passed over
+        oof = np.empty((len(X), *parts[0].shape[1:]), dtype=parts[0].dtype)
+        for (_, test), part in zip(splits, parts):
+            oof[test] = part
         mean = float(np.mean([score(y[test], oof[test]) for _, test in splits]))
         if best is None or mean > best[0]:
             best = (mean, candidate, oof)
     if best is None:
         raise ValueError("no candidate of the cross-validation grid could be fitted")
     return best[1], best[2]
+
+
+def _fold_prediction(model: BaseEstimator, X: np.ndarray, y: np.ndarray, train: np.ndarray, test: np.ndarray
+                     ) -> np.ndarray | ValueError:
+    """One fold of cross_val_predict: fitted on `train`, predicting `test`; a candidate that cannot be fitted
+    gives its ValueError (passed over, as GridSearchCV's error_score=nan does)."""
+    with _quiet():
+        try:
+            return model.fit(X[train], y[train]).predict(X[test])
+        except ValueError as err:
+            return err
+
+
+SLOW_FAMILIES = frozenset({"gradient_boosting", "mlp", "gaussian_process"})   # fits of 0.1 s and more: a task each
+_FOLD_BACKEND: ContextVar[str | None] = ContextVar("fold_backend", default=None)
+
+
+@contextmanager
+def folds_as_tasks(backend: str) -> Iterator[None]:
+    """Within it, the cross-validation fits of the slow families are handed to the joblib `backend` all at
+    once: "dask" on a cluster (`learn.distributed`), each a task on the workers. Only those: the final fits
+    and the quick families stay in this process (their 2 ms fits cost more to send), so the models are those
+    of one process."""
+    token = _FOLD_BACKEND.set(backend)
+    try:
+        yield
+    finally:
+        _FOLD_BACKEND.reset(token)
 
 
 def _neg_mse(y: np.ndarray, pred: np.ndarray) -> float:
@@ -310,7 +348,7 @@ def fit_regressor(name: str, params: dict[str, Any], X: np.ndarray, Y: np.ndarra
     model, grid = regressor(name, params, X.shape[1], len(X), own)
     folds = KFold(n_splits=min(5, len(X)), shuffle=True, random_state=SEED)
     with _quiet():
-        best, raw = _cross_validate(model, grid, X, Y, folds, _neg_mse)
+        best, raw = _cross_validate(model, grid, X, Y, folds, _neg_mse, slow=name in SLOW_FAMILIES)
         oof = postprocess(raw, types)
         model.set_params(**best)
         model.fit(X, Y)
@@ -354,7 +392,7 @@ def fit_classifier(name: str, params: dict[str, Any], X: np.ndarray, y: np.ndarr
     with _quiet():
         if counts.min() >= 2:
             folds = StratifiedKFold(n_splits=int(min(5, counts.min())), shuffle=True, random_state=SEED)
-            best, raw = _cross_validate(model, grid, X, y, folds, balanced_accuracy_score)
+            best, raw = _cross_validate(model, grid, X, y, folds, balanced_accuracy_score, slow=name in SLOW_FAMILIES)
             model.set_params(**best)
             oof = raw.astype(bool)
         else:
