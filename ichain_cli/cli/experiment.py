@@ -25,6 +25,7 @@ from ichain_cli.experiments.grid import (
     TRANSFER_LOGS,
     Game,
     Progress,
+    Track,
     check_game,
     check_methods,
     experiment_tracks,
@@ -119,11 +120,16 @@ def _partial(experiment: str, out: Path, extra: dict[str, Any], bar: Any, points
     partial.unlink(missing_ok=True)
 
 
-def _game(sim: str | None) -> tuple[Pipeline, Game]:
+def _setup(quick: bool, method: list[str] | None, sim: str | None, random_tracks: int | None, seeds: int | None
+           ) -> tuple[Pipeline, Game, tuple[str, ...], list[Track], list[int]]:
+    """What both experiments run: the pipeline, the game (checked), the methods, the tracks and the seeds, with
+    --quick's defaults (one seed, the bundled tracks) where the options are not given."""
+    methods = check_methods(method or METHODS)
     p = load_pipeline("car_game")
     game = Game(sim)
     check_game(p, game)
-    return p, game
+    tracks = experiment_tracks(p, random_tracks if random_tracks is not None else (0 if quick else 2))
+    return p, game, methods, tracks, list(range(seeds or (1 if quick else 5)))
 
 
 def _command(ctx: typer.Context) -> str:
@@ -173,10 +179,7 @@ def sample_efficiency_cmd(
     if min(budgets) < 2:
         raise UsageError(f"a budget of {min(budgets)} steps leaves the factored method's two kinds of "
                          "demonstration nothing", where="--steps", hint="budgets of 2 steps or more")
-    methods = check_methods(method or METHODS)
-    p, game = _game(sim)
-    tracks = experiment_tracks(p, random_tracks if random_tracks is not None else (0 if quick else 2))
-    seed_list = list(range(seeds or (1 if quick else 5)))
+    p, game, methods, tracks, seed_list = _setup(quick, method, sim, random_tracks, seeds)
     start = time.perf_counter()
     extra = {"command": _command(ctx), "sim": sim, "tracks": [t.name for t in tracks], "seeds": len(seed_list)}
     with sigterm_interrupts(), progress_bar(json_out) as bar, \
@@ -218,11 +221,8 @@ def transfer_cmd(
     Example: ichain experiment transfer --quick --change rotated --out out/experiments
     """
     counts = _budgets(logs, QUICK_TRANSFER_LOGS if quick else TRANSFER_LOGS, "--logs")
-    methods = check_methods(method or METHODS)
-    p, game = _game(sim)
+    p, game, methods, tracks, seed_list = _setup(quick, method, sim, random_tracks, seeds)
     game.changed(change)()        # an unknown change, or a simulator that cannot be changed, before any work
-    tracks = experiment_tracks(p, random_tracks if random_tracks is not None else (0 if quick else 2))
-    seed_list = list(range(seeds or (1 if quick else 5)))
     start = time.perf_counter()
     extra = {"command": _command(ctx), "sim": sim, "change": change, "tracks": [t.name for t in tracks],
              "seeds": len(seed_list), "base_steps": base_steps}

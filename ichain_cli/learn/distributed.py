@@ -7,8 +7,8 @@ the per-log segments are merged in the order `segment` takes the episodes (their
 fitting is driven from the client, each (candidate, fold) fit the one a single process makes, so the same
 models, hashes and metrics. Frames stay on the workers; only training rows come back. One model's
 cross-validation is the bulk of the work (hand->joystick's boosted trees and network: 90 % of learning 2000
-car_game logs); its (candidate, fold) fits run at once, as many as there are workers. A worker that dies is replaced
-(by its nanny) and its tasks run again elsewhere by the scheduler, up to Dask's
+car_game logs); its (candidate, fold) fits run at once, as many as there are workers. A worker that dies
+is replaced (by its nanny) and its tasks run again elsewhere by the scheduler, up to Dask's
 `distributed.scheduler.allowed-failures` deaths per task (3 by default); past that the run stops with
 one line and the store is left as it was (it is written only once everything is fitted).
 
@@ -112,10 +112,8 @@ def one_thread_plugin() -> Any:
 # -- the tasks (module functions: a worker imports them by name) -------------------------------------
 def segment_log(p: Pipeline, path: str, recover: bool) -> tuple[str, Segments, Recovery | None]:
     """One log read and segmented: (its contents' digest, its training rows, what --recover salvaged)."""
-    from threadpoolctl import threadpool_limits
-    with threadpool_limits(1):
-        episode = read_episode(path, p, recover=recover)
-        return content_digest(episode), segment(p, [episode]), episode.recovery
+    episode = read_episode(path, p, recover=recover)
+    return content_digest(episode), segment(p, [episode]), episode.recovery
 
 
 # -- the client's side ---------------------------------------------------------------------------------
