@@ -64,11 +64,11 @@ BASE_STEPS = 1000               # the transfer's first game: the paper's 500 ste
 PAPER_ERROR_PX = 0.790          # Sect. 5.1, its first trajectory (1.248 and 1.866 px on the other two)
 COVERED = 0.99                  # of the path: a run that got this far finished it
 DEMONSTRATIONS = ("self_play", "human_drive", "end_to_end")   # the kinds the methods learn from
-# the changed games of the transfer experiment: the same joystick, another vehicle behind it
-CHANGES: dict[str, dict[str, Any]] = {
-    "rotated": {"rotation_deg": 90.0},       # the car moves at right angles to the stick
-    "mirrored": {"rotation_deg": 180.0},     # both axes reversed
-    "half_speed": {"max_speed_px": 1.5},     # half the sample game's 3 px per frame
+# the changed games of the transfer experiment, from the game as it was: the same joystick, another vehicle
+CHANGES: dict[str, Callable[[Any], dict[str, Any]]] = {
+    "rotated": lambda game: {"rotation_deg": game.rotation_deg + 90.0},    # at right angles to the stick
+    "mirrored": lambda game: {"rotation_deg": game.rotation_deg + 180.0},  # both axes reversed
+    "half_speed": lambda game: {"max_speed_px": game.max_speed_px / 2},
 }
 
 
@@ -94,9 +94,15 @@ class Game:
                                                  "max_speed_px; give a CarGame subclass") from err
 
     def changed(self, change: str) -> Game:
+        """This game with the vehicle changed by CHANGES[change] (a UsageError naming the changes if unknown)."""
         if change not in CHANGES:
             raise UsageError(f"unknown change '{change}' ({did_you_mean(change, CHANGES)})", where="--change")
-        return Game(self.sim, tuple({**dict(self.params), **CHANGES[change]}.items()))
+        try:
+            new = CHANGES[change](self())
+        except AttributeError as err:
+            raise UsageError(f"the simulator has no {err.name}: the transfer experiment changes a CarGame's "
+                             "rotation_deg or max_speed_px", where="--sim", hint="give a CarGame subclass") from err
+        return Game(self.sim, tuple({**dict(self.params), **new}.items()))
 
 
 def check_game(p: Pipeline, game: Game) -> None:

@@ -6,8 +6,8 @@ The store is the one a single process makes: a log's training rows do not depend
 the per-log segments are merged in the order `segment` takes the episodes (their contents' digest); the
 fitting is driven from the client, each (candidate, fold) fit the one a single process makes, so the same
 models, hashes and metrics. Frames stay on the workers; only training rows come back. One model's
-cross-validation is the bulk of the work (hand->joystick's boosted trees and network: 90 % of learning 2000
-car_game logs); its (candidate, fold) fits run at once, as many as there are workers. A worker that dies
+cross-validation is most of the work (hand->joystick's boosted trees and network: 48 of the 65 s one
+process takes for 2000 car_game logs); its (candidate, fold) fits run at once, as many as there are workers. A worker that dies
 is replaced (by its nanny) and its tasks run again elsewhere by the scheduler, up to Dask's
 `distributed.scheduler.allowed-failures` deaths per task (3 by default); past that the run stops with
 one line and the store is left as it was (it is written only once everything is fitted).
@@ -36,7 +36,7 @@ CONNECT_TIMEOUT_S = 10
 
 
 class ClusterError(IchainError):
-    """A cluster whose workers could not finish the work (a task failed on every retry)."""
+    """A cluster whose workers could not finish the work (a task whose worker died every time, or that raised)."""
 
     exit_code = EXIT_FAILED
 
@@ -117,9 +117,9 @@ def segment_log(p: Pipeline, path: str, recover: bool) -> tuple[str, Segments, R
 
 
 # -- the client's side ---------------------------------------------------------------------------------
-def _gather(client: Any, futures: list[Any], what: Callable[[int], str], advance: Callable[[int], None]) -> list[Any]:
-    """The futures' results in their order, `advance(k)` as each is done; a task that failed on every retry
-    (its worker died each time) or raised is one line, ichain's own errors as they are."""
+def _gather(futures: list[Any], what: Callable[[int], str], advance: Callable[[], None]) -> list[Any]:
+    """The futures' results in their order, `advance()` as each is done; a task whose worker died every time it
+    ran it, or that raised, is one line (`what(k)` names task k), ichain's own errors as they are."""
     from distributed import as_completed
     from distributed.scheduler import KilledWorker
     index = {f.key: k for k, f in enumerate(futures)}
@@ -128,7 +128,7 @@ def _gather(client: Any, futures: list[Any], what: Callable[[int], str], advance
         for future in as_completed(futures):
             k = index[future.key]
             results[k] = future.result()
-            advance(k)
+            advance()
     except KilledWorker as err:
         import dask
         deaths = int(dask.config.get("distributed.scheduler.allowed-failures")) + 1
@@ -151,8 +151,7 @@ def segment_on(client: Any, p: Pipeline, paths: list[Path], recover: bool, advan
     """Every log segmented on the cluster (one task each), merged as `segment` would have made them in one
     process; and the logs --recover salvaged, with what it kept."""
     futures = [client.submit(segment_log, p, str(path), recover, pure=False) for path in paths]
-    parts = _gather(client, futures, lambda k: f"reading {paths[k]}" if k >= 0 else "reading a log",
-                    lambda k: advance())
+    parts = _gather(futures, lambda k: f"reading {paths[k]}" if k >= 0 else "reading a log", advance)
     order = sorted(range(len(parts)), key=lambda k: (parts[k][0], k))   # segment's order: digest, then given order
     merged = merge_segments(p, [parts[k][1] for k in order])
     return merged, [(paths[k], parts[k][2]) for k in range(len(parts)) if parts[k][2] is not None]
