@@ -98,6 +98,7 @@ def killer_plugin(monkeypatch, marker: Path, always: bool = False):
     return killer.KillOnRead(str(marker), always=always)
 
 
+@pytest.mark.slow
 def test_a_worker_killed_mid_run_is_replaced_and_the_store_is_the_same(tmp_path, cluster, monkeypatch):
     from distributed import Client
 
@@ -111,6 +112,7 @@ def test_a_worker_killed_mid_run_is_replaced_and_the_store_is_the_same(tmp_path,
     assert store_files(tmp_path / "s") == store_files(tmp_path / "alone")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("cluster", [0], indirect=True)
 def test_a_task_that_kills_every_worker_is_one_line_and_the_store_is_unchanged(tmp_path, cluster, monkeypatch):
     from distributed import Client

@@ -24,6 +24,8 @@ from ichain_cli.record import record_demonstrations
 from ichain_cli.sim.base import InteractionEnv
 from ichain_cli.spec import load_pipeline
 
+pytestmark = pytest.mark.slow     # each fits the baselines' cross-validated families and runs the closed loop
+
 PLANE = Path(__file__).resolve().parents[1] / "fixtures" / "plane.yaml"
 PX_PER_CM = 4.0     # the puck moves 20 px per unit of stick, the stick is 0.2 of the hand
 
