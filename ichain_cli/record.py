@@ -35,6 +35,20 @@ def demonstrations_of(env: gym.Env, p: Pipeline) -> tuple[Demonstration, ...]:
     return tuple(getattr(env.unwrapped, "demonstrations", ()) or ()) or (babbling(p),)
 
 
+def chosen_demonstrations(env: gym.Env, p: Pipeline, kinds: Sequence[str] | None = None
+                          ) -> tuple[Demonstration, ...]:
+    """The kinds of demonstration a recording writes: those named (a UsageError for one the simulator does
+    not offer), else the simulator's default ones (`Demonstration.default`)."""
+    demos = demonstrations_of(env, p)
+    if not kinds:
+        return tuple(d for d in demos if d.default) or demos
+    known = {d.kind: d for d in demos}
+    for kind in kinds:
+        if kind not in known:
+            raise UsageError(f"no demonstration kind '{kind}' ({did_you_mean(kind, known)})", where="--kind")
+    return tuple(known[k] for k in kinds)
+
+
 def record_demonstrations(env: gym.Env, p: Pipeline, out: Path, *, episodes: int, seed: int,
                           kinds: Sequence[str] | None = None, steps: int | None = None,
                           progress: Callable[[RecordedLog], None] | None = None,
@@ -45,15 +59,7 @@ def record_demonstrations(env: gym.Env, p: Pipeline, out: Path, *, episodes: int
     same message data, and each log starts an hour after the previous one on a fixed epoch. A log
     already there is refused before anything is recorded, unless `overwrite`.
     """
-    demos = demonstrations_of(env, p)
-    if kinds:
-        known = {d.kind: d for d in demos}
-        for kind in kinds:
-            if kind not in known:
-                raise UsageError(f"no demonstration kind '{kind}' ({did_you_mean(kind, known)})", where="--kind")
-        demos = tuple(known[k] for k in kinds)
-    else:
-        demos = tuple(d for d in demos if d.default) or demos
+    demos = chosen_demonstrations(env, p, kinds)
     there = [out / f"{demo.kind}-{i:03d}.mcap" for demo in demos for i in range(episodes)]
     there = [path for path in there if path.exists()]
     if there and not overwrite:

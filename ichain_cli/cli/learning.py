@@ -42,28 +42,29 @@ from ichain_cli.store.store import (
 store_app = typer.Typer(rich_markup_mode="markdown", help="Model stores: what a store holds.", no_args_is_help=True)
 
 
-def read_segments(spec: Pipeline, logs: list[str] | None, quiet: bool, recover: bool = False
+def read_segments(spec: Pipeline, logs: list[str] | None, quiet: bool, recover: bool = False, client: Any = None
                   ) -> tuple[Segments, list[Path]]:
-    """Read the logs (default: the pipeline's sample logs) with a progress bar, and segment them."""
-    paths = expand_log_paths(_logs_or_samples(spec, logs))
-    episodes = []
+    """Read the logs (default: the pipeline's sample logs) with a progress bar, and segment them: here, or a
+    task per log on a Dask cluster's `client` (`learn.distributed`: the same segments)."""
+    if not logs:
+        if not spec.sample_logs:
+            raise UsageError(f"pipeline {spec.name} names no sample_logs; give LOGS")
+        logs = [str(spec.resolve(s)) for s in spec.sample_logs]
+    paths = expand_log_paths(logs)
     with progress_bar(quiet) as bar:
-        task = bar.add_task("reading logs", total=len(paths))
-        for path in paths:
-            episodes.append(read_episode(path, spec, recover=recover))
-            bar.advance(task)
-    for ep in episodes:
-        if ep.recovery is not None and not quiet:
-            err_console.print(f"{ep.path}: {ep.recovery.text()}", markup=False)
-    return segment(spec, episodes), paths
-
-
-def _logs_or_samples(spec: Pipeline, logs: list[str] | None) -> list[str]:
-    if logs:
-        return logs
-    if not spec.sample_logs:
-        raise UsageError(f"pipeline {spec.name} names no sample_logs; give LOGS")
-    return [str(spec.resolve(s)) for s in spec.sample_logs]
+        task = bar.add_task("reading logs" + (" on the cluster" if client is not None else ""), total=len(paths))
+        if client is not None:
+            seg, recovered = segment_on(client, spec, paths, recover, lambda: bar.advance(task))
+        else:
+            episodes = []
+            for path in paths:
+                episodes.append(read_episode(path, spec, recover=recover))
+                bar.advance(task)
+            seg = segment(spec, episodes)
+            recovered = [(ep.path, ep.recovery) for ep in episodes if ep.recovery is not None]
+    for path, recovery in recovered if not quiet else ():
+        err_console.print(f"{path}: {recovery.text()}", markup=False)
+    return seg, paths
 
 
 def _summary(entry: ModelEntry | None) -> dict[str, Any] | None:
@@ -129,15 +130,7 @@ def _fit_store(spec: Pipeline, logs: list[str] | None, store: Path, *, refit: bo
     previous = None
     if (store / "manifest.json").exists() and not refit:
         previous = open_store(store, spec.name, hint="use another --store, or --refit to replace it")
-    if client is None:
-        seg, paths = read_segments(spec, logs, quiet, recover)
-    else:
-        paths = expand_log_paths(_logs_or_samples(spec, logs))
-        with progress_bar(quiet) as bar:
-            task = bar.add_task("reading logs on the cluster", total=len(paths))
-            seg, recovered = segment_on(client, spec, paths, recover, lambda: bar.advance(task))
-        for path, recovery in recovered if not quiet else ():
-            err_console.print(f"{path}: {recovery.text()}", markup=False)
+    seg, paths = read_segments(spec, logs, quiet, recover, client)
     total = sum(1 + 1 + (e.activation is not None) * 2 for e in seg.edges.values()) + len(seg.passive) + len(seg.joint)
     with progress_bar(quiet) as bar:
         task = bar.add_task("fitting", total=total)

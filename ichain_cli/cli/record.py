@@ -8,7 +8,7 @@ import typer
 
 from ichain_cli.cli.common import JsonOption, emit_json, err_console, handles_errors, progress_bar
 from ichain_cli.cli.sim import resolve_simulator
-from ichain_cli.record import demonstrations_of, record_demonstrations
+from ichain_cli.record import chosen_demonstrations, record_demonstrations
 
 
 @handles_errors
@@ -38,8 +38,7 @@ def record(
     Example: ichain record car_game --episodes 5 --out logs/car --seed 1
     """
     env, spec = resolve_simulator(sim, pipeline)
-    demos = demonstrations_of(env, spec)
-    total = episodes * (len(kind) if kind else len([d for d in demos if d.default]) or len(demos))
+    total = episodes * len(chosen_demonstrations(env, spec, kind or None))
     with progress_bar(json_out) as bar:
         task = bar.add_task(f"recording {spec.name}", total=total)
         logs = record_demonstrations(env, spec, out, episodes=episodes, seed=seed, kinds=kind or None,

@@ -58,9 +58,9 @@ def list_(json_out: bool = JsonOption) -> None:
     for env_id, entry in BUILTIN.items():
         env = make_simulator(env_id)
         pipe = simulator_pipeline(env, env_id)
-        rows.append({"id": env_id, "entry_point": entry, "pipeline": pipe,
-                     "demonstrations": [d.kind for d in getattr(env.unwrapped, "demonstrations", ())],
-                     "on_request": [d.kind for d in getattr(env.unwrapped, "demonstrations", ()) if not d.default]})
+        demos = getattr(env.unwrapped, "demonstrations", ())
+        rows.append({"id": env_id, "entry_point": entry, "pipeline": pipe, "demonstrations": [d.kind for d in demos],
+                     "on_request": [d.kind for d in demos if not d.default]})
     if json_out:
         emit_json({"simulators": rows})
         return
