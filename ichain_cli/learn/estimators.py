@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 from joblib import Parallel, delayed, parallel_config
+from scipy import linalg as scipy_linalg
 from scipy.linalg import LinAlgWarning
 from sklearn.base import BaseEstimator, clone
 from sklearn.compose import ColumnTransformer, TransformedTargetRegressor
@@ -286,10 +287,13 @@ def _cross_validate(model: BaseEstimator, grid: dict[str, list[Any]], X: np.ndar
     for a `slow` family inside `folds_as_tasks` (a Dask cluster's joblib backend), all of them at once."""
     splits = list(folds.split(X, y))
     candidates = list(ParameterGrid(grid))
-    backend = _FOLD_BACKEND.get() if slow else None
-    with parallel_config(backend=backend or "sequential", n_jobs=-1 if backend else 1):
-        predictions = Parallel()(delayed(_fold_prediction)(clone(model).set_params(**candidate), X, y, train, test)
-                                 for candidate in candidates for train, test in splits)
+    if _is_plain_polynomial(model, grid):
+        predictions = _polynomial_fold_predictions(model, candidates, X, y, splits)
+    else:
+        backend = _FOLD_BACKEND.get() if slow else None
+        with parallel_config(backend=backend or "sequential", n_jobs=-1 if backend else 1):
+            predictions = Parallel()(delayed(_fold_prediction)(clone(model).set_params(**candidate), X, y, train, test)
+                                     for candidate in candidates for train, test in splits)
     best: tuple[float, dict[str, Any], np.ndarray] | None = None
     for c, candidate in enumerate(candidates):
         parts = predictions[c * len(splits):(c + 1) * len(splits)]
@@ -318,6 +322,70 @@ def _fold_prediction(model: BaseEstimator, X: np.ndarray, y: np.ndarray, train: 
             return model.fit(X[train], y[train]).predict(X[test])
         except ValueError as err:
             return err
+
+
+_POLY_GRID = frozenset({"regressor__poly__degree", "regressor__ridge__alpha"})
+
+
+def _is_plain_polynomial(model: BaseEstimator, grid: dict[str, list[Any]]) -> bool:
+    """Whether `model` is the polynomial family exactly as `_polynomial` builds it with no parameter of the
+    spec's beyond degree and alpha (target scaling, input scaling, polynomial features, ridge), so that its
+    cross-validation can be solved in closed form by `_polynomial_fold_predictions`."""
+    if not (isinstance(model, TransformedTargetRegressor) and set(grid) <= _POLY_GRID
+            and isinstance(model.transformer, StandardScaler) and isinstance(model.regressor, Pipeline)
+            and [name for name, _ in model.regressor.steps] == ["scale", "poly", "ridge"]):
+        return False
+    scale, poly, ridge = (step for _, step in model.regressor.steps)
+    same = [(model.transformer, StandardScaler(), ()), (scale, StandardScaler(), ()),
+            (poly, PolynomialFeatures(include_bias=False), ("degree",)), (ridge, Ridge(), ("alpha",))]
+    return all(type(got) is type(default)
+               and {k: v for k, v in got.get_params().items() if k not in free} ==
+               {k: v for k, v in default.get_params().items() if k not in free}
+               for got, default, free in same)
+
+
+def _polynomial_fold_predictions(model: BaseEstimator, candidates: list[dict[str, Any]], X: np.ndarray,
+                                 y: np.ndarray, splits: list[tuple[np.ndarray, np.ndarray]]
+                                 ) -> list[np.ndarray | ValueError]:
+    """`_fold_prediction` for every (candidate, fold) of a plain polynomial (`_is_plain_polynomial`), in that
+    order, without a scikit-learn fit each: per fold the features are scaled and expanded once at the highest
+    degree (PolynomialFeatures orders its columns by degree, so a lower degree's are the leading ones), and
+    each (degree, alpha) is Ridge's own cholesky solve of the centred normal equations. Its validation of
+    every fit was 5 ms of the 5.3 ms a fit took. Where Ridge would not take that path (more features than
+    samples, a matrix the solve rejects), that candidate's fold is fitted by scikit-learn."""
+    poly = model.regressor.named_steps["poly"]
+    degree_of = [int(c.get("regressor__poly__degree", poly.degree)) for c in candidates]
+    alpha_of = [float(c.get("regressor__ridge__alpha", model.regressor.named_steps["ridge"].alpha))
+                for c in candidates]
+    top = max(degree_of)
+    width = {d: _n_poly(X.shape[1], d) - 1 for d in set(degree_of)}
+    results: dict[tuple[int, int], np.ndarray | ValueError] = {}
+    y2 = y.reshape(len(y), -1)
+    for f, (train, test) in enumerate(splits):
+        x_scaler, y_scaler = StandardScaler().fit(X[train]), StandardScaler().fit(y2[train])
+        expand = PolynomialFeatures(degree=top, include_bias=False).fit(x_scaler.transform(X[train]))
+        features_train = expand.transform(x_scaler.transform(X[train]))
+        features_test = expand.transform(x_scaler.transform(X[test]))
+        target = y_scaler.transform(y2[train])
+        for d in sorted(set(degree_of)):
+            A, B = features_train[:, :width[d]], features_test[:, :width[d]]
+            offset, target_offset = A.mean(axis=0), target.mean(axis=0)
+            centred = A - offset
+            gram, moment = centred.T @ centred, centred.T @ (target - target_offset)
+            for c in (c for c in range(len(candidates)) if degree_of[c] == d):
+                if width[d] > len(train):
+                    results[c, f] = _fold_prediction(clone(model).set_params(**candidates[c]), X, y, train, test)
+                    continue
+                system = gram.copy()
+                system.flat[:: width[d] + 1] += alpha_of[c]
+                try:
+                    coef = scipy_linalg.solve(system, moment, assume_a="pos", overwrite_a=True)
+                except scipy_linalg.LinAlgError:
+                    results[c, f] = _fold_prediction(clone(model).set_params(**candidates[c]), X, y, train, test)
+                    continue
+                scaled = B @ coef + (target_offset - offset @ coef)
+                results[c, f] = y_scaler.inverse_transform(scaled).reshape(len(test), *y.shape[1:])
+    return [results[c, f] for c in range(len(candidates)) for f in range(len(splits))]
 
 
 SLOW_FAMILIES = frozenset({"gradient_boosting", "mlp", "gaussian_process"})   # fits of 0.1 s and more: a task each

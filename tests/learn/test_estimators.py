@@ -73,3 +73,50 @@ def test_estimator_parameters_that_fit_pass():
     assert estimator_param_problems(_spec_with(good)) == []
     from ichain_cli.spec import load_pipeline
     assert all(estimator_param_problems(load_pipeline(n)) == [] for n in ("car_game", "water_dispenser", "microwave"))
+
+
+def _grid_predictions(model, grid, X, y, splits):
+    from sklearn.base import clone
+    from sklearn.model_selection import ParameterGrid
+
+    from ichain_cli.learn.estimators import _fold_prediction
+    return [_fold_prediction(clone(model).set_params(**c), X, y, train, test)
+            for c in ParameterGrid(grid) for train, test in splits]
+
+
+@pytest.mark.parametrize("case", ["three outputs", "a constant input", "a constant output", "one output, 1-D",
+                                  "few samples", "more features than samples"])
+def test_the_polynomial_grid_in_closed_form_is_what_scikit_learn_fits(case):
+    from sklearn.model_selection import KFold, ParameterGrid
+
+    from ichain_cli.learn.estimators import _is_plain_polynomial, _polynomial_fold_predictions
+    rng = np.random.default_rng(3)
+    n = 14 if case in ("few samples", "more features than samples") else 120
+    X = rng.normal(size=(n, 3)) * [1.0, 50.0, 0.01]
+    y = np.column_stack([np.sin(X[:, 0]), X[:, 1] ** 2 / 100, X[:, 2] * X[:, 0]]) + rng.normal(size=(n, 3)) * 0.05
+    if case == "a constant input":
+        X[:, 1] = 7.0
+    if case == "a constant output":
+        y[:, 2] = -1.0
+    if case == "one output, 1-D":
+        y = y[:, 0]
+    # a spec's degree 3 on 11 training rows: 19 columns, which Ridge solves in its kernel form
+    params = {"degree": [1, 3]} if case == "more features than samples" else {}
+    model, grid = regressor("polynomial", params, X.shape[1], n)
+    assert _is_plain_polynomial(model, grid)
+    splits = list(KFold(5, shuffle=True, random_state=0).split(X))
+    closed = _polynomial_fold_predictions(model, list(ParameterGrid(grid)), X, y, splits)
+    fitted = _grid_predictions(model, grid, X, y, splits)
+    assert len(closed) == len(fitted) == len(ParameterGrid(grid)) * 5
+    for a, b in zip(closed, fitted):
+        assert a.shape == b.shape
+        np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12)
+
+
+@pytest.mark.parametrize("params", [{"fit_intercept": False}, {"inputs": ["all", "action"]}, {"solver": "svd"}])
+def test_a_polynomial_the_spec_changed_beyond_degree_and_alpha_is_fitted_by_scikit_learn(params):
+    from ichain_cli.learn.estimators import _is_plain_polynomial
+    model, grid = regressor("polynomial", params, 3, 100, own=1)
+    assert not _is_plain_polynomial(model, grid)
+    model, grid = regressor("polynomial", {"degree": [1, 2], "alpha": 0.5}, 3, 100)
+    assert _is_plain_polynomial(model, grid)
