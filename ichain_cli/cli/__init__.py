@@ -15,6 +15,7 @@ from ichain_cli.cli.executing import execute
 from ichain_cli.cli.planning import plan
 from ichain_cli.cli.inspect import inspect
 from ichain_cli.cli.label import label
+from ichain_cli.cli.discover import discover
 from ichain_cli.cli.common import emit_json, state
 from ichain_cli.cli.record import record
 
@@ -67,6 +68,7 @@ app.command(no_args_is_help=True)(execute)
 app.command()(demo)
 app.command(no_args_is_help=True)(inspect)
 app.command(no_args_is_help=True)(label)
+app.command(no_args_is_help=True)(discover)
 app.add_typer(logs.app, name="logs")
 app.add_typer(sim.app, name="sim")
 app.add_typer(pipeline.app, name="pipeline")

@@ -177,7 +177,7 @@ def _suggest(paths: list[Path], pipeline: str | None, edge: str | None, accept: 
     agreement: dict[str, list[np.ndarray]] = {}
     for path, ep, start, has in zip(paths, episodes, starts, labelled):
         proposed = suggest_labels(ep, p, edges=[edge] if edge else None, context=episodes)
-        shift = (int(ep.frame.index[0]) - start) / 1e9   # grid seconds -> seconds from the log's start
+        from_start = from_log_start(ep, start, proposed)
         entry: dict[str, Any] = {"path": str(path), "edges": {}}
         for name, intervals in proposed.items():
             mask = intervals_to_rows(intervals, ep.times_s)
@@ -185,16 +185,11 @@ def _suggest(paths: list[Path], pipeline: str | None, edge: str | None, accept: 
             if known is not None:
                 agreement.setdefault(name, []).append(np.stack([mask, known]))
             entry["edges"][name] = {
-                "intervals": [[round(a + shift, 3), round(b + shift, 3)] for a, b in intervals],
+                "intervals": from_start[name],
                 "iou_with_labels": iou(mask, known) if known is not None else None,
             }
         if accept:
-            labels = load_labels(path) or LabelFile()
-            base = start / 1e9 if labels.time == "absolute" else 0.0
-            edges = dict(labels.edges)
-            for name, e in entry["edges"].items():
-                edges[name] = [(a + base, b + base) for a, b in e["intervals"]]
-            entry["written"] = str(save_labels(path, LabelFile(time=labels.time, edges=edges)))
+            entry["written"] = str(accept_proposals(path, start, from_start))
         results.append(entry)
     pooled = {name: iou(*np.concatenate(pairs, axis=1)) for name, pairs in sorted(agreement.items())}
     if json_out:
@@ -214,3 +209,22 @@ def _suggest(paths: list[Path], pipeline: str | None, edge: str | None, accept: 
     if not accept:
         err_console.print("check the proposals, then keep them with --accept (or label by hand with --edge/--on/--off)")
 
+
+def from_log_start(ep: Episode, start_ns: int, proposed: dict[str, list[tuple[float, float]]]
+                   ) -> dict[str, list[list[float]]]:
+    """`suggest_labels`' intervals (seconds from the episode's first grid row) as seconds from the log's start
+    (`start_ns`, its earliest message), rounded to the ms: what `--suggest` shows and `--accept` writes."""
+    shift = (int(ep.frame.index[0]) - start_ns) / 1e9
+    return {name: [[round(a + shift, 3), round(b + shift, 3)] for a, b in intervals]
+            for name, intervals in proposed.items()}
+
+
+def accept_proposals(path: Path, start_ns: int, proposals: dict[str, list[list[float]]]) -> Path:
+    """Write proposals (seconds from the log's start) into the log's sidecar: each edge they name replaced,
+    the sidecar's other edges kept, in the sidecar's own time base; returns the sidecar's path."""
+    labels = load_labels(path) or LabelFile()
+    base = start_ns / 1e9 if labels.time == "absolute" else 0.0
+    edges = dict(labels.edges)
+    for name, intervals in proposals.items():
+        edges[name] = [(a + base, b + base) for a, b in intervals]
+    return save_labels(path, LabelFile(time=labels.time, edges=edges))

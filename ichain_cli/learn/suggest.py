@@ -17,10 +17,18 @@ pipeline's graph, robot and variable types/ranges and the logged states; label c
    that is itself driven from the robot at that step: the robot, or an object with an active incoming
    edge from elsewhere (propagation outward from the robot).
 3. Evidence per transition: support (j's perturbation explained by the edge), contradiction (i moved as
-   the map says should move j, and j did not follow), or neutral. A hysteresis keeps the status through
-   neutral steps; a neutral run between differing statuses switches just after the predecessor's last
-   (switching on) or first (switching off) change in it. Gaps up to `fill` rows are filled and runs
-   shorter than `min_rows` dropped.
+   the map says should move j, and j did not follow), or neutral. Following is judged on the change the
+   map predicts, not on all that j did: the share of the predicted change that j carried out. j doing
+   more (further the same way, or in variables the map predicts little or nothing for: water pouring
+   from a cup the hand tilts) shows another cause at work, or the edge acting through j's own state,
+   which a map of changes does not see; that leaves the step unexplained (no support), but it is no sign
+   that the edge is off. (Judged by the share of j's whole perturbation the map explains, each tilting
+   step of a pour read as the cup not following the hand: hand/cup was switched off mid-pour, those
+   steps became passive samples of the cup, its learned passive dynamics poured by themselves, and the
+   planner found nothing that pours.) A hysteresis keeps the status through neutral steps; a neutral
+   run between differing statuses switches just after the predecessor's last (switching on) or first
+   (switching off) change in it. Gaps up to `fill` rows are filled and runs shorter than `min_rows`
+   dropped.
 4. Place: where an edge's supported steps all sit within `place_radius` (a fraction of each variable's
    range) of one configuration in the continuous variables the robot carries (its own, and those that
    co-move with it), and that place covers at most `max_place_share` of the rows, the edge is proposed
@@ -249,6 +257,19 @@ def _explained(Z: np.ndarray, F: np.ndarray, W: np.ndarray) -> np.ndarray:
         return np.where(count > 0, (part * moved).sum(axis=1) / np.maximum(count, 1), -np.inf)
 
 
+def _followed(Z: np.ndarray, P: np.ndarray) -> np.ndarray:
+    """Per row, the share of the predicted change P that j's perturbation Z carried out: per variable the
+    part of its predicted change that happened (Z as a fraction of P, from 0 when j stayed or went the
+    other way to 1 when it went as far or further), weighted by the predicted square. What j does beyond
+    the prediction, further the same way or in variables it predicts little or nothing for (water
+    pouring from a cup the hand tilts), does not count against it (-inf where nothing is predicted)."""
+    size = (P ** 2).sum(axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        done = np.clip(np.where(P != 0, Z / np.where(P != 0, P, 1.0), 0.0), 0.0, 1.0)
+        missed = (((1.0 - done) * P) ** 2).sum(axis=1)
+        return np.where(size > 0, 1.0 - missed / np.where(size > 0, size, 1.0), -np.inf)
+
+
 def _fit_maps(p: Pipeline, model: _Model, datas: list[_Data], st: Settings) -> None:
     """Each edge's linear map, by alternating: fit on the steps assigned to it, reassign each step."""
     for j, names in _incoming(p).items():
@@ -391,8 +412,8 @@ def _evidence(p: Pipeline, model: _Model, d: _Data, st: Settings) -> tuple[dict[
         best = _best(first, share, moved, st)
         for n in names:
             support[n] = best == n
-            predicted = ((F[n] @ model.maps[n].T) ** 2).sum(axis=1)
-            against[n] = (predicted >= 0.25) & ~(share[n] >= st.explain)
+            P = F[n] @ model.maps[n].T
+            against[n] = ((P ** 2).sum(axis=1) >= 0.25) & ~(_followed(Z, P) >= st.explain)
         pending.append((j, moved & (best == ""), share))
     # Between objects with edges both ways, the driven side is the cause (outward from the robot).
     driven = {o: np.zeros(d.n, dtype=bool) for o in d.states}

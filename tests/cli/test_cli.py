@@ -13,7 +13,7 @@ from ichain_cli.cli import app
 runner = CliRunner()
 COMMANDS = [["record"], ["logs", "info"], ["logs", "validate"], ["sim", "list"], ["sim", "check"],
             ["pipeline", "list"], ["pipeline", "check"], ["learn"], ["evaluate"], ["store", "show"], ["plan"],
-            ["execute"], ["demo"], ["label"], ["experiment", "sample-efficiency"], ["experiment", "transfer"],
+            ["execute"], ["demo"], ["label"], ["discover"], ["experiment", "sample-efficiency"], ["experiment", "transfer"],
             ["experiment", "report"]]
 
 

@@ -78,3 +78,23 @@ def test_the_bundled_ros2_bags_show_their_sidecar_labels():
     assert got["ok"]
     for entry in got["logs"]:
         assert entry["labels"] and {lab["source"] for lab in entry["labels"].values()} == {"sidecar"}
+
+
+@pytest.mark.slow
+def test_a_store_learned_from_accepted_suggestions_makes_hot_water(tmp_path):
+    """The suggestions' use: labels proposed from the states alone (and accepted: the sidecars win over the
+    logs' own label topics) teach a store that plans the goal task. Proposals that switched hand/cup off
+    mid-pour had a cup pouring by its passive dynamics: `no plan: nothing learned can lower cup.dwater`."""
+    logs = tmp_path / "logs"
+    shutil.copytree(data_dir("sample_logs") / "water_dispenser", logs)
+    for sidecar in logs.glob("*.labels.yaml"):
+        sidecar.unlink()
+    accepted = run("label", logs, "--suggest", "--accept", "-p", "water_dispenser", "--json")
+    assert accepted.exit_code == 0, accepted.output
+    assert all(load_labels(path) is not None for path in logs.glob("*.mcap"))
+    learned = run("learn", "water_dispenser", logs, "--store", tmp_path / "store")
+    assert learned.exit_code == 0, learned.output
+    done = run("execute", "water_dispenser", "--task", "hot_water", "--store", tmp_path / "store", "--seed", 0,
+               "--rerun", "none", "--json")
+    assert done.exit_code == 0, done.output
+    assert json.loads(done.stdout)["success"] is True

@@ -79,6 +79,39 @@ def test_the_label_columns_are_not_read(graph):
     assert suggest_labels(episode(graph, labelled), graph) == plain
 
 
+POUR = """
+name: pour
+rate_hz: 1
+robot: hand
+objects:
+  hand:
+    variables:
+      x: {type: float, range: [-10, 10]}
+  cup:
+    variables:
+      x: {type: float, range: [-100, 100]}
+      water: {type: float, range: [0, 1]}
+command:
+  x: {type: float, range: [-10, 10]}
+interactions:
+  - {from: hand, to: cup}
+"""
+
+
+def test_doing_more_than_the_predecessor_explains_is_no_contradiction(tmp_path):
+    """The cup follows the hand through rows 21..45 and pours at rows 28..35 by itself, moving or not: the
+    steps where it follows and pours are unexplained in part, yet it followed, so the edge stays on (judged
+    by the share of the whole perturbation explained, they split the interval at the pour)."""
+    (tmp_path / "pour.yaml").write_text(POUR)
+    p = load_pipeline(tmp_path / "pour.yaml")
+    cols = _pushes(moved=(range(21, 46),))
+    water = np.ones(len(cols["a.x"]))
+    for t in range(28, 36):
+        water[t:] -= 0.1
+    ep = episode(p, {"hand.x": cols["hand.x"], "cup.x": cols["a.x"], "cup.water": water})
+    assert suggest_labels(ep, p) == {"hand/cup": [(21.0, 46.0)]}
+
+
 def test_iou_and_intervals():
     assert iou(np.array([1, 1, 0, 0], bool), np.array([0, 1, 1, 0], bool)) == pytest.approx(1 / 3)
     assert iou(np.zeros(3, bool), np.zeros(3, bool)) == 1.0
@@ -106,6 +139,21 @@ def test_sample_logs_labels_are_recovered(water_logs, edge):
         inter += int((got & truth).sum())
         union += int((got | truth).sum())
     assert inter / union >= 0.9
+
+
+def test_no_step_of_the_cups_water_is_left_to_its_passive_dynamics(water_logs):
+    """Every row where a cup's water changes (pouring, dispensing) is proposed for an edge into the cup: a
+    pour left unlabelled is a passive sample of a cup that empties by itself, and a store learned from
+    such labels finds nothing that pours (no plan for hot_water)."""
+    p, eps = water_logs
+    left = 0
+    for ep in eps:
+        got = suggest_labels(ep, p, edges=["hand/cup", "tank/cup"], context=eps)
+        into = intervals_to_rows(got["hand/cup"], ep.times_s) | intervals_to_rows(got["tank/cup"], ep.times_s)
+        changed = np.r_[False, np.abs(np.diff(ep.frame["cup.water"].to_numpy())) > 1e-3]
+        assert changed.any() or "pour" not in ep.path.name
+        left += int((changed & ~into).sum())
+    assert left == 0
 
 
 def test_always_active_edges_get_no_proposals():

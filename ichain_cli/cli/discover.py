@@ -1,0 +1,261 @@
+"""`ichain discover`: the interaction graph from unlabelled demonstrations, written as a new spec (issue #21)."""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from pathlib import Path
+from typing import Any
+
+import typer
+import yaml
+from rich.console import Console
+from rich.table import Table
+
+from ichain_cli.cli.common import (
+    JsonOption, emit_json, err_console, handles_errors, out_console, progress_bar, stage, writable_output,
+)
+from ichain_cli.cli.label import accept_proposals, from_log_start
+from ichain_cli.errors import SpecError, UsageError
+from ichain_cli.learn.discover import Discovery, Evidence
+from ichain_cli.learn.discover import discover as discover_graph
+from ichain_cli.learn.suggest import suggest_labels
+from ichain_cli.logs.frames import Episode
+from ichain_cli.logs.labels import load_labels
+from ichain_cli.logs.reader import episode_from_log, expand_log_paths, read_raw
+from ichain_cli.logs.schemas import INTERACTION_PREFIX
+from ichain_cli.spec import Interaction, Pipeline, load_pipeline
+from ichain_cli.yamlio import load_yaml
+
+
+@handles_errors
+def discover(
+    pipeline: str = typer.Argument(..., help="Pipeline spec (YAML path or built-in name): its objects, robot and "
+                                             "variables; its interactions: are ignored."),
+    logs: list[str] = typer.Argument(None, help="Logs or folders (default: the pipeline's sample logs); their "
+                                                "labels, if any, are not used."),
+    out: Path = typer.Option(..., "--out", "-o", help="The spec to write: the pipeline with the discovered "
+                                                      "interactions: (not the pipeline's own file)."),
+    labels: bool = typer.Option(
+        False, "--labels", help="Also propose labels for the discovered switching edges (as ichain label --suggest "
+                                "--accept does) and write them to each log's sidecar LOG.labels.yaml, next to the log."),
+    json_out: bool = JsonOption,
+) -> None:
+    """Discover the interaction graph from demonstrations without labels, and write it as a new spec.
+
+    Which object drives which is read from the logged states alone (the labels and the spec's own
+    interactions: are never used): a pair i -> j is a candidate where i's next state helps predict j's
+    change in logs held out; one the others explain, or that points back towards the robot, is dropped;
+    a kept edge is always active (a chain link) where j responds whenever i moves, else it switches.
+    The table shows every candidate pair (none into the robot) with its evidence: the held-out share of j's variance i explains
+    (score), beyond j's other parents (cond.), the variables involved, how many steps both are logged
+    (steps) and j responds (support), and why a pair was rejected.
+
+    --out NEW.yaml is the pipeline with the discovered interactions: (its relative paths rewritten to
+    point at the same files from NEW.yaml's folder). Switching edges need labels to be learned:
+    --labels proposes them and writes each log's sidecar (next to the log: use a copy of logs you share).
+
+    Example: ichain discover water_dispenser sample_logs/water_dispenser --labels --out d.yaml
+
+    (--labels writes sample_logs/water_dispenser/*.labels.yaml: run it on a copy of the folder.)
+
+    Then learn with the graph found: ichain learn d.yaml LOGS --store stores/d — e.g. ichain discover
+    car_game --out d.yaml, then ichain learn d.yaml --store stores/d. Logs whose own labels name edges
+    d.yaml lacks are refused by learn (the water dispenser's sample logs label dispense_button/tank, which
+    the discovery explains as dispense_button/cup): discover warns of them.
+    """
+    p = load_pipeline(pipeline)
+    paths = _log_paths(p, logs)
+    out = _check_out(p, out)
+    episodes, labelled = _read_unlabelled(p, paths, json_out)
+    with stage("discovering the interaction graph", json_out):
+        found = discover_graph(p, episodes)
+    discovered = write_spec(p, found, out, len(paths))
+    sidecars = write_labels(discovered, paths, json_out) if labels else []
+    warning = _unreadable_labels(discovered, out, labelled)
+    if json_out:
+        if warning:
+            err_console.print(warning, markup=False)
+        emit_json({**found.as_json(), "out": str(out), "labels": [str(s) for s in sidecars]})
+        return
+    _show(p, found, len(paths))
+    kinds = [("always active" if e.always_active else "switching") for e in found.edges]
+    err_console.print(f"wrote {out}: {len(found.edges)} edges ({kinds.count('always active')} always active, "
+                      f"{kinds.count('switching')} switching)", markup=False)
+    for sidecar in sidecars:
+        err_console.print(f"  -> {sidecar}", markup=False)
+    if warning:
+        err_console.print(warning, markup=False)
+    switching = discovered.labelled_edges
+    if switching and not labels:
+        err_console.print(f"the switching edges ({', '.join(switching)}) need labels to be learned: --labels "
+                          "proposes them (or: ichain label LOG... -p " + str(out) + " --suggest)", markup=False)
+
+
+def _check_out(p: Pipeline, out: Path) -> Path:
+    """--out as a file this command can write, and not the spec it reads."""
+    if p.source is not None and out.resolve() == p.source.resolve():
+        raise UsageError(f"{out} is the pipeline's own spec; write the discovered one elsewhere", where="--out",
+                         hint="e.g. --out discovered.yaml")
+    return writable_output(out, "--out")
+
+
+def _log_paths(p: Pipeline, logs: list[str] | None) -> list[Path]:
+    """The logs given, or the pipeline's sample logs (as `ichain learn` takes them)."""
+    if not logs:
+        if not p.sample_logs:
+            raise UsageError(f"pipeline {p.name} names no sample_logs; give LOGS")
+        logs = [str(p.resolve(s)) for s in p.sample_logs]
+    return expand_log_paths(logs)
+
+
+def every_pair(p: Pipeline) -> Pipeline:
+    """`p` with an edge, none always active, for every ordered pair of distinct objects: whatever edges a log's
+    label topics or sidecar name, it reads (discovery does not use them)."""
+    objects = list(p.objects)
+    return p.model_copy(update={"interactions": [Interaction.model_validate({"from": a, "to": b})
+                                                 for a in objects for b in objects if a != b]})
+
+
+def _read_unlabelled(p: Pipeline, paths: list[Path], quiet: bool) -> tuple[list[Episode], dict[str, set[str]]]:
+    """The logs as episodes of `every_pair(p)` (as `read_episode` reads them), and per edge the logs that
+    label it (a label topic or a sidecar)."""
+    spec = every_pair(p)
+    episodes = []
+    labelled: dict[str, set[str]] = {}
+    with progress_bar(quiet) as bar:
+        task = bar.add_task("reading logs", total=len(paths))
+        for path in paths:
+            raw = read_raw(path, decode=spec.source_topics)
+            sidecar = load_labels(path)
+            episodes.append(episode_from_log(raw, spec, sidecar))
+            for edge in set(raw.label_topics) | set(sidecar.edges if sidecar else ()):
+                labelled.setdefault(edge, set()).add(str(path))
+            bar.advance(task)
+    return episodes, labelled
+
+
+def _unreadable_labels(discovered: Pipeline, out: Path, labelled: dict[str, set[str]]) -> str | None:
+    """A warning where the logs label edges that the discovered spec has not as switching edges: a log is read
+    only with a spec its labels fit, so `ichain learn NEW.yaml` refuses those logs as they are."""
+    stale = sorted(e for e in labelled if e not in discovered.labelled_edges)
+    if not stale:
+        return None
+    logs = set().union(*(labelled[e] for e in stale))
+    return (f"warning: {len(logs)} of the logs label edges that {out} has not as switching edges "
+            f"({', '.join(stale)}): ichain learn {out} refuses those logs as they are; learn from logs "
+            "without those labels")
+
+
+def spec_dict(p: Pipeline, found: Discovery, out: Path) -> dict[str, Any]:
+    """`p`'s YAML with the discovered `interactions:`, its relative paths (`sample_logs`, task tracks) pointing at
+    the same files from `out`'s folder."""
+    assert p.source is not None        # load_pipeline always sets it
+    data = load_yaml(p.source.read_text(encoding="utf-8"))
+    data["interactions"] = [{"from": e.from_, "to": e.to, "always_active": e.always_active,
+                             "description": e.description} for e in found.interactions()]
+    base = out.resolve().parent
+
+    def moved(relative: str) -> str:
+        if Path(relative).is_absolute():
+            return relative
+        target = p.resolve(relative)
+        # relative from out's folder, unless the two share nothing but the root (/tmp/d.yaml -> /work/logs)
+        shared = os.path.commonpath([target, base]) != target.anchor
+        return os.path.relpath(target, base) if shared else str(target)
+
+    if data.get("sample_logs"):
+        data["sample_logs"] = [moved(s) for s in data["sample_logs"]]
+    for task in (data.get("tasks") or {}).values():
+        if isinstance(task, dict) and isinstance(task.get("track"), str):
+            task["track"] = moved(task["track"])
+    return data
+
+
+class _Dumper(yaml.SafeDumper):
+    """yaml.safe_dump's output, with lists of numbers on one line (`range: [-5, 5]`) as specs write them."""
+
+
+def _list(dumper: yaml.SafeDumper, data: list[Any]) -> yaml.Node:
+    flow = bool(data) and all(isinstance(x, (int, float)) for x in data)
+    return dumper.represent_sequence("tag:yaml.org,2002:seq", data, flow_style=flow)
+
+
+_Dumper.add_representer(list, _list)
+
+
+def write_spec(p: Pipeline, found: Discovery, out: Path, n_logs: int) -> Pipeline:
+    """Write the discovered spec atomically, checked to load first (nothing is written otherwise); returns it
+    loaded from `out`."""
+    text = (f"# {p.name} with the interaction graph `ichain discover` found in {n_logs} logs"
+            f" (the rest as in {p.source})\n" + yaml.dump(spec_dict(p, found, out), Dumper=_Dumper,
+                                                                    sort_keys=False))
+    tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp")
+    try:
+        tmp.write_text(text, encoding="utf-8")
+        try:
+            load_pipeline(tmp)
+        except SpecError as err:
+            raise SpecError(f"the discovered spec does not load: {err.what}", file=str(out), where=err.where,
+                            hint=err.hint) from err
+        os.replace(tmp, out)
+    except OSError as err:
+        raise UsageError(f"cannot write {out}: {err.strerror or err}", where="--out") from err
+    finally:
+        tmp.unlink(missing_ok=True)
+    return load_pipeline(out)
+
+
+def write_labels(p: Pipeline, paths: list[Path], quiet: bool) -> list[Path]:
+    """Proposed labels of `p`'s switching edges in each log's sidecar (as `ichain label --suggest --accept`), naming
+    every one the log covers (an empty list where none is proposed): the sidecar wins over the log's label
+    topics for those. The logs are read without their label topics and sidecars: they may name edges `p` lacks,
+    and the proposals come from the states alone."""
+    if not p.labelled_edges:
+        return []
+    reads: list[tuple[Path, Episode, int]] = []
+    with progress_bar(quiet) as bar:
+        task = bar.add_task("reading logs with the discovered graph", total=len(paths))
+        for path in paths:
+            raw = read_raw(path, decode=p.source_topics)
+            span = raw.span_ns()           # the log's start, as a sidecar's relative times count it
+            bare = dataclasses.replace(raw, topics={name: topic for name, topic in raw.topics.items()
+                                                    if not name.startswith(INTERACTION_PREFIX)})
+            reads.append((path, episode_from_log(bare, p), span[0] if span else 0))
+            bar.advance(task)
+    episodes = [ep for _, ep, _ in reads]
+    written = []
+    with progress_bar(quiet) as bar:
+        task = bar.add_task("suggesting labels", total=len(reads))
+        for path, ep, start in reads:
+            proposed = suggest_labels(ep, p, context=episodes)
+            if proposed:
+                written.append(accept_proposals(path, start, from_log_start(ep, start, proposed)))
+            bar.advance(task)
+    return written
+
+
+def _fmt(x: float | None, spec: str = ".3f") -> str:
+    return "-" if x is None else format(x, spec)
+
+
+def _row(e: Evidence) -> list[str]:
+    kind = "-" if not e.kept else "always active" if e.always_active else "switching"
+    return [e.source, e.target, "yes" if e.kept else "no", kind, _fmt(e.score), _fmt(e.conditional),
+            ", ".join(e.variables) or "-", str(e.steps), str(e.support) if e.kept else "-",
+            _fmt(e.active_share, ".0%"), e.reason]
+
+
+def _show(p: Pipeline, found: Discovery, n_logs: int) -> None:
+    pairs = len(found.edges) + len(found.rejected)
+    table = Table(title=f"{p.name}: {n_logs} logs, {len(found.edges)} edges kept of {pairs} candidate pairs "
+                        f"(none into the robot, {found.robot})")
+    for col in ("from", "to", "kept", "edge", "score", "cond.", "variables", "steps", "support", "active", "reason"):
+        table.add_column(col, overflow="fold")
+    for e in found.edges + found.rejected:
+        table.add_row(*_row(e))
+    Console(highlight=False, width=max(out_console.width, 160)).print(table)
+    out_console.print("score: held-out share of the target's variance the source explains beyond the target's "
+                      "own dynamics; cond.: beyond its other parents; steps: transitions logging both; support: "
+                      "steps the target responds; active: of the source's moves, the share with a response",
+                      markup=False)
