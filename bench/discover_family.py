@@ -7,12 +7,15 @@ a single-parent edge always active with probability 0.3: the dispenser's shape).
 
 - `reads`: j's state is a function of i's, j(t+1) = g(i(t+1)) (a joystick reads where the hand holds it);
 - `velocity`: j(t+1) = j(t) + c g(i(t+1)) (a car driven by the stick);
-- `carry` (switching only): while active j's first variable moves as i's does (a grasped cup).
+- `carry` (switching, `near` only): while i is within reach, j's first variable is where i's is (a
+  grasped cup).
 
-g is linear (a random matrix) or not (saturating tanh, or a dead zone around 0). A switching edge is active
-where i's first variable is beyond a threshold (a button pressed in: `press`) or where i is within 0.3 of
-j (`near`, on the first variable). Passive dynamics: a slow decay toward 0 or none; Gaussian noise on every
-variable. Demonstrations: scripted babbling of the hand (a random walk with pauses), 60 steps each.
+g is linear (a random matrix) or not (saturating tanh, or a dead zone around 0; `reads` never linear:
+a chain of copies is every object's function of every other, which no observation orients). A switching edge is active
+where i's first variable is beyond a threshold (a button pressed in: `press`, only into targets with
+another parent: into a target nothing else drives it is a chain link with a dead zone, which no data tell
+apart) or where i is within 0.3 of j (`near`, on the first variable). Passive dynamics: a slow decay toward 0 or none; Gaussian noise on every
+variable (0.005-0.03). Demonstrations: scripted babbling of the hand (a random walk with pauses), 60 steps each.
 
 The simulators know the edges; nothing in ichain_cli does: bench_discover.py hands `discover` the
 episodes and the pipeline without interactions and scores the answer.
@@ -92,13 +95,20 @@ def draw(seed: int) -> Graph:
             always = len(sources) == 1 and rng.uniform() < 0.3
         for i in sources:
             coupling = str(rng.choice(["reads", "velocity"] if always else ["velocity", "carry", "reads"]))
+            # a switch its source's own state alone opens (a button pressed in), into a target nothing else
+            # drives, is a chain link with a dead zone: no data tell the two apart, so such gates open only
+            # edges into targets with other parents
+            gate = (None if always else "near" if coupling == "carry" or len(sources) == 1
+                    else str(rng.choice(["press", "near"])))
+            # a linear `reads` is a copy: down a chain of copies every object is every other's function, and
+            # no data orient it; a stick reads through a dead zone or a saturation
+            shapes = ["tanh", "deadzone"] if coupling == "reads" else ["linear", "tanh", "deadzone"]
             matrix = rng.uniform(0.5, 1.0, (dims[j], dims[i])) * rng.choice([-1, 1], (dims[j], dims[i]))
             matrix /= max(1.0, np.abs(matrix).sum(axis=1).max())
-            edges.append(Edge(i, j, always, coupling, None if always else str(rng.choice(["press", "near"])),
-                              float(rng.uniform(0.0, 0.4)), matrix, str(rng.choice(["linear", "tanh", "deadzone"])),
-                              float(rng.uniform(0.1, 0.25))))
+            edges.append(Edge(i, j, always, coupling, gate, float(rng.uniform(0.0, 0.4)), matrix,
+                              str(rng.choice(shapes)), float(rng.uniform(0.1, 0.25))))
     graph = Graph(seed, kind, dims, edges, {o: float(rng.choice([0.0, 0.05])) for o in names},
-                  {o: float(rng.uniform(0.002, 0.02)) for o in names})
+                  {o: float(rng.uniform(0.005, 0.03)) for o in names})
     graph.episodes = [_episode(graph, rng, e) for e in range(int(rng.integers(10, 31)))]
     return graph
 
@@ -133,9 +143,9 @@ def _episode(g: Graph, rng: np.random.Generator, index: int) -> Episode:
                     value = _g(e, i_next)
                 elif e.coupling == "velocity":
                     value = value + e.gain * _g(e, i_next)
-                else:                                    # carry: the first variable moves as i's does
+                else:                                    # carry: held, j's first variable is where i's is
                     value = value.copy()
-                    value[0] += i_next[0] - state[e.source][0]
+                    value[0] = i_next[0]
             nxt[o] = np.clip(value + rng.normal(0, g.noise[o], len(value)), -1.2, 1.2)
         state = nxt
     frame = pd.DataFrame(rows, index=pd.Index(np.arange(STEPS + 1, dtype=np.int64) * PERIOD_NS, name="time_ns"))

@@ -219,6 +219,11 @@ class Pipeline(_Strict):
     interactions: list[Interaction] = Field(default_factory=list)
     simulator: str | None = Field(default=None, description="default simulator: registered id or module:Class")
     sample_logs: list[str] = Field(default_factory=list, description="default logs: files or folders, relative to the spec file")
+    label_topics: bool = Field(
+        default=True, description="read the logs' interaction label topics (/ichain/interaction/<from>/<to>); false: "
+                                  "labels come from sidecar files alone, and label topics are passed over — a spec "
+                                  "whose edges were discovered (ichain discover --labels), which the logs' own labels "
+                                  "do not name")
     resample: Resample = Field(default_factory=Resample)
     sources: dict[Name, dict[Name, Source]] | None = Field(
         default=None, description="logs in any encoding: per object (and `command`), per variable, the topic and "

@@ -24,7 +24,7 @@ from ichain_cli.logs.frames import Episode
 from ichain_cli.logs.labels import load_labels
 from ichain_cli.logs.reader import episode_from_log, expand_log_paths, read_raw
 from ichain_cli.logs.schemas import INTERACTION_PREFIX
-from ichain_cli.spec import Interaction, Pipeline, load_pipeline
+from ichain_cli.spec import EstimatorChoice, Interaction, Pipeline, load_pipeline
 from ichain_cli.yamlio import load_yaml
 
 
@@ -59,10 +59,10 @@ def discover(
 
     (--labels writes sample_logs/water_dispenser/*.labels.yaml: run it on a copy of the folder.)
 
-    Then learn with the graph found: ichain learn d.yaml LOGS --store stores/d — e.g. ichain discover
-    car_game --out d.yaml, then ichain learn d.yaml --store stores/d. Logs whose own labels name edges
-    d.yaml lacks are refused by learn (the water dispenser's sample logs label dispense_button/tank, which
-    the discovery explains as dispense_button/cup): discover warns of them.
+    Then learn with the graph found: ichain learn d.yaml LOGS --store stores/d. With --labels, d.yaml says
+    `label_topics: false`: its labels are the sidecars written, and the logs' own label topics (the
+    hand-made graph's) are passed over. Without it, logs whose own labels name edges d.yaml lacks are
+    refused by learn: discover warns of them.
     """
     p = load_pipeline(pipeline)
     paths = _log_paths(p, logs)
@@ -70,9 +70,9 @@ def discover(
     episodes, labelled = _read_unlabelled(p, paths, json_out)
     with stage("discovering the interaction graph", json_out):
         found = discover_graph(p, episodes)
-    discovered = write_spec(p, found, out, len(paths))
+    discovered = write_spec(p, found, out, len(paths), sidecar_labels=labels)
     sidecars = write_labels(discovered, paths, json_out) if labels else []
-    warning = _unreadable_labels(discovered, out, labelled)
+    warning = None if labels else _unreadable_labels(discovered, out, labelled)
     if json_out:
         if warning:
             err_console.print(warning, markup=False)
@@ -147,13 +147,18 @@ def _unreadable_labels(discovered: Pipeline, out: Path, labelled: dict[str, set[
             "without those labels")
 
 
-def spec_dict(p: Pipeline, found: Discovery, out: Path) -> dict[str, Any]:
+def spec_dict(p: Pipeline, found: Discovery, out: Path, sidecar_labels: bool = False) -> dict[str, Any]:
     """`p`'s YAML with the discovered `interactions:`, its relative paths (`sample_logs`, task tracks) pointing at
-    the same files from `out`'s folder."""
+    the same files from `out`'s folder; with `sidecar_labels`, `label_topics: false` (its labels are the
+    sidecars discover writes, not the logs' own label topics, which name the hand-made graph's edges)."""
     assert p.source is not None        # load_pipeline always sets it
     data = load_yaml(p.source.read_text(encoding="utf-8"))
     data["interactions"] = [{"from": e.from_, "to": e.to, "always_active": e.always_active,
+                             **({"estimator": e.estimator.model_dump(exclude_defaults=True)}
+                                if e.estimator != EstimatorChoice() else {}),
                              "description": e.description} for e in found.interactions()]
+    if sidecar_labels:
+        data["label_topics"] = False
     base = out.resolve().parent
 
     def moved(relative: str) -> str:
@@ -184,11 +189,11 @@ def _list(dumper: yaml.SafeDumper, data: list[Any]) -> yaml.Node:
 _Dumper.add_representer(list, _list)
 
 
-def write_spec(p: Pipeline, found: Discovery, out: Path, n_logs: int) -> Pipeline:
+def write_spec(p: Pipeline, found: Discovery, out: Path, n_logs: int, sidecar_labels: bool = False) -> Pipeline:
     """Write the discovered spec atomically, checked to load first (nothing is written otherwise); returns it
     loaded from `out`."""
     text = (f"# {p.name} with the interaction graph `ichain discover` found in {n_logs} logs"
-            f" (the rest as in {p.source})\n" + yaml.dump(spec_dict(p, found, out), Dumper=_Dumper,
+            f" (the rest as in {p.source})\n" + yaml.dump(spec_dict(p, found, out, sidecar_labels), Dumper=_Dumper,
                                                                     sort_keys=False))
     tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp")
     try:

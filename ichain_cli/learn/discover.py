@@ -25,8 +25,8 @@ discovery in Bayesian networks). The method, measured on `bench/bench_discover.p
    car as much as it drives it, through the person; in the water dispenser the cup pours into the tank
    and the tank fills the cup, each reached from the hand on its own).
 5. **Chain link or switch**: on the larger half of i's moves (beyond `moved` of its range), whether j
-   changed in a way only i explains (`_classify`); an edge is always active where j has no other parent
-   and responds on at least `always` of them, in every demonstration where i moved; else it switches.
+   changed in a way only i explains (`_classify`); an edge is always active where j has no other parent,
+   responds on at least `always` of them and is silent in no demonstration where i moved; else it switches.
    Where it switches, labels come from the perturbed passive dynamics `learn.suggest` weighs.
 
 Pure: episodes in, a `Discovery` out; `cli/discover.py` reads logs and writes the spec and sidecars.
@@ -46,12 +46,17 @@ from ichain_cli.logs.frames import Episode
 from ichain_cli.spec import Interaction, Pipeline
 
 
+CHAIN_LINK_ESTIMATOR = {"forward": ["polynomial", "mlp"], "inverse_method": "numeric", "inverse_noise": "expected"}
+
+
 @dataclass(frozen=True)
 class Settings:
     """Knobs of `discover`; the defaults are the documented method."""
 
-    min_gain: float = 0.05      # a parent must explain this share of some variable's variance, held out
-    always: float = 0.75        # share of the parent's moving steps at which the target responds: a chain link
+    min_gain: float = 0.05      # a candidate explains this share of some variable's variance, held out
+    min_beyond: float = 0.1     # ... and a parent this share beyond the target's other parents
+    always: float = 0.5         # share of the parent's moving steps at which the target responds: a chain link
+    silent: float = 0.2         # ... and in no demonstration responds to fewer than this share of them
     moved: float = 0.01         # a variable changed when it moved by this share of its range
     responds: float = 0.1       # ... and the target responded where it changed by this share of its
                                 #     spread beyond what its other parents explain
@@ -99,9 +104,13 @@ class Discovery:
     rejected: list[Evidence] = field(default_factory=list)
 
     def interactions(self) -> list[Interaction]:
-        """The discovered edges as a spec's `interactions:`."""
+        """The discovered edges as a spec's `interactions:`. A chain link is learned from every step its objects
+        are logged, and what drives it is only known to bend (the discovery's learner is non-linear): its
+        forward model is the one cross-validation prefers of a polynomial and a ReLU network, inverted
+        numerically with the least expected error under the level below's execution noise."""
         return [Interaction.model_validate({
             "from": e.source, "to": e.target, "always_active": bool(e.always_active),
+            **({"estimator": CHAIN_LINK_ESTIMATOR} if e.always_active else {}),
             "description": f"discovered: explains {', '.join(e.variables)} (held-out share {e.score:.3f}; "
                            f"{'responds at ' + format(e.active_share, '.0%') + ' of its moves' if e.active_share is not None else 'no moves seen'})"})
             for e in self.edges]
@@ -160,7 +169,10 @@ def discover(p: Pipeline, episodes: Sequence[Episode], settings: Settings = Sett
                 ev.reason = (f"explains at most {ev.score:.3f} of a variance of {j} beyond its own dynamics "
                              f"(at least {settings.min_gain:g})")
 
-    depth = {o: 0 if o == p.robot else 1 for o in p.objects}
+    # a first guess at each object's place in the graph: the better the robot's own state explains it, the
+    # nearer the robot (noise and bends add up down a chain); then each graph found gives the next guess
+    by_robot = sorted((o for o in targets), key=lambda o: -evidence[p.robot, o].score)
+    depth = {p.robot: 0, **{o: 1 + k for k, o in enumerate(by_robot)}}
     for _ in range(len(p.objects)):
         excluded: dict[str, set[str]] = {j: set() for j in targets}
         while True:
@@ -323,10 +335,13 @@ def _eliminate(t: _Target, candidates: list[str], evidence: dict[tuple[str, str]
             while current:
                 err, _ = fit(t, frozenset(current), rows_of)
                 cost = {i: float(fit(t, frozenset(current - {i}), rows_of)[0][v] - err[v]) for i in current}
-                # of those the others explain, the one nearest the robot goes first: an explanation the data
-                # give equally to the hand and to the joystick it moves is the joystick's (the chain's order)
-                weakest = min(sorted(current), key=lambda i: (cost[i] >= st.min_gain, depth[i], cost[i]))
-                if cost[weakest] >= st.min_gain:
+                # of those the others explain, one farther from the robot than j goes first (j's own effects
+                # mirror it), the farthest first; then the one nearest the robot: an explanation the data give
+                # equally to the hand and to the joystick it moves is the joystick's (the chain's order)
+                weakest = min(sorted(current), key=lambda i: (cost[i] >= st.min_beyond, depth[i] <= depth[t.name],
+                                                              -depth[i] if depth[i] > depth[t.name] else depth[i],
+                                                              cost[i]))
+                if cost[weakest] >= st.min_beyond:
                     for i in current:
                         ev = evidence[i, t.name]
                         ev.conditional = max(ev.conditional or 0.0, cost[i])
@@ -377,7 +392,7 @@ def _unmirror(p: Pipeline, targets: dict[str, _Target], parents: dict[str, list[
                 err, _ = fit(t, frozenset(group), rows_of)
                 without, _ = fit(t, frozenset(group) - {i}, rows_of)
                 cost = np.where(t.live, without - err, 0.0)
-                keep = [int(v) for v in np.flatnonzero(cost >= st.min_gain)]
+                keep = [int(v) for v in np.flatnonzero(cost >= st.min_beyond)]
                 if keep:
                     parents[j] = sorted(parents[j] + [i])
                     explains[j][i] = keep
@@ -414,9 +429,12 @@ def _classify(t: _Target, i: str, parents: list[str], variables: list[int], ev: 
               ) -> None:
     """Chain link or switch (step 5). A step *responds* to i where j's variables that i explains changed in a
     way the held-out model without i misses by `responds` of their spread and the model with i halves that
-    miss. A chain link is j's one parent, and j responds on at least `always` of the steps i moved, in every
-    demonstration where i moved (a switch shows whole demonstrations of i moving alone: the hand pressing
-    a button with the cup on the table)."""
+    miss. A chain link is j's one parent, j responds on at least `always` of the steps i moved, and no
+    demonstration where i moved is silent (j responding to under `silent` of its moves): a switch shows
+    whole demonstrations of i moving alone (the hand pressing a button with the cup on the table), and
+    a target with several parents is driven by each in turn. Not every move of a chain link's source
+    shows: a car driven by the stick does not change its course when the stick moves within its dead
+    zone."""
     group = next((g for g in _co_observed(t, parents, st) if i in g), [i])
     rows_of = frozenset(group)
     rows = _rows(t, rows_of)
@@ -446,7 +464,7 @@ def _classify(t: _Target, i: str, parents: list[str], variables: list[int], ev: 
     per_episode = [float(respond[moving & (groups == g)].mean()) for g in np.unique(groups[moving])
                    if (moving & (groups == g)).sum() >= st.min_moves]
     ev.always_active = (len(parents) == 1 and ev.active_share >= st.always
-                        and all(share >= 0.5 for share in per_episode))
+                        and all(share >= st.silent for share in per_episode))
 
 
 def _correlation(a: np.ndarray, b: np.ndarray) -> float:

@@ -215,7 +215,7 @@ def label_columns(raw: RawLog, p: Pipeline, objects: tuple[str, ...], grid: np.n
     """Add a sample-and-hold bool column per labelled edge the log covers, from its label topic or the
     sidecar (which wins for the edges it names); returns the edges."""
     tol = round(p.resample.tolerance_s * 1e9)
-    topics = raw.label_topics
+    topics = raw.label_topics if p.label_topics else {}
     named = set(sidecar.edges) if sidecar else set()
     where = str(sidecar_path(raw.path))
     for edge in sorted(named):

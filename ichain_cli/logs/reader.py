@@ -360,6 +360,8 @@ def check_log(raw: RawLog, p: Pipeline) -> list[Problem]:
             problems += _check_topic(topic, COMMAND_SCHEMA, p.command)
         elif name.startswith(INTERACTION_PREFIX):
             edge = name[len(INTERACTION_PREFIX):]
+            if not p.label_topics:
+                continue        # the spec's labels are its sidecars' alone (a discovered graph's)
             if edge not in p.edges:
                 problems.append(Problem(f"label for unknown edge '{edge}' ({did_you_mean(edge, p.edges)})",
                                         where=name))

@@ -148,6 +148,22 @@ def test_labels_sample_and_hold_with_the_timing_convention(tmp_path, water):
     assert transitions_driven == [1, 2, 3, 4, 7, 8]
 
 
+def test_a_spec_with_label_topics_off_reads_its_sidecars_alone(tmp_path, water):
+    # a discovered graph's spec (ichain discover --labels): the log labels an edge it lacks, and one it has
+    from ichain_cli.logs.labels import LabelFile, save_labels
+    from ichain_cli.spec import Interaction
+    labels = [("/ichain/interaction/dispense_button/tank", 2 * SEC, {"active": True}),
+              ("/ichain/interaction/hand/cup", 2 * SEC, {"active": True})]
+    log = foreign_log(tmp_path / "l.mcap", _water_state_msgs(6) + labels, pipeline="water_dispenser", source="robot")
+    found = water.model_copy(update={"interactions": [Interaction.model_validate({"from": "hand", "to": "cup"})]})
+    with pytest.raises(LogError, match="label for unknown edge 'dispense_button/tank'"):
+        read_episode(log, found)
+    sidecar_only = found.model_copy(update={"label_topics": False})
+    assert not read_episode(log, sidecar_only).frame["hand/cup"].any()     # the topic's True is passed over
+    save_labels(log, LabelFile(edges={"hand/cup": [(3.0, 4.0)]}))
+    assert list(read_episode(log, sidecar_only).frame["hand/cup"]) == [False, False, False, True, False, False]
+
+
 def test_commands_hold_until_the_next(tmp_path, car):
     msgs = [("/ichain/state/hand", grid(k), {"x": 0.0, "y": 0.0}) for k in range(6)]
     msgs += [("/ichain/command", grid(k), {"x": float(k), "y": 0.0}) for k in (0, 1, 4)]
