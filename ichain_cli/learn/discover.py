@@ -196,7 +196,7 @@ def discover(p: Pipeline, episodes: Sequence[Episode], settings: Settings = Sett
         if found == depth:
             break
         depth = found
-    _unmirror(p, targets, parents, explains, evidence, excluded, fit, settings)
+    _unmirror(p, targets, parents, explains, evidence, excluded, depth, fit, settings)
     for j, ps in parents.items():
         names = list(p.objects[j].variables)
         for i in ps:
@@ -338,10 +338,12 @@ def _eliminate(t: _Target, candidates: list[str], evidence: dict[tuple[str, str]
                 # of those the others explain, one farther from the robot than j goes first (j's own effects
                 # mirror it), the farthest first; then the one nearest the robot: an explanation the data give
                 # equally to the hand and to the joystick it moves is the joystick's (the chain's order)
-                weakest = min(sorted(current), key=lambda i: (cost[i] >= st.min_beyond, depth[i] <= depth[t.name],
+                # (beyond the others, a tenth of the variance; alone, as much as a candidate needs)
+                need = st.min_beyond if len(current) > 1 else st.min_gain
+                weakest = min(sorted(current), key=lambda i: (cost[i] >= need, depth[i] <= depth[t.name],
                                                               -depth[i] if depth[i] > depth[t.name] else depth[i],
                                                               cost[i]))
-                if cost[weakest] >= st.min_beyond:
+                if cost[weakest] >= need:
                     for i in current:
                         ev = evidence[i, t.name]
                         ev.conditional = max(ev.conditional or 0.0, cost[i])
@@ -373,16 +375,17 @@ def _depths(robot: str, parents: dict[str, list[str]], objects: list[str]) -> di
 
 def _unmirror(p: Pipeline, targets: dict[str, _Target], parents: dict[str, list[str]],
               explains: dict[str, dict[str, list[int]]], evidence: dict[tuple[str, str], Evidence],
-              excluded: dict[str, set[str]], fit, st: Settings) -> None:
+              excluded: dict[str, set[str]], depth: dict[str, int], fit, st: Settings) -> None:
     """Between two objects that drive each other (a cup pouring into a tank that fills it), each one's state
     at t+1 mirrors the other's change: the tank's loss is the cup's gain. A parent i of j that only j's
-    partner k explained away is kept where it explains j without k and does not itself drive k (without k
-    the hand, which tilts the cup, would explain the tank's gain too)."""
+    partner k explained away is kept where it explains j without k, unless it drives k from nearer the
+    robot (without the cup the hand, which tilts it, would explain the tank's gain too)."""
     for j, t in targets.items():
         for k in [k for k in parents[j] if j in parents.get(k, [])]:
-            for i in p.objects:
+            for i in sorted(p.objects, key=lambda o: -depth[o]):
                 ev = evidence.get((i, j))
-                if (ev is None or i in (j, k) or i in parents[j] or i in excluded[j] or i in parents.get(k, [])
+                if (ev is None or i in (j, k) or i in parents[j] or i in excluded[j]
+                        or (i in parents.get(k, []) and depth[i] < depth[k])
                         or ev.score < st.min_gain or ev.steps < st.min_rows
                         or i not in _reachable(p.robot, parents, j)):
                     continue

@@ -155,13 +155,13 @@ def test_labels_writes_a_sidecar_per_log_naming_the_discovered_switching_edges(t
     edges the discovery does not name."""
     logs = shutil.copytree(data_dir("sample_logs") / "water_dispenser", tmp_path / "logs")
     first = min(logs.glob("*.mcap"))
-    save_labels(first, LabelFile(edges={"hand/cup": [(0.0, 0.5)], "dispense_button/tank": [(1.0, 2.0)]}))
+    save_labels(first, LabelFile(edges={"hand/cup": [(0.0, 0.5)], "tank/power_button": [(1.0, 2.0)]}))
     out = tmp_path / "d.yaml"
     result = run("discover", "water_dispenser", logs, "--labels", "--out", out, "--json")
     assert result.exit_code == 0, result.output
     got = json.loads(result.stdout)
     switching = sorted(f"{e['from']}/{e['to']}" for e in got["edges"] if not e["always_active"])
-    assert "hand/cup" in switching and "dispense_button/tank" not in switching
+    assert "hand/cup" in switching and "tank/power_button" not in switching
     found = load_pipeline(out)
     assert sorted(found.labelled_edges) == switching
     assert sorted(got["labels"]) == sorted(str(sidecar_path(log)) for log in logs.glob("*.mcap"))
@@ -173,6 +173,6 @@ def test_labels_writes_a_sidecar_per_log_naming_the_discovered_switching_edges(t
         for intervals in labels.edges.values():
             assert all(0 <= a < b for a, b in intervals)
     kept = load_labels(first)
-    assert kept.edges["dispense_button/tank"] == [(1.0, 2.0)]          # not named by the discovery: kept
+    assert kept.edges["tank/power_button"] == [(1.0, 2.0)]          # not named by the discovery: kept
     assert kept.edges["hand/cup"] != [(0.0, 0.5)]                      # named: replaced by the proposal
     assert any(load_labels(log).edges["hand/cup"] for log in logs.glob("carry_cup-*.mcap"))
