@@ -56,12 +56,12 @@ class Settings:
     min_gain: float = 0.05      # a candidate explains this share of some variable's variance, held out
     min_beyond: float = 0.1     # ... and a parent this share beyond the target's other parents
     always: float = 0.5         # share of the parent's moving steps at which the target responds: a chain link
-    silent: float = 0.2         # ... and in no demonstration responds to fewer than this share of them
+    silent: float = 0.1         # ... and in no demonstration responds to fewer than this share of them
     moved: float = 0.01         # a variable changed when it moved by this share of its range
     responds: float = 0.1       # ... and the target responded where it changed by this share of its
                                 #     spread beyond what its other parents explain
     min_rows: int = 20          # transitions needed to test a pair
-    min_moves: int = 5          # moves of a parent in a demonstration that speak for it
+    min_moves: int = 10         # moves of a parent in a demonstration that speak for it
     trees: int = 30
     min_leaf: int = 2
     folds: int = 8              # folds, of whole demonstrations
