@@ -7,26 +7,32 @@ discovery in Bayesian networks). The method, measured on `bench/bench_discover.p
 1. **The model form of an edge** (Sect. 3.1, Eq. 1): j's change s_j(t+1) - s_j(t) from s_j(t) and the
    parents' s_i(t+1). Each object j other than the robot (driven by its command) is the target of a
    regression with a flexible learner (a ridge line and extremely randomised trees on its residuals, many
-   outputs at once, targets scaled by their spread); its error is held out by episode (folds are whole demonstrations, so a coupling must
-   hold in logs the learner did not see: a person's habit on one track is not a law).
+   outputs at once, targets scaled by their spread); its error is held out by whole demonstrations, so a
+   coupling must hold in logs the learner did not see (a person's habit on one track is not a law); the
+   folds are dealt over the demonstrations sorted by what moved in them, so that two showings of one
+   skill (the only two presses of a button) fall in different folds.
 2. **A candidate** i -> j: adding s_i(t+1) to j's passive regressors lowers the held-out error of some
    variable of j by at least `min_gain` of that variable's variance (its *score*).
-3. **Explained by the others** (a conditional-dependence test): of j's candidates, backward elimination
-   drops the one whose removal costs least, while that cost stays under `min_gain`: hand -> car goes when
-   the joystick explains the car as well without it. Of several the others explain, the one nearest the
-   robot (edges from it in the graph found so far; found again until the depths settle) goes first: an
-   explanation the data give the hand and the joystick it moves alike is the joystick's. Per variable of
-   j: the hand carries the food, and where it reaches says the door is open, but the door stops the heat.
-   Between two objects that drive each other, each one's next state mirrors the other's change (the
-   tank's loss is the cup's gain): a parent that only the partner explained away is kept (`_unmirror`).
+3. **Explained by the others** (a conditional-dependence test), per variable of j: backward elimination
+   over j's candidates drops, while some removal costs under `min_beyond` of the variance (under
+   `min_gain` for the last one left), one the others explain — hand -> car goes when the joystick explains
+   the car as well without it. Of several such, first one farther from the robot than j (j's own effects
+   mirror it), farthest first; then the one nearest the robot: an explanation the data give the hand and
+   the joystick it moves alike is the joystick's. Depths are first guessed from how well the robot's own
+   state explains each object, then taken from the graph found, until they settle. Per variable, because
+   a parent may drive some of j's variables and only stand in for another's effect on the rest (the hand
+   carries the food, and where it reaches says the door is open, but the door stops the heat). Between two
+   objects that drive each other each one's next state mirrors the other's change (the tank's loss is the
+   cup's gain): a parent that only the partner explained away is restored (`_unmirror`).
 4. **Outward from the robot**: an edge i -> j is kept only where the robot reaches i through kept edges
    without passing through j; one that points back inward is dropped and j re-examined without i
    (co-variation alone cannot give a direction: in the car game's human driving the joystick follows the
    car as much as it drives it, through the person; in the water dispenser the cup pours into the tank
    and the tank fills the cup, each reached from the hand on its own).
-5. **Chain link or switch**: on the larger half of i's moves (beyond `moved` of its range), whether j
-   changed in a way only i explains (`_classify`); an edge is always active where j has no other parent,
-   responds on at least `always` of them and is silent in no demonstration where i moved; else it switches.
+5. **Chain link or switch**: on the larger half of i's moves (beyond `moved` of its range, in the
+   variables of i whose moves go with j's changes), whether j changed in a way only i explains
+   (`_classify`); an edge is always active where j has no other parent, responds on at least `always` of
+   them and is silent in no demonstration where i moved; else it switches.
    Where it switches, labels come from the perturbed passive dynamics `learn.suggest` weighs.
 
 Pure: episodes in, a `Discovery` out; `cli/discover.py` reads logs and writes the spec and sidecars.
@@ -34,7 +40,7 @@ Pure: episodes in, a `Discovery` out; `cli/discover.py` reads logs and writes th
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -133,6 +139,10 @@ class _Target:
     move: dict[str, np.ndarray]         # object -> (n, d_i) how far each variable of s_i moved, as a share of
                                         # its range (NaN: not logged)
     live: np.ndarray                    # (d,) outputs that vary at all
+
+
+# (target, parents, the objects whose logged rows count) -> (held-out error per variable, predictions)
+Fit = Callable[["_Target", frozenset[str], frozenset[str]], tuple[np.ndarray, np.ndarray]]
 
 
 def discover(p: Pipeline, episodes: Sequence[Episode], settings: Settings = Settings()) -> Discovery:
@@ -321,7 +331,7 @@ def _fit_predict(X: np.ndarray, Y: np.ndarray, X_new: np.ndarray, st: Settings) 
             + trees.predict(X_new).reshape(len(X_new), -1))
 
 
-def _eliminate(t: _Target, candidates: list[str], evidence: dict[tuple[str, str], Evidence], fit,
+def _eliminate(t: _Target, candidates: list[str], evidence: dict[tuple[str, str], Evidence], fit: Fit,
                depth: dict[str, int], st: Settings) -> dict[str, list[int]]:
     """Backward elimination over j's candidate parents, per variable of j (step 3 of the method): {parent:
     the variables it is kept for}. Per variable, because a parent may drive some of j's variables and only
@@ -375,7 +385,7 @@ def _depths(robot: str, parents: dict[str, list[str]], objects: list[str]) -> di
 
 def _unmirror(p: Pipeline, targets: dict[str, _Target], parents: dict[str, list[str]],
               explains: dict[str, dict[str, list[int]]], evidence: dict[tuple[str, str], Evidence],
-              excluded: dict[str, set[str]], depth: dict[str, int], fit, st: Settings) -> None:
+              excluded: dict[str, set[str]], depth: dict[str, int], fit: Fit, st: Settings) -> None:
     """Between two objects that drive each other (a cup pouring into a tank that fills it), each one's state
     at t+1 mirrors the other's change: the tank's loss is the cup's gain. A parent i of j that only j's
     partner k explained away is kept where it explains j without k, unless it drives k from nearer the
@@ -428,7 +438,7 @@ def _reachable(robot: str, parents: dict[str, list[str]], avoiding: str) -> set[
     return reached
 
 
-def _classify(t: _Target, i: str, parents: list[str], variables: list[int], ev: Evidence, fit, st: Settings
+def _classify(t: _Target, i: str, parents: list[str], variables: list[int], ev: Evidence, fit: Fit, st: Settings
               ) -> None:
     """Chain link or switch (step 5). A step *responds* to i where j's variables that i explains changed in a
     way the held-out model without i misses by `responds` of their spread and the model with i halves that
