@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import os
 from pathlib import Path
 from typing import Any
@@ -17,14 +16,13 @@ from ichain_cli.cli.common import (
 )
 from ichain_cli.cli.label import accept_proposals, from_log_start
 from ichain_cli.errors import SpecError, UsageError
-from ichain_cli.learn.discover import Discovery, Evidence
+from ichain_cli.learn.discover import Discovery, Evidence, every_pair
 from ichain_cli.learn.discover import discover as discover_graph
 from ichain_cli.learn.suggest import suggest_labels
 from ichain_cli.logs.frames import Episode
 from ichain_cli.logs.labels import load_labels
 from ichain_cli.logs.reader import episode_from_log, expand_log_paths, read_raw
-from ichain_cli.logs.schemas import INTERACTION_PREFIX
-from ichain_cli.spec import EstimatorChoice, Interaction, Pipeline, load_pipeline
+from ichain_cli.spec import EstimatorChoice, Pipeline, load_pipeline
 from ichain_cli.yamlio import load_yaml
 
 
@@ -67,11 +65,11 @@ def discover(
     p = load_pipeline(pipeline)
     paths = _log_paths(p, logs)
     out = _check_out(p, out)
-    episodes, labelled = _read_unlabelled(p, paths, json_out)
+    episodes, starts, labelled = _read_unlabelled(p, paths, json_out)
     with stage("discovering the interaction graph", json_out):
         found = discover_graph(p, episodes)
     discovered = write_spec(p, found, out, len(paths), sidecar_labels=labels)
-    sidecars = write_labels(discovered, paths, json_out) if labels else []
+    sidecars = write_labels(discovered, paths, episodes, starts, json_out) if labels else []
     warning = None if labels else _unreadable_labels(discovered, out, labelled)
     if json_out:
         if warning:
@@ -109,19 +107,13 @@ def _log_paths(p: Pipeline, logs: list[str] | None) -> list[Path]:
     return expand_log_paths(logs)
 
 
-def every_pair(p: Pipeline) -> Pipeline:
-    """`p` with an edge, none always active, for every ordered pair of distinct objects: whatever edges a log's
-    label topics or sidecar name, it reads (discovery does not use them)."""
-    objects = list(p.objects)
-    return p.model_copy(update={"interactions": [Interaction.model_validate({"from": a, "to": b})
-                                                 for a in objects for b in objects if a != b]})
-
-
-def _read_unlabelled(p: Pipeline, paths: list[Path], quiet: bool) -> tuple[list[Episode], dict[str, set[str]]]:
-    """The logs as episodes of `every_pair(p)` (as `read_episode` reads them), and per edge the logs that
-    label it (a label topic or a sidecar)."""
+def _read_unlabelled(p: Pipeline, paths: list[Path], quiet: bool
+                     ) -> tuple[list[Episode], list[int], dict[str, set[str]]]:
+    """The logs as episodes of `every_pair(p)` (as `read_episode` reads them), each log's start (its earliest
+    message, as a sidecar's relative times count it), and per edge the logs that label it (a label topic or
+    a sidecar)."""
     spec = every_pair(p)
-    episodes = []
+    episodes, starts = [], []
     labelled: dict[str, set[str]] = {}
     with progress_bar(quiet) as bar:
         task = bar.add_task("reading logs", total=len(paths))
@@ -129,10 +121,12 @@ def _read_unlabelled(p: Pipeline, paths: list[Path], quiet: bool) -> tuple[list[
             raw = read_raw(path, decode=spec.source_topics)
             sidecar = load_labels(path)
             episodes.append(episode_from_log(raw, spec, sidecar))
+            span = raw.span_ns()
+            starts.append(span[0] if span else 0)
             for edge in set(raw.label_topics) | set(sidecar.edges if sidecar else ()):
                 labelled.setdefault(edge, set()).add(str(path))
             bar.advance(task)
-    return episodes, labelled
+    return episodes, starts, labelled
 
 
 def _unreadable_labels(discovered: Pipeline, out: Path, labelled: dict[str, set[str]]) -> str | None:
@@ -211,28 +205,18 @@ def write_spec(p: Pipeline, found: Discovery, out: Path, n_logs: int, sidecar_la
     return load_pipeline(out)
 
 
-def write_labels(p: Pipeline, paths: list[Path], quiet: bool) -> list[Path]:
+def write_labels(p: Pipeline, paths: list[Path], episodes: list[Episode], starts: list[int], quiet: bool
+                 ) -> list[Path]:
     """Proposed labels of `p`'s switching edges in each log's sidecar (as `ichain label --suggest --accept`), naming
     every one the log covers (an empty list where none is proposed): the sidecar wins over the log's label
-    topics for those. The logs are read without their label topics and sidecars: they may name edges `p` lacks,
-    and the proposals come from the states alone."""
+    topics for those. The proposals come from the episodes' states alone (`suggest_labels` reads no label
+    column), so the episodes discovery read serve, whatever edges their labels name."""
     if not p.labelled_edges:
         return []
-    reads: list[tuple[Path, Episode, int]] = []
-    with progress_bar(quiet) as bar:
-        task = bar.add_task("reading logs with the discovered graph", total=len(paths))
-        for path in paths:
-            raw = read_raw(path, decode=p.source_topics)
-            span = raw.span_ns()           # the log's start, as a sidecar's relative times count it
-            bare = dataclasses.replace(raw, topics={name: topic for name, topic in raw.topics.items()
-                                                    if not name.startswith(INTERACTION_PREFIX)})
-            reads.append((path, episode_from_log(bare, p), span[0] if span else 0))
-            bar.advance(task)
-    episodes = [ep for _, ep, _ in reads]
     written = []
     with progress_bar(quiet) as bar:
-        task = bar.add_task("suggesting labels", total=len(reads))
-        for path, ep, start in reads:
+        task = bar.add_task("suggesting labels", total=len(paths))
+        for path, ep, start in zip(paths, episodes, starts):
             proposed = suggest_labels(ep, p, context=episodes)
             if proposed:
                 written.append(accept_proposals(path, start, from_log_start(ep, start, proposed)))

@@ -145,6 +145,14 @@ class _Target:
 Fit = Callable[["_Target", frozenset[str], frozenset[str]], tuple[np.ndarray, np.ndarray]]
 
 
+def every_pair(p: Pipeline) -> Pipeline:
+    """`p` with an edge, none always active, for every ordered pair of distinct objects: the spec to read
+    logs for `discover` with, which reads whatever edges their label topics or sidecars name (and uses none)."""
+    objects = list(p.objects)
+    return p.model_copy(update={"interactions": [Interaction.model_validate({"from": a, "to": b})
+                                                 for a in objects for b in objects if a != b]})
+
+
 def discover(p: Pipeline, episodes: Sequence[Episode], settings: Settings = Settings()) -> Discovery:
     """The interaction graph of `p`'s objects from `episodes`' states (their labels and `p.interactions` are
     never read), by the method of the module docstring."""
@@ -252,9 +260,8 @@ def _target(p: Pipeline, j: str, episodes: Sequence[Episode], signature: np.ndar
                 parents[i].append(np.full((len(s), len(p.objects[i].variables)), np.nan))
     d = len(p.objects[j].variables)
     if not own:
-        empty = np.zeros((0, d))
-        return _Target(j, empty, empty, np.zeros(0, dtype=int), signature, {i: np.zeros((0, len(p.objects[i].variables)))
-                                                                  for i in parents}, {i: np.zeros(0) for i in parents},
+        none = {i: np.zeros((0, len(p.objects[i].variables))) for i in parents}
+        return _Target(j, np.zeros((0, d)), np.zeros((0, d)), np.zeros(0, dtype=int), signature, none, dict(none),
                        np.zeros(d, dtype=bool))
     dx = np.concatenate(change)
     spread = dx.std(axis=0)
@@ -487,4 +494,4 @@ def _correlation(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.corrcoef(a, b)[0, 1])
 
 
-__all__ = ["Discovery", "Evidence", "Settings", "discover"]
+__all__ = ["Discovery", "Evidence", "Settings", "discover", "every_pair"]

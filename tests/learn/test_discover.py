@@ -104,14 +104,12 @@ def test_objects_that_never_move_together_are_not_joined_and_nothing_is_asked_of
 
 @pytest.mark.slow
 def test_the_car_game_sample_logs_give_the_car_games_chain():
+    from ichain_cli.learn.discover import every_pair
     from ichain_cli.logs.reader import expand_log_paths, iter_episodes
-    from ichain_cli.spec import Interaction, load_pipeline
+    from ichain_cli.spec import load_pipeline
 
     p = load_pipeline("car_game")
-    objs = list(p.objects)
-    every_pair = p.model_copy(update={"interactions": [Interaction.model_validate({"from": a, "to": b})
-                                                       for a in objs for b in objs if a != b]})
-    episodes = list(iter_episodes(expand_log_paths([p.resolve(s) for s in p.sample_logs]), every_pair))
+    episodes = list(iter_episodes(expand_log_paths([p.resolve(s) for s in p.sample_logs]), every_pair(p)))
     d = discover(p, episodes)
     assert {e.name: e.always_active for e in d.edges} == {"hand/joystick": True, "joystick/car": True}
     json = d.as_json()
