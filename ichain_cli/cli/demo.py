@@ -11,6 +11,7 @@ from ichain_cli.cli.learning import fit_store
 from ichain_cli.cli.runs import ControllerOption, open_chain, run_job, track_job
 from ichain_cli.cli.sim import simulator_for
 from ichain_cli.errors import EXIT_FAILED
+from ichain_cli.learn.estimators import usable_cores
 from ichain_cli.execute import load_track
 from ichain_cli.plan.collapsed import TensorCache
 from ichain_cli.plan.follow import plan_levels
@@ -41,7 +42,7 @@ def demo(
     check_controller(controller_kind, "--controller")
     spec = load_pipeline("car_game")
     store = out / "store"
-    _, learned, _ = fit_store(spec, None, store, refit=False, quiet=json_out)
+    _, learned, _ = fit_store(spec, None, store, refit=False, quiet=json_out, jobs=usable_cores())
     if not json_out:
         err_console.print(f"learned {store}: fitted {len(learned.fitted)} models, reused {len(learned.reused)}")
     st, levels = open_chain(spec, store)

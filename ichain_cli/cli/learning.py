@@ -21,7 +21,7 @@ from ichain_cli.cli.common import (
     stage,
 )
 from ichain_cli.errors import UsageError
-from ichain_cli.learn.estimators import check_estimator_params
+from ichain_cli.learn.estimators import check_estimator_params, local_workers, usable_cores
 from ichain_cli.learn.evaluate import evaluate as evaluate_models
 from ichain_cli.learn.evaluate import models_to_score
 from ichain_cli.learn.distributed import cluster_client, fitting_on, parse_cluster, segment_on
@@ -109,16 +109,19 @@ def _edge_row(name: str, e: EdgeEntry) -> list[str]:
 
 
 def fit_store(spec: Pipeline, logs: list[str] | None, store: Path, *, refit: bool, quiet: bool,
-              recover: bool = False, cluster: str | None = None) -> tuple[Store, LearnResult, list[Path]]:
+              recover: bool = False, cluster: str | None = None, jobs: int = 1
+              ) -> tuple[Store, LearnResult, list[Path]]:
     """Read, segment, fit (reusing what the store already holds) and save: the work of `ichain learn`, in this
-    process or on a Dask cluster (`learn.distributed`: the same store). The store is held for the whole of
-    it: a second learner on the same store waits."""
+    process (with `jobs` worker processes for the slow families' fits, `estimators.local_workers`) or on a
+    Dask cluster (`learn.distributed`): the same store either way. The store is held for the whole of it: a
+    second learner on the same store waits."""
     check_estimator_params(spec)   # before the store is touched or any log read
     if cluster is not None:
         parse_cluster(cluster)
     with store_lock(store, on_wait=lambda: err_console.print(f"waiting for another ichain learn on {store} ...")):
         if cluster is None:
-            return _fit_store(spec, logs, store, refit=refit, quiet=quiet, recover=recover)
+            with local_workers(jobs):
+                return _fit_store(spec, logs, store, refit=refit, quiet=quiet, recover=recover)
         with contextlib.ExitStack() as stack:
             with stage(f"starting the cluster {cluster}", quiet):
                 client = stack.enter_context(cluster_client(cluster))
@@ -154,6 +157,10 @@ def learn(
                                 help="Read and fit on a Dask cluster (the `dask` extra): local:N starts N worker "
                                      "processes here, tcp://HOST:PORT uses a running `dask scheduler` (its workers "
                                      "must see the logs and the store at the same paths). The same store as without."),
+    jobs: int = typer.Option(None, "--jobs", "-j", min=1,
+                             help="Worker processes for the fits of the slow estimator families (boosted trees, "
+                                  "networks, Gaussian processes), forked from this one. Default: one per core; "
+                                  "1: everything in this process. The same store either way."),
     json_out: bool = JsonOption,
 ) -> None:
     """Segment the logs by interaction and fit every edge's models into a model store.
@@ -167,7 +174,8 @@ def learn(
     Example: ichain learn car_game --store stores/car
     """
     spec = load_pipeline(pipeline)
-    saved, result, paths = fit_store(spec, logs, store, refit=refit, quiet=json_out, recover=recover, cluster=cluster)
+    saved, result, paths = fit_store(spec, logs, store, refit=refit, quiet=json_out, recover=recover, cluster=cluster,
+                                     jobs=jobs or usable_cores())
     m = saved.manifest
     empty = [name for name, e in m.edges.items() if edge_status(e) == "no data"]
     for name in empty:

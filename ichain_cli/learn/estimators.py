@@ -7,9 +7,12 @@ decision tree per model. Classifiers are class-weighted, since activations are r
 
 from __future__ import annotations
 
+import multiprocessing
+import os
 import re
 import warnings
 from collections.abc import Callable, Iterator
+from concurrent.futures import Executor, ProcessPoolExecutor
 from contextlib import contextmanager
 from contextvars import ContextVar
 from dataclasses import dataclass
@@ -283,34 +286,55 @@ def _cross_validate(model: BaseEstimator, grid: dict[str, list[Any]], X: np.ndar
     """(the grid's best parameters, the out-of-fold predictions made with them): GridSearchCV's choice —
     the best mean of `score` over the folds, the first of equals, a candidate that cannot be fitted passed
     over — from the same fits that give the predictions, where GridSearchCV then cross_val_predict fit
-    the chosen candidate's folds twice. Every (candidate, fold) fit is one joblib task: in this process, or,
-    for a `slow` family inside `folds_as_tasks` (a Dask cluster's joblib backend), all of them at once."""
+    the chosen candidate's folds twice."""
+    return _start_cross_validation(model, grid, X, y, folds, slow)(score)
+
+
+def _start_cross_validation(model: BaseEstimator, grid: dict[str, list[Any]], X: np.ndarray, y: np.ndarray,
+                            folds: Any, slow: bool = False
+                            ) -> Callable[[Callable[[np.ndarray, np.ndarray], float]], tuple[dict[str, Any], np.ndarray]]:
+    """`_cross_validate` begun: every (candidate, fold) fit is one task — for a `slow` family inside
+    `folds_as_tasks` (a Dask cluster's joblib backend), all of them at once; inside `local_workers`, sent to
+    the worker processes now, so that other work (another family's folds) runs beside them; else in this
+    process. The returned function waits for the fits and makes the choice by its `score`."""
     splits = list(folds.split(X, y))
     candidates = list(ParameterGrid(grid))
+    pool = _LOCAL_POOL.get() if _FOLD_BACKEND.get() is None else None
     if _is_plain_polynomial(model, grid):
         predictions = _polynomial_fold_predictions(model, candidates, X, y, splits)
+        gather: Callable[[], list[Any]] = lambda: predictions  # noqa: E731
+    elif pool is not None:
+        futures = [pool.submit(_fold_prediction, clone(model).set_params(**candidate), X, y, train, test)
+                   for candidate in candidates for train, test in splits]
+        gather = lambda: [f.result() for f in futures]  # noqa: E731
     else:
-        backend = _FOLD_BACKEND.get() if slow else None
-        with parallel_config(backend=backend or "sequential", n_jobs=-1 if backend else 1):
-            predictions = Parallel()(delayed(_fold_prediction)(clone(model).set_params(**candidate), X, y, train, test)
-                                     for candidate in candidates for train, test in splits)
-    best: tuple[float, dict[str, Any], np.ndarray] | None = None
-    for c, candidate in enumerate(candidates):
-        parts = predictions[c * len(splits):(c + 1) * len(splits)]
-        failed = next((p for p in parts if isinstance(p, ValueError)), None)
-        if failed is not None:
-            if len(candidates) == 1:
-                raise failed
-            continue            # GridSearchCV's error_score=nan: a candidate that cannot be fitted is passed over
-        oof = np.empty((len(X), *parts[0].shape[1:]), dtype=parts[0].dtype)
-        for (_, test), part in zip(splits, parts):
-            oof[test] = part
-        mean = float(np.mean([score(y[test], oof[test]) for _, test in splits]))
-        if best is None or mean > best[0]:
-            best = (mean, candidate, oof)
-    if best is None:
-        raise ValueError("no candidate of the cross-validation grid could be fitted")
-    return best[1], best[2]
+        def gather() -> list[Any]:
+            backend = _FOLD_BACKEND.get() if slow else None
+            with parallel_config(backend=backend or "sequential", n_jobs=-1 if backend else 1):
+                return Parallel()(delayed(_fold_prediction)(clone(model).set_params(**candidate), X, y, train, test)
+                                  for candidate in candidates for train, test in splits)
+
+    def choose(score: Callable[[np.ndarray, np.ndarray], float]) -> tuple[dict[str, Any], np.ndarray]:
+        predictions = gather()
+        best: tuple[float, dict[str, Any], np.ndarray] | None = None
+        for c, candidate in enumerate(candidates):
+            parts = predictions[c * len(splits):(c + 1) * len(splits)]
+            failed = next((p for p in parts if isinstance(p, ValueError)), None)
+            if failed is not None:
+                if len(candidates) == 1:
+                    raise failed
+                continue            # GridSearchCV's error_score=nan: a candidate that cannot be fitted is passed over
+            oof = np.empty((len(X), *parts[0].shape[1:]), dtype=parts[0].dtype)
+            for (_, test), part in zip(splits, parts):
+                oof[test] = part
+            mean = float(np.mean([score(y[test], oof[test]) for _, test in splits]))
+            if best is None or mean > best[0]:
+                best = (mean, candidate, oof)
+        if best is None:
+            raise ValueError("no candidate of the cross-validation grid could be fitted")
+        return best[1], best[2]
+
+    return choose
 
 
 def _fold_prediction(model: BaseEstimator, X: np.ndarray, y: np.ndarray, train: np.ndarray, test: np.ndarray
@@ -405,6 +429,32 @@ def folds_as_tasks(backend: str) -> Iterator[None]:
         _FOLD_BACKEND.reset(token)
 
 
+def usable_cores() -> int:
+    """The cores this process may run on (its affinity, where the platform tells it)."""
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+
+
+_LOCAL_POOL: ContextVar[Executor | None] = ContextVar("local_pool", default=None)
+
+
+@contextmanager
+def local_workers(n: int) -> Iterator[None]:
+    """Within it, the slow families' cross-validation fits run in `n` worker processes forked
+    from this one (`ichain learn --jobs`): forked, so they start with this process's imports (a fresh
+    interpreter spends seconds importing scikit-learn, more than the fits it would take over) and its
+    one-thread limit on BLAS and OpenMP. Every fit is the one this process would make, so the store is the
+    same. With n < 2, or where processes cannot be forked, everything stays in this process."""
+    if n < 2 or "fork" not in multiprocessing.get_all_start_methods():
+        yield
+        return
+    with ProcessPoolExecutor(max_workers=n, mp_context=multiprocessing.get_context("fork")) as pool:
+        token = _LOCAL_POOL.set(pool)
+        try:
+            yield
+        finally:
+            _LOCAL_POOL.reset(token)
+
+
 def _neg_mse(y: np.ndarray, pred: np.ndarray) -> float:
     return -float(mean_squared_error(y, pred))
 
@@ -413,33 +463,50 @@ def fit_regressor(name: str, params: dict[str, Any], X: np.ndarray, Y: np.ndarra
                   types: list[Variable], own: int = 0) -> FittedRegressor:
     """Fit with hyper-parameters by K-fold cross-validation; noise from out-of-fold residuals. `own`: how
     many leading columns of X are the level's own state (a forward model's s_j(t))."""
+    return _start_regressor(name, params, X, Y, types, own)()
+
+
+def _start_regressor(name: str, params: dict[str, Any], X: np.ndarray, Y: np.ndarray, types: list[Variable],
+                     own: int = 0) -> Callable[[], FittedRegressor]:
+    """`fit_regressor` begun: the cross-validation started (inside `local_workers`, a slow family's folds sent
+    to the workers), so that several families' folds run at once; what it returns waits for them and makes
+    the final fit here. Here, not in a worker: a model that came back from another process holds other
+    objects' identities (strings shared or not), so its skops file, and the store, would differ in bytes."""
     model, grid = regressor(name, params, X.shape[1], len(X), own)
     folds = KFold(n_splits=min(5, len(X)), shuffle=True, random_state=SEED)
-    with _quiet():
-        best, raw = _cross_validate(model, grid, X, Y, folds, _neg_mse, slow=name in SLOW_FAMILIES)
-        oof = postprocess(raw, types)
-        model.set_params(**best)
-        model.fit(X, Y)
-    residual = Y - oof
-    cov = np.atleast_2d(np.cov(residual, rowvar=False)) if len(X) > 1 else np.zeros((Y.shape[1], Y.shape[1]))
-    chosen = {k.split("__")[-1]: v for k, v in best.items()}
-    if "transformers" in chosen:
-        chosen["inputs"] = chosen.pop("transformers")[0][0]
-    return FittedRegressor(model, chosen, oof, cov)
+    choose = _start_cross_validation(model, grid, X, Y, folds, slow=name in SLOW_FAMILIES)
+
+    def finish() -> FittedRegressor:
+        with _quiet():
+            best, raw = choose(_neg_mse)
+            oof = postprocess(raw, types)
+            model.set_params(**best)
+            model.fit(X, Y)
+        residual = Y - oof
+        cov = np.atleast_2d(np.cov(residual, rowvar=False)) if len(X) > 1 else np.zeros((Y.shape[1], Y.shape[1]))
+        chosen = {k.split("__")[-1]: v for k, v in best.items()}
+        if "transformers" in chosen:
+            chosen["inputs"] = chosen.pop("transformers")[0][0]
+        return FittedRegressor(model, chosen, oof, cov)
+
+    return finish
 
 
 def choose_regressor(names: str | list[str], params: dict[str, Any], X: np.ndarray, Y: np.ndarray,
                      types: list[Variable], own: int = 0) -> tuple[str, FittedRegressor, dict[str, float]]:
     """(the estimator, fitted, and every candidate's cross-validated error) for one estimator or the best of a
     list. `params` holds the keys all candidates share and, under a candidate's name, its own. The error
-    compared is the out-of-fold mean squared error, each output scaled by its variance."""
+    compared is the out-of-fold mean squared error, each output scaled by its variance. Inside
+    `local_workers` every slow family's folds go to the workers at once, and a family's final fit here runs
+    beside the next family's folds."""
     names = [names] if isinstance(names, str) else list(names)
     shared = {k: v for k, v in params.items() if k not in names}
     scale = np.maximum(np.var(Y, axis=0), 1e-12)
+    started = [_start_regressor(name, {**shared, **params.get(name, {})}, X, Y, types, own) for name in names]
     best: tuple[str, FittedRegressor] | None = None
     scores: dict[str, float] = {}
-    for name in names:
-        fitted = fit_regressor(name, {**shared, **params.get(name, {})}, X, Y, types, own)
+    for name, finish in zip(names, started):
+        fitted = finish()
         scores[name] = float(np.mean(np.mean((Y - fitted.oof) ** 2, axis=0) / scale))
         if best is None or scores[name] < scores[best[0]]:
             best = (name, fitted)

@@ -129,3 +129,21 @@ def test_an_edge_learned_from_nothing_is_no_data_not_fitted(tmp_path):
     again = run("learn", "water_dispenser", *logs, "--store", tmp_path / "store", "--json")
     status = {f"{e['from']}/{e['to']}": e["status"] for e in json.loads(again.stdout)["edges"]}
     assert status["hand/cup"] == "reused" and status["hand/dispense_button"] == "no data"
+
+
+def test_one_process_learns_the_store_that_forked_workers_learn(tmp_path, learned_car_store):
+    """`--jobs 1` against the default (a worker process per core for the slow families' folds): the
+    manifest and every model file byte for byte."""
+    done = run("learn", "car_game", "--store", tmp_path / "s", "--jobs", "1", "--json")
+    assert done.exit_code == 0, done.output
+    files = {f.relative_to(tmp_path / "s"): f.read_bytes() for f in sorted((tmp_path / "s").rglob("*")) if f.is_file()
+             and "cache" not in f.parts and not f.name.startswith(".")}
+    theirs = {f.relative_to(learned_car_store): f.read_bytes() for f in sorted(learned_car_store.rglob("*"))
+              if f.is_file() and "cache" not in f.parts and not f.name.startswith(".")}
+    assert files.keys() == theirs.keys() and files == theirs
+
+
+def test_no_workers_is_refused(tmp_path):
+    done = run("learn", "car_game", "--store", tmp_path / "s", "--jobs", "0")
+    assert done.exit_code == 2 and "--jobs" in done.output
+    assert not (tmp_path / "s").exists()

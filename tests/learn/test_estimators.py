@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from ichain_cli import spec
+from ichain_cli.learn import estimators
 from ichain_cli.learn.estimators import CLASSIFIERS, REGRESSORS, classifier, regressor
 
 
@@ -120,3 +121,33 @@ def test_a_polynomial_the_spec_changed_beyond_degree_and_alpha_is_fitted_by_scik
     assert not _is_plain_polynomial(model, grid)
     model, grid = regressor("polynomial", {"degree": [1, 2], "alpha": 0.5}, 3, 100)
     assert _is_plain_polynomial(model, grid)
+
+
+def test_folds_in_forked_workers_give_the_fits_of_one_process():
+    """`local_workers` (ichain learn --jobs): the slow families' and the classifiers' folds in two forked
+    processes, every family chosen and fitted as in this process, to the bit."""
+    rng = np.random.default_rng(3)
+    X = rng.uniform(-1, 1, (120, 2))
+    Y = np.column_stack([np.clip(3 * X[:, 0], -1, 1), np.abs(X[:, 1])]) + rng.normal(0, 0.01, (120, 2))
+    types = [spec.Variable(type="float", range=(-2.0, 2.0))] * 2
+    families = ["gradient_boosting", "mlp", "polynomial"]
+    params = {"gradient_boosting": {"min_samples_leaf": [20, 5], "max_iter": [30]}, "mlp": {"width": 8}}
+    labels = X[:, 0] + 0.3 * X[:, 1] > 0.2
+    alone = estimators.choose_regressor(families, params, X, Y, types)
+    alone_classifier = estimators.fit_classifier("logistic", {}, X, labels)
+    with estimators.local_workers(2):
+        assert estimators._LOCAL_POOL.get() is not None
+        pooled = estimators.choose_regressor(families, params, X, Y, types)
+        pooled_classifier = estimators.fit_classifier("logistic", {}, X, labels)
+    assert estimators._LOCAL_POOL.get() is None
+    assert pooled[0] == alone[0] and pooled[2] == alone[2]          # the same choice from the same errors
+    assert pooled[1].params == alone[1].params
+    np.testing.assert_array_equal(pooled[1].oof, alone[1].oof)
+    np.testing.assert_array_equal(pooled[1].model.predict(X), alone[1].model.predict(X))
+    np.testing.assert_array_equal(pooled_classifier.oof, alone_classifier.oof)
+    assert pooled_classifier.params == alone_classifier.params
+
+
+def test_one_worker_is_this_process():
+    with estimators.local_workers(1):
+        assert estimators._LOCAL_POOL.get() is None
