@@ -40,6 +40,7 @@ Pure: episodes in, a `Discovery` out; `cli/discover.py` reads logs and writes th
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
@@ -215,6 +216,7 @@ def discover(p: Pipeline, episodes: Sequence[Episode], settings: Settings = Sett
             break
         depth = found
     _unmirror(p, targets, parents, explains, evidence, excluded, depth, fit, settings)
+    _prune(targets, parents, explains, evidence, fit, settings)
     for j, ps in parents.items():
         names = list(p.objects[j].variables)
         for i in ps:
@@ -397,7 +399,7 @@ def _unmirror(p: Pipeline, targets: dict[str, _Target], parents: dict[str, list[
     at t+1 mirrors the other's change: the tank's loss is the cup's gain. A parent i of j that only j's
     partner k explained away is kept where it explains j without k, unless it drives k from nearer the
     robot (without the cup the hand, which tilts it, would explain the tank's gain too)."""
-    for j, t in targets.items():
+    for j, t in sorted(targets.items(), key=lambda jt: -depth[jt[0]]):
         for k in [k for k in parents[j] if j in parents.get(k, [])]:
             for i in sorted(p.objects, key=lambda o: -depth[o]):
                 ev = evidence.get((i, j))
@@ -417,6 +419,47 @@ def _unmirror(p: Pipeline, targets: dict[str, _Target], parents: dict[str, list[
                     parents[j] = sorted(parents[j] + [i])
                     explains[j][i] = keep
                     ev.conditional = float(cost.max())
+
+
+def _prune(targets: dict[str, _Target], parents: dict[str, list[str]], explains: dict[str, dict[str, list[int]]],
+           evidence: dict[tuple[str, str], Evidence], fit: Fit, st: Settings) -> None:
+    """The sparsest graph: an edge i -> j goes where i reaches another parent k of j through kept edges and
+    j's other parents explain each of the variables i was kept for as well (within `min_beyond`) — i still
+    drives j, through k (hand -> car through the joystick; the dispense button warms the cup through the
+    tank that fills it with hot water). The smallest loss first, then again. "As well" is the best held-out
+    error of any subset of j's parents, with i against without: a flexible learner given one more input it
+    cannot use can do worse, so comparing the two full sets would call i needed for what an extra input
+    cost. Elimination judged each variable from its own order of removals, so it may keep a parent for a
+    variable that a parent kept for others explains too. A parent that reaches no other parent of j is
+    left: nothing else carries its effect."""
+    for j, t in targets.items():
+        while len(parents[j]) > 1:
+            group = next((g for g in _co_observed(t, parents[j], st) if len(g) == len(parents[j])), None)
+            if group is None:
+                break
+            mediated = [i for i in group if set(parents[j]) - {i} & _reachable(i, parents, j)]
+            if not mediated:
+                break
+            rows_of = frozenset(group)
+            errors = {frozenset(s): fit(t, frozenset(s), rows_of)[0]
+                      for k in range(len(group) + 1) for s in itertools.combinations(sorted(group), k)}
+            best = np.min(np.stack(list(errors.values())), axis=0)
+            loss = {i: float(max(np.min(np.stack([e for s, e in errors.items() if i not in s]), axis=0)[v] - best[v]
+                                 for v in explains[j][i])) for i in mediated}
+            i = min(sorted(loss), key=lambda o: loss[o])
+            if loss[i] >= st.min_beyond:
+                break
+            parents[j].remove(i)
+            freed = explains[j].pop(i)
+            # a freed variable goes to the parents of the best subset without i
+            for v in freed:
+                subset = min((s for s in errors if i not in s), key=lambda s: (errors[s][v], len(s), sorted(s)))
+                for k in subset:
+                    if v not in explains[j][k]:
+                        explains[j][k] = sorted(explains[j][k] + [v])
+            evidence[i, j].reason = (f"explained as well by {', '.join(parents[j])}, which {i} drives: "
+                                     f"{i} reaches {j} through them")
+            evidence[i, j].conditional = loss[i]
 
 
 def _co_observed(t: _Target, candidates: list[str], st: Settings) -> list[list[str]]:
