@@ -17,8 +17,8 @@ discovery in Bayesian networks). The method, measured on `bench/bench_discover.p
    over j's candidates drops, while some removal costs under `min_beyond` of the variance (under
    `min_gain` for the last one left), one the others explain — hand -> car goes when the joystick explains
    the car as well without it. Of several such, first one farther from the robot than j (j's own effects
-   mirror it), farthest first; then the one nearest the robot: an explanation the data give the hand and
-   the joystick it moves alike is the joystick's. Depths are first guessed from how well the robot's own
+   mirror it), farthest first; then the one whose removal costs least (plain backward elimination: of a
+   hand and the joystick it moves, the one that explains the car worse). Depths are first guessed from how well the robot's own
    state explains each object, then taken from the graph found, until they settle. Per variable, because
    a parent may drive some of j's variables and only stand in for another's effect on the rest (the hand
    carries the food, and where it reaches says the door is open, but the door stops the heat). Between two
@@ -355,12 +355,13 @@ def _eliminate(t: _Target, candidates: list[str], evidence: dict[tuple[str, str]
                 err, _ = fit(t, frozenset(current), rows_of)
                 cost = {i: float(fit(t, frozenset(current - {i}), rows_of)[0][v] - err[v]) for i in current}
                 # of those the others explain, one farther from the robot than j goes first (j's own effects
-                # mirror it), the farthest first; then the one nearest the robot: an explanation the data give
-                # equally to the hand and to the joystick it moves is the joystick's (the chain's order)
-                # (beyond the others, a tenth of the variance; alone, as much as a candidate needs)
+                # mirror it), the farthest first; then the one whose removal costs least (a rule that took
+                # the one nearest the robot instead lost a hand's own switches to objects it also moves:
+                # dev family recall 0.76, against 0.81) (beyond the others, a tenth of the variance; alone,
+                # as much as a candidate needs)
                 need = st.min_beyond if len(current) > 1 else st.min_gain
                 weakest = min(sorted(current), key=lambda i: (cost[i] >= need, depth[i] <= depth[t.name],
-                                                              -depth[i] if depth[i] > depth[t.name] else depth[i],
+                                                              -depth[i] if depth[i] > depth[t.name] else 0,
                                                               cost[i]))
                 if cost[weakest] >= need:
                     for i in current:

@@ -115,3 +115,49 @@ def test_the_car_game_sample_logs_give_the_car_games_chain():
     json = d.as_json()
     assert json["pipeline"] == "car_game" and {e["from"] for e in json["edges"]} == {"hand", "joystick"}
     assert all({"from", "to", "always_active", "score"} <= set(e) for e in json["edges"] + json["rejected"])
+
+
+def _pruned(parents: dict[str, list[str]], explains: dict[str, dict[str, list[int]]],
+            errors: dict[frozenset[str], list[float]]) -> tuple[dict[str, list[str]], dict[str, dict[str, list[int]]],
+                                                                dict[tuple[str, str], str]]:
+    """`_prune` on one target, "cup", whose held-out errors per parent set are `errors` (a table, not a fit)."""
+    from ichain_cli.learn import discover as d
+    objects = {o for ps in parents.values() for o in ps} | set(parents)
+    n = 30
+    t = d._Target("cup", np.zeros((n, 2)), np.zeros((n, 2)), np.zeros(n, dtype=int), np.zeros((1, 1)),
+                  {o: np.zeros((n, 1)) for o in objects if o != "cup"}, {}, np.ones(2, dtype=bool))
+    evidence = {(i, j): d.Evidence(i, j, 0.5, [], n) for j, ps in parents.items() for i in ps}
+    d._prune({"cup": t}, parents, explains, evidence,
+             lambda target, ps, rows_of: (np.array(errors[frozenset(ps)]), np.zeros((n, 2))), Settings())
+    return parents, explains, {k: e.reason for k, e in evidence.items() if e.reason}
+
+
+def _table(**rows: list[float]) -> dict[frozenset[str], list[float]]:
+    return {frozenset(k.split("_")) - {"none"}: v for k, v in rows.items()}
+
+
+def test_a_parent_that_drives_the_target_through_another_of_its_parents_goes_where_that_one_explains_as_well():
+    # the button fills the cup through the tank; with the tank, the button adds 0.04 to the temperature (1)
+    errors = _table(none=[0.9, 0.9], hand=[0.5, 0.9], tank=[0.8, 0.40], button=[0.9, 0.38], hand_tank=[0.3, 0.45],
+                    hand_button=[0.5, 0.40], button_tank=[0.8, 0.36], button_hand_tank=[0.3, 0.37])
+    parents, explains, reasons = _pruned({"cup": ["button", "hand", "tank"], "tank": ["button"], "button": ["hand"]},
+                                         {"cup": {"hand": [0], "tank": [1], "button": [1]}}, errors)
+    assert parents["cup"] == ["hand", "tank"] and explains["cup"] == {"hand": [0], "tank": [1]}
+    assert "button reaches cup through them" in reasons["button", "cup"]
+
+
+def test_a_parent_that_reaches_no_other_parent_stays_even_where_the_others_explain_as_well():
+    # the door stops the heat, but the data say as much through the button: nothing carries the door's effect
+    errors = _table(none=[0.9, 0.9], hand=[0.5, 0.9], door=[0.9, 0.40], button=[0.9, 0.38], door_hand=[0.5, 0.40],
+                    button_hand=[0.5, 0.38], button_door=[0.9, 0.37], button_door_hand=[0.5, 0.37])
+    parents, _, reasons = _pruned({"cup": ["button", "door", "hand"], "door": ["hand"], "button": ["hand"]},
+                                  {"cup": {"hand": [0], "door": [1], "button": [1]}}, errors)
+    assert parents["cup"] == ["button", "door", "hand"] and not reasons
+
+
+def test_a_mediated_parent_that_explains_more_than_the_others_stays():
+    errors = _table(none=[0.9, 0.9], hand=[0.5, 0.9], tank=[0.8, 0.60], button=[0.9, 0.38], hand_tank=[0.3, 0.6],
+                    hand_button=[0.5, 0.40], button_tank=[0.8, 0.36], button_hand_tank=[0.3, 0.37])
+    parents, _, _ = _pruned({"cup": ["button", "hand", "tank"], "tank": ["button"], "button": ["hand"]},
+                            {"cup": {"hand": [0], "tank": [1], "button": [1]}}, errors)
+    assert parents["cup"] == ["button", "hand", "tank"]      # without it the best is 0.6 against 0.36
