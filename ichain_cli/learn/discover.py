@@ -61,7 +61,7 @@ class Settings:
     """Knobs of `discover`; the defaults are the documented method."""
 
     min_gain: float = 0.05      # a candidate explains this share of some variable's variance, held out
-    min_beyond: float = 0.1     # ... and a parent this share beyond the target's other parents
+    min_beyond: float = 0.075   # ... and a parent this share beyond the target's other parents
     always: float = 0.5         # share of the parent's moving steps at which the target responds: a chain link
     silent: float = 0.1         # ... and in no demonstration responds to fewer than this share of them
     moved: float = 0.01         # a variable changed when it moved by this share of its range
@@ -357,7 +357,7 @@ def _eliminate(t: _Target, candidates: list[str], evidence: dict[tuple[str, str]
                 # of those the others explain, one farther from the robot than j goes first (j's own effects
                 # mirror it), the farthest first; then the one whose removal costs least (a rule that took
                 # the one nearest the robot instead lost a hand's own switches to objects it also moves:
-                # dev family recall 0.76, against 0.81) (beyond the others, a tenth of the variance; alone,
+                # dev family recall 0.76, against 0.81) (beyond the others, `min_beyond` of the variance; alone,
                 # as much as a candidate needs)
                 need = st.min_beyond if len(current) > 1 else st.min_gain
                 weakest = min(sorted(current), key=lambda i: (cost[i] >= need, depth[i] <= depth[t.name],
