@@ -438,7 +438,7 @@ def _prune(targets: dict[str, _Target], parents: dict[str, list[str]], explains:
             group = next((g for g in _co_observed(t, parents[j], st) if len(g) == len(parents[j])), None)
             if group is None:
                 break
-            mediated = [i for i in group if set(parents[j]) - {i} & _reachable(i, parents, j)]
+            mediated = [i for i in group if (set(parents[j]) - {i}) & _reachable(i, parents, j)]
             if not mediated:
                 break
             rows_of = frozenset(group)
