@@ -136,11 +136,13 @@ def test_one_process_learns_the_store_that_forked_workers_learn(tmp_path, learne
     manifest and every model file byte for byte."""
     done = run("learn", "car_game", "--store", tmp_path / "s", "--jobs", "1", "--json")
     assert done.exit_code == 0, done.output
-    files = {f.relative_to(tmp_path / "s"): f.read_bytes() for f in sorted((tmp_path / "s").rglob("*")) if f.is_file()
-             and "cache" not in f.parts and not f.name.startswith(".")}
-    theirs = {f.relative_to(learned_car_store): f.read_bytes() for f in sorted(learned_car_store.rglob("*"))
-              if f.is_file() and "cache" not in f.parts and not f.name.startswith(".")}
-    assert files.keys() == theirs.keys() and files == theirs
+
+    def files(root):
+        return {f.relative_to(root): f.read_bytes() for f in sorted(root.rglob("*"))
+                if f.is_file() and "cache" not in f.parts and not f.name.startswith(".")}
+
+    ours, theirs = files(tmp_path / "s"), files(learned_car_store)
+    assert ours.keys() == theirs.keys() and ours == theirs
 
 
 def test_no_workers_is_refused(tmp_path):
