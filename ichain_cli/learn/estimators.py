@@ -12,7 +12,8 @@ import os
 import re
 import warnings
 from collections.abc import Callable, Iterator
-from concurrent.futures import Executor, ProcessPoolExecutor
+from concurrent.futures import Executor, Future, ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from contextlib import contextmanager
 from contextvars import ContextVar
 from dataclasses import dataclass
@@ -46,7 +47,7 @@ from sklearn.pipeline import Pipeline
 from sklearn.preprocessing import PolynomialFeatures, StandardScaler
 from sklearn.tree import DecisionTreeClassifier, DecisionTreeRegressor
 
-from ichain_cli.errors import SpecError, did_you_mean, first_of
+from ichain_cli.errors import EXIT_FAILED, IchainError, SpecError, did_you_mean, first_of
 from ichain_cli.spec import CLASSIFIERS as CLASSIFIER_NAMES
 from ichain_cli.spec import ESTIMATORS as ESTIMATOR_NAMES
 from ichain_cli.spec import Pipeline as SpecPipeline
@@ -306,7 +307,7 @@ def _start_cross_validation(model: BaseEstimator, grid: dict[str, list[Any]], X:
     elif pool is not None:
         futures = [pool.submit(_fold_prediction, clone(model).set_params(**candidate), X, y, train, test)
                    for candidate in candidates for train, test in splits]
-        gather = lambda: [f.result() for f in futures]  # noqa: E731
+        gather = lambda: _results(futures)  # noqa: E731
     else:
         def gather() -> list[Any]:
             backend = _FOLD_BACKEND.get() if slow else None
@@ -454,6 +455,21 @@ def local_workers(n: int) -> Iterator[None]:
             yield
         finally:
             _LOCAL_POOL.reset(token)
+
+
+class WorkerError(IchainError):
+    """A worker process of `local_workers` that died (killed, or out of memory) before its fits were done."""
+
+    exit_code = EXIT_FAILED
+
+
+def _results(futures: list[Future[Any]]) -> list[Any]:
+    try:
+        return [f.result() for f in futures]
+    except BrokenProcessPool as err:
+        raise WorkerError("a worker process died before its cross-validation fits were done (killed, or out "
+                          "of memory); nothing was written to the store", where="--jobs",
+                          hint="run it again, or with --jobs 1 to fit in one process") from err
 
 
 def _neg_mse(y: np.ndarray, pred: np.ndarray) -> float:

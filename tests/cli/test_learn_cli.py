@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from conftest import SEC, foreign_log
+from conftest import FIXTURES, SEC, foreign_log
 from ichain_cli.cli import app
 from ichain_cli.resources import data_dir
 
@@ -149,3 +149,15 @@ def test_no_workers_is_refused(tmp_path):
     done = run("learn", "car_game", "--store", tmp_path / "s", "--jobs", "0")
     assert done.exit_code == 2 and "--jobs" in done.output
     assert not (tmp_path / "s").exists()
+
+
+def test_a_worker_that_dies_is_one_line_and_the_store_is_not_written(tmp_path, monkeypatch):
+    from ichain_cli.learn import estimators
+    monkeypatch.syspath_prepend(str(FIXTURES))
+    import dying_fit     # by name, so the worker processes (forked after this) find it
+    monkeypatch.setattr(estimators, "_fold_prediction", dying_fit.die)
+    done = run("learn", "car_game", "--store", tmp_path / "s", "--jobs", "2")
+    assert done.exit_code == 1
+    assert "--jobs: a worker process died before its cross-validation fits were done" in done.stderr
+    assert "Traceback" not in done.output and len(done.stderr.strip().splitlines()) <= 2
+    assert not (tmp_path / "s" / "manifest.json").exists()
