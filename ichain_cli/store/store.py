@@ -106,7 +106,9 @@ def _reproducible(data: bytes) -> bytes:
             return out
         return [renumber(v) for v in node] if isinstance(node, list) else node
 
-    schema = json.dumps(renumber(tree), indent=2).encode()
+    # compact: the indented form skops writes is for people, and took 10x as long to encode (0.37 of
+    # 0.41 s for the dispenser's 34 models)
+    schema = json.dumps(renumber(tree), separators=(",", ":")).encode()
     renamed = {(f"{order[int(name[:-4])]}.npy" if name[:-4].isdigit() and int(name[:-4]) in order else name): m
                for name, m in members.items()}
     out = io.BytesIO()
