@@ -1,11 +1,12 @@
 """Structure discovery on random interaction graphs (issue #21): precision and recall of the edges and of
 always-active vs switching, over graphs drawn at random with seeds (discover_family.py).
 
-    python bench/bench_discover.py [--graphs 24] [--first 1000] [--json out.json]
+    python bench/bench_discover.py [--graphs 24] [--first 2000] [--json out.json]
 
 Per graph: its kind, objects, true and found edges, the edge precision and recall, and of the true edges
 found, how many have always-active right; then the distribution over graphs (min, quartiles, mean) and the
-pooled figures. Seeds from --first on (the development family was 0-23; report from seeds never looked at).
+pooled figures. Seeds from --first on: the method was developed on 0-23 and checked on 1000-1023; the
+default, 2000-2023, is the set the README reports, run once with the final code of issue #21's second round.
 """
 
 from __future__ import annotations
@@ -36,7 +37,7 @@ def score(found: dict[tuple[str, str], bool], truth: dict[tuple[str, str], bool]
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--graphs", type=int, default=24)
-    ap.add_argument("--first", type=int, default=1000)
+    ap.add_argument("--first", type=int, default=2000)
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
     threadpool_limits(1)
