@@ -12,7 +12,7 @@ import os
 import re
 import warnings
 from collections.abc import Callable, Iterator
-from concurrent.futures import Executor, Future, ProcessPoolExecutor
+from concurrent.futures import Executor, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from contextlib import contextmanager
 from contextvars import ContextVar
@@ -307,7 +307,7 @@ def _start_cross_validation(model: BaseEstimator, grid: dict[str, list[Any]], X:
     elif pool is not None:
         futures = [pool.submit(_fold_prediction, clone(model).set_params(**candidate), X, y, train, test)
                    for candidate in candidates for train, test in splits]
-        gather = lambda: _results(futures)  # noqa: E731
+        gather = lambda: [f.result() for f in futures]  # noqa: E731
     else:
         def gather() -> list[Any]:
             backend = _FOLD_BACKEND.get() if slow else None
@@ -435,6 +435,12 @@ def usable_cores() -> int:
     return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
 
 
+class WorkerError(IchainError):
+    """A worker process of `local_workers` that died (killed, or out of memory) before its fits were done."""
+
+    exit_code = EXIT_FAILED
+
+
 _LOCAL_POOL: ContextVar[Executor | None] = ContextVar("local_pool", default=None)
 
 
@@ -444,8 +450,9 @@ def local_workers(n: int) -> Iterator[None]:
     polynomial) run in `n` worker processes forked from this one (`ichain learn --jobs`), many at once (a
     logistic grid's 30 fits of 10 ms each gain too, where a Dask task's cost would not pay): forked, so they
     start with this process's imports (a fresh interpreter spends seconds importing scikit-learn, more than
-    the fits it would take over) and its one-thread limit on BLAS and OpenMP. Every fit is the one this process would make, so the store is the
-    same. With n < 2, or where processes cannot be forked, everything stays in this process."""
+    the fits it would take over) and its one-thread limit on BLAS and OpenMP. Every fit is the one this
+    process would make, so the store is the same. With n < 2, or where processes cannot be forked,
+    everything stays in this process. A worker that dies is a `WorkerError`."""
     if n < 2 or "fork" not in multiprocessing.get_all_start_methods():
         yield
         return
@@ -453,23 +460,12 @@ def local_workers(n: int) -> Iterator[None]:
         token = _LOCAL_POOL.set(pool)
         try:
             yield
+        except BrokenProcessPool as err:   # from a result, or from a submit once the pool is broken
+            raise WorkerError("a worker process died before its cross-validation fits were done (killed, or out "
+                              "of memory); nothing was written to the store", where="--jobs",
+                              hint="run it again, or with --jobs 1 to fit in one process") from err
         finally:
             _LOCAL_POOL.reset(token)
-
-
-class WorkerError(IchainError):
-    """A worker process of `local_workers` that died (killed, or out of memory) before its fits were done."""
-
-    exit_code = EXIT_FAILED
-
-
-def _results(futures: list[Future[Any]]) -> list[Any]:
-    try:
-        return [f.result() for f in futures]
-    except BrokenProcessPool as err:
-        raise WorkerError("a worker process died before its cross-validation fits were done (killed, or out "
-                          "of memory); nothing was written to the store", where="--jobs",
-                          hint="run it again, or with --jobs 1 to fit in one process") from err
 
 
 def _neg_mse(y: np.ndarray, pred: np.ndarray) -> float:

@@ -151,3 +151,17 @@ def test_folds_in_forked_workers_give_the_fits_of_one_process():
 def test_one_worker_is_this_process():
     with estimators.local_workers(1):
         assert estimators._LOCAL_POOL.get() is None
+
+
+def test_a_dead_worker_is_a_worker_error_at_a_result_and_at_a_submit(monkeypatch):
+    from concurrent.futures.process import BrokenProcessPool
+
+    from conftest import FIXTURES
+    monkeypatch.syspath_prepend(str(FIXTURES))
+    import dying_fit
+    X = np.random.default_rng(0).uniform(-1, 1, (40, 2))
+    with pytest.raises(estimators.WorkerError, match="a worker process died"):
+        with estimators.local_workers(2):
+            with pytest.raises(BrokenProcessPool):
+                estimators._LOCAL_POOL.get().submit(dying_fit.die).result()
+            estimators.fit_classifier("logistic", {}, X, X[:, 0] > 0)    # its folds sent to the broken pool
