@@ -14,14 +14,13 @@ from rich.table import Table
 from ichain_cli.cli.common import (
     JsonOption, emit_json, err_console, handles_errors, out_console, progress_bar, stage, writable_output,
 )
-from ichain_cli.cli.label import accept_proposals, from_log_start
+from ichain_cli.cli.label import accept_proposals, from_log_start, read_for_labels
 from ichain_cli.errors import SpecError, UsageError
 from ichain_cli.learn.discover import Discovery, Evidence, every_pair
 from ichain_cli.learn.discover import discover as discover_graph
 from ichain_cli.learn.suggest import suggest_labels
 from ichain_cli.logs.frames import Episode
-from ichain_cli.logs.labels import load_labels
-from ichain_cli.logs.reader import episode_from_log, expand_log_paths, read_raw
+from ichain_cli.logs.reader import expand_log_paths
 from ichain_cli.spec import EstimatorChoice, Pipeline, load_pipeline
 from ichain_cli.yamlio import load_yaml
 
@@ -109,23 +108,13 @@ def _log_paths(p: Pipeline, logs: list[str] | None) -> list[Path]:
 
 def _read_unlabelled(p: Pipeline, paths: list[Path], quiet: bool
                      ) -> tuple[list[Episode], list[int], dict[str, set[str]]]:
-    """The logs as episodes of `every_pair(p)` (as `read_episode` reads them), each log's start (its earliest
-    message, as a sidecar's relative times count it), and per edge the logs that label it (a label topic or
-    a sidecar)."""
-    spec = every_pair(p)
-    episodes, starts = [], []
+    """`read_for_labels` with `every_pair(p)`, which reads whatever edges the logs label (and discovery uses
+    none): the episodes, each log's start, and per edge the logs that label it."""
+    episodes, starts, per_log = read_for_labels(every_pair(p), paths, quiet)
     labelled: dict[str, set[str]] = {}
-    with progress_bar(quiet) as bar:
-        task = bar.add_task("reading logs", total=len(paths))
-        for path in paths:
-            raw = read_raw(path, decode=spec.source_topics)
-            sidecar = load_labels(path)
-            episodes.append(episode_from_log(raw, spec, sidecar))
-            span = raw.span_ns()
-            starts.append(span[0] if span else 0)
-            for edge in set(raw.label_topics) | set(sidecar.edges if sidecar else ()):
-                labelled.setdefault(edge, set()).add(str(path))
-            bar.advance(task)
+    for path, edges in zip(paths, per_log):
+        for edge in edges:
+            labelled.setdefault(edge, set()).add(str(path))
     return episodes, starts, labelled
 
 

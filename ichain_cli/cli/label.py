@@ -150,6 +150,25 @@ def _labels_of(path: Path) -> dict[str, Any]:
             "edges": dict(sorted(edges.items())), "origin": origin, "start_s": start / 1e9, "end_s": (end - start) / 1e9}
 
 
+def read_for_labels(p: Pipeline, paths: list[Path], quiet: bool) -> tuple[list[Episode], list[int], list[set[str]]]:
+    """The logs as `p`'s episodes (as `read_episode` reads them), each log's start (its earliest message, as a
+    sidecar's relative times count it) and the edges each log already labels (a label topic or a sidecar)."""
+    episodes: list[Episode] = []
+    starts: list[int] = []
+    labelled: list[set[str]] = []
+    with progress_bar(quiet) as bar:
+        task = bar.add_task("reading logs", total=len(paths))
+        for path in paths:
+            raw = read_raw(path, decode=p.source_topics)
+            sidecar = load_labels(path)
+            episodes.append(episode_from_log(raw, p, sidecar))
+            span = raw.span_ns()
+            starts.append(span[0] if span else 0)
+            labelled.append(set(raw.label_topics) | set(sidecar.edges if sidecar else ()))
+            bar.advance(task)
+    return episodes, starts, labelled
+
+
 def _suggest(paths: list[Path], pipeline: str | None, edge: str | None, accept: bool, json_out: bool) -> None:
     p = pipeline_of_log(paths[0], pipeline)
     if edge is not None:
@@ -160,19 +179,7 @@ def _suggest(paths: list[Path], pipeline: str | None, edge: str | None, accept: 
         else:
             err_console.print(f"{p.name} has no labelled edges (every edge is always active): nothing to label")
         return
-    episodes: list[Episode] = []
-    starts: list[int] = []
-    labelled: list[set[str]] = []   # edges each log already has labels for
-    with progress_bar(json_out) as bar:
-        task = bar.add_task("reading logs", total=len(paths))
-        for path in paths:
-            raw = read_raw(path, decode=p.source_topics)
-            sidecar = load_labels(path)
-            episodes.append(episode_from_log(raw, p, sidecar))
-            span = raw.span_ns()
-            starts.append(span[0] if span else 0)
-            labelled.append(set(raw.label_topics) | set(sidecar.edges if sidecar else ()))
-            bar.advance(task)
+    episodes, starts, labelled = read_for_labels(p, paths, json_out)
     results = []
     agreement: dict[str, list[np.ndarray]] = {}
     for path, ep, start, has in zip(paths, episodes, starts, labelled):
