@@ -2,22 +2,16 @@
 
 from __future__ import annotations
 
+import importlib
 import sys
+from typing import Any
 
 import typer
 import typer.core
 from threadpoolctl import threadpool_limits
 
 from ichain_cli import __version__
-from ichain_cli.cli import experiment, learning, logs, pipeline, sim
-from ichain_cli.cli.demo import demo
-from ichain_cli.cli.executing import execute
-from ichain_cli.cli.planning import plan
-from ichain_cli.cli.inspect import inspect
-from ichain_cli.cli.label import label
-from ichain_cli.cli.discover import discover
 from ichain_cli.cli.common import emit_json, state
-from ichain_cli.cli.record import record
 
 _display_type = typer.core.TyperOption.display_type_rich
 
@@ -29,17 +23,6 @@ def _no_flag_type(self: typer.core.TyperOption, ctx: typer.Context) -> str | Non
 
 typer.core.TyperOption.display_type_rich = _no_flag_type  # type: ignore[method-assign]
 
-app = typer.Typer(
-    name="ichain",
-    rich_markup_mode="markdown",
-    help="Learn and control objects through other objects, from recorded demonstrations "
-         "(Zhou, Burchfiel & Konidaris: interaction chains and graphs of MDPs).\n\n"
-         "Start with: ichain record car_game --episodes 2 --out logs/car && ichain logs info logs/car",
-    no_args_is_help=True,
-    pretty_exceptions_enable=False,
-    context_settings={"help_option_names": ["-h", "--help"]},
-)
-
 
 def _version(value: bool) -> None:
     if value:
@@ -47,7 +30,6 @@ def _version(value: bool) -> None:
         raise typer.Exit()
 
 
-@app.callback()
 def _root(
     debug: bool = typer.Option(False, "--debug", help="Show the Python traceback of an error."),
     version: bool = typer.Option(False, "--version", callback=_version, is_eager=True,
@@ -59,28 +41,72 @@ def _root(
     threadpool_limits(1)
 
 
-app.command(no_args_is_help=True)(record)
-app.command(no_args_is_help=True)(learning.learn)
-app.command(no_args_is_help=True)(learning.evaluate)
-app.add_typer(learning.store_app, name="store")
-app.command(no_args_is_help=True)(plan)
-app.command(no_args_is_help=True)(execute)
-app.command()(demo)
-app.command(no_args_is_help=True)(inspect)
-app.command(no_args_is_help=True)(label)
-app.command(no_args_is_help=True)(discover)
-app.add_typer(logs.app, name="logs")
-app.add_typer(sim.app, name="sim")
-app.add_typer(pipeline.app, name="pipeline")
-app.add_typer(experiment.app, name="experiment")
+# Every command and command group, in the order `ichain --help` lists them: (its module, the attribute there, a
+# group or not, whether it shows its help when given no arguments). A command's module is imported only when
+# that command runs: `ichain learn` never loads the simulators, the planners or Rerun (0.6 s of its start).
+_COMMANDS: dict[str, tuple[str, str, bool, bool]] = {
+    "record": ("ichain_cli.cli.record", "record", False, True),
+    "learn": ("ichain_cli.cli.learning", "learn", False, True),
+    "evaluate": ("ichain_cli.cli.learning", "evaluate", False, True),
+    "store": ("ichain_cli.cli.learning", "store_app", True, True),
+    "plan": ("ichain_cli.cli.planning", "plan", False, True),
+    "execute": ("ichain_cli.cli.executing", "execute", False, True),
+    "demo": ("ichain_cli.cli.demo", "demo", False, False),
+    "inspect": ("ichain_cli.cli.inspect", "inspect", False, True),
+    "label": ("ichain_cli.cli.label", "label", False, True),
+    "discover": ("ichain_cli.cli.discover", "discover", False, True),
+    "logs": ("ichain_cli.cli.logs", "app", True, True),
+    "sim": ("ichain_cli.cli.sim", "app", True, True),
+    "pipeline": ("ichain_cli.cli.pipeline", "app", True, True),
+    "experiment": ("ichain_cli.cli.experiment", "app", True, True),
+}
+
+
+def build_app(only: str | None = None) -> typer.Typer:
+    """The `ichain` app with every command, or with command `only` alone (what `main` runs: the others'
+    modules are not imported). A name that is no command gets every command, for typer's "No such command"."""
+    app = typer.Typer(
+        name="ichain",
+        rich_markup_mode="markdown",
+        help="Learn and control objects through other objects, from recorded demonstrations "
+             "(Zhou, Burchfiel & Konidaris: interaction chains and graphs of MDPs).\n\n"
+             "Start with: ichain record car_game --episodes 2 --out logs/car && ichain logs info logs/car",
+        no_args_is_help=True,
+        pretty_exceptions_enable=False,
+        context_settings={"help_option_names": ["-h", "--help"]},
+    )
+    app.callback()(_root)
+    for name, (module, attribute, group, args_help) in _COMMANDS.items():
+        if only in _COMMANDS and name != only:
+            continue
+        target = getattr(importlib.import_module(module), attribute)
+        if group:
+            app.add_typer(target, name=name)
+        else:
+            app.command(name=name, no_args_is_help=args_help)(target)
+    return app
+
+
+_full_app: typer.Typer | None = None
+
+
+def __getattr__(name: str) -> Any:
+    """`app`, with every command, built on first use (for tests and `typer.testing.CliRunner`)."""
+    global _full_app
+    if name == "app":
+        if _full_app is None:
+            _full_app = build_app()
+        return _full_app
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def main() -> None:
     args = sys.argv[1:]
     if "--debug" in args[1:]:          # --debug anywhere on the line, not only before the command
         args = ["--debug", *(a for a in args if a != "--debug")]
+    command = next((a for a in args if not a.startswith("-")), None)
     try:
-        app(args=args)
+        build_app(command)(args=args)
     except SystemExit as done:
         # typer's own errors (an option out of range, an unknown one) end before handles_errors sees the
         # command; under --json they too leave their one JSON object on stdout

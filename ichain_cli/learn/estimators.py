@@ -476,55 +476,71 @@ def fit_regressor(name: str, params: dict[str, Any], X: np.ndarray, Y: np.ndarra
                   types: list[Variable], own: int = 0) -> FittedRegressor:
     """Fit with hyper-parameters by K-fold cross-validation; noise from out-of-fold residuals. `own`: how
     many leading columns of X are the level's own state (a forward model's s_j(t))."""
-    return _start_regressor(name, params, X, Y, types, own)()
+    return _start_regressor(name, params, X, Y, types, own)().fit()
+
+
+@dataclass
+class _Validated:
+    """A family's cross-validation done: its best parameters and their out-of-fold predictions; `fit` makes
+    the final fit on all the data (only the chosen family's is made)."""
+
+    model: BaseEstimator
+    best: dict[str, Any]
+    oof: np.ndarray
+    X: np.ndarray
+    Y: np.ndarray
+
+    def fit(self) -> FittedRegressor:
+        with _quiet():
+            self.model.set_params(**self.best)
+            self.model.fit(self.X, self.Y)
+        residual = self.Y - self.oof
+        cov = (np.atleast_2d(np.cov(residual, rowvar=False)) if len(self.X) > 1
+               else np.zeros((self.Y.shape[1], self.Y.shape[1])))
+        chosen = {k.split("__")[-1]: v for k, v in self.best.items()}
+        if "transformers" in chosen:
+            chosen["inputs"] = chosen.pop("transformers")[0][0]
+        return FittedRegressor(self.model, chosen, self.oof, cov)
 
 
 def _start_regressor(name: str, params: dict[str, Any], X: np.ndarray, Y: np.ndarray, types: list[Variable],
-                     own: int = 0) -> Callable[[], FittedRegressor]:
+                     own: int = 0) -> Callable[[], _Validated]:
     """`fit_regressor` begun: the cross-validation started (inside `local_workers`, a slow family's folds sent
-    to the workers), so that several families' folds run at once; what it returns waits for them and makes
-    the final fit here. Here, not in a worker: a model that came back from another process holds other
-    objects' identities (strings shared or not), so its skops file, and the store, would differ in bytes."""
+    to the workers), so that several families' folds run at once; what it returns waits for them. The final
+    fit is made here, not in a worker: a model that came back from another process holds other objects'
+    identities (strings shared or not), so its skops file, and the store, would differ in bytes."""
     model, grid = regressor(name, params, X.shape[1], len(X), own)
     folds = KFold(n_splits=min(5, len(X)), shuffle=True, random_state=SEED)
     choose = _start_cross_validation(model, grid, X, Y, folds, slow=name in SLOW_FAMILIES)
 
-    def finish() -> FittedRegressor:
+    def validated() -> _Validated:
         with _quiet():
             best, raw = choose(_neg_mse)
-            oof = postprocess(raw, types)
-            model.set_params(**best)
-            model.fit(X, Y)
-        residual = Y - oof
-        cov = np.atleast_2d(np.cov(residual, rowvar=False)) if len(X) > 1 else np.zeros((Y.shape[1], Y.shape[1]))
-        chosen = {k.split("__")[-1]: v for k, v in best.items()}
-        if "transformers" in chosen:
-            chosen["inputs"] = chosen.pop("transformers")[0][0]
-        return FittedRegressor(model, chosen, oof, cov)
+        return _Validated(model, best, postprocess(raw, types), X, Y)
 
-    return finish
+    return validated
 
 
 def choose_regressor(names: str | list[str], params: dict[str, Any], X: np.ndarray, Y: np.ndarray,
                      types: list[Variable], own: int = 0) -> tuple[str, FittedRegressor, dict[str, float]]:
     """(the estimator, fitted, and every candidate's cross-validated error) for one estimator or the best of a
     list. `params` holds the keys all candidates share and, under a candidate's name, its own. The error
-    compared is the out-of-fold mean squared error, each output scaled by its variance. Inside
-    `local_workers` every slow family's folds go to the workers at once, and a family's final fit here runs
-    beside the next family's folds."""
+    compared is the out-of-fold mean squared error, each output scaled by its variance; only the chosen
+    family is fitted on all the data. Inside `local_workers` every slow family's folds go to the workers at
+    once."""
     names = [names] if isinstance(names, str) else list(names)
     shared = {k: v for k, v in params.items() if k not in names}
     scale = np.maximum(np.var(Y, axis=0), 1e-12)
     started = [_start_regressor(name, {**shared, **params.get(name, {})}, X, Y, types, own) for name in names]
-    best: tuple[str, FittedRegressor] | None = None
+    best: tuple[str, _Validated] | None = None
     scores: dict[str, float] = {}
-    for name, finish in zip(names, started):
-        fitted = finish()
-        scores[name] = float(np.mean(np.mean((Y - fitted.oof) ** 2, axis=0) / scale))
+    for name, validated in zip(names, started):
+        done = validated()
+        scores[name] = float(np.mean(np.mean((Y - done.oof) ** 2, axis=0) / scale))
         if best is None or scores[name] < scores[best[0]]:
-            best = (name, fitted)
+            best = (name, done)
     assert best is not None
-    return best[0], best[1], scores
+    return best[0], best[1].fit(), scores
 
 
 def fit_classifier(name: str, params: dict[str, Any], X: np.ndarray, y: np.ndarray) -> FittedClassifier:

@@ -109,6 +109,26 @@ def test_debug_shows_the_traceback():
     assert result.exit_code == 2 and "Traceback" in result.stderr
 
 
+def test_a_command_imports_only_its_own_modules():
+    """`ichain learn` starts without the simulators, planners, executor or Rerun: its own process, as a user runs it."""
+    import subprocess
+    import sys
+
+    probe = ("import sys; sys.argv = ['ichain', 'learn', '--help']; from ichain_cli.cli import main\n"
+             "try:\n    main()\nexcept SystemExit:\n    pass\n"
+             "print(sorted(m for m in sys.modules if m.split('.')[0] in ('gymnasium', 'rerun') or m in "
+             "('ichain_cli.execute', 'ichain_cli.plan.follow', 'ichain_cli.cli.demo', 'ichain_cli.sim')))")
+    done = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert "Usage: " in done.stdout and "--store" in done.stdout
+    assert done.stdout.strip().splitlines()[-1] == "[]"
+
+
+def test_a_mistyped_command_is_told_the_closest_one():
+    result = run("lern", "car_game")
+    assert result.exit_code == 2 and "Did you mean 'learn'?" in result.stderr
+
+
 def test_pipeline_check(tmp_path):
     result = run("pipeline", "check", "water_dispenser")
     assert result.exit_code == 0 and "edge tank/cup" in result.stdout
