@@ -25,6 +25,10 @@ class IchainError(Exception):
         self.problems = problems   # every problem found, where the line names the first ("and N more")
         super().__init__(self.message())
 
+    def __reduce__(self) -> tuple[object, ...]:
+        # rebuilt whole where it crosses processes (a worker of `ichain learn --jobs`), not from str(self) alone
+        return (_rebuilt, (type(self), self.what, self.file, self.where, self.hint, self.problems))
+
     def as_json(self) -> dict[str, object]:
         """The error as `--json` prints it (docs/cli.md): the line's parts, and every problem found."""
         problems = self.problems or [{"where": self.where, "what": self.what, "hint": self.hint}]
@@ -37,6 +41,11 @@ class IchainError(Exception):
         if self.hint:
             text += f" (hint: {self.hint})"
         return text
+
+
+def _rebuilt(cls: type[IchainError], what: str, file: str | None, where: str | None, hint: str | None,
+             problems: list[dict[str, str | None]] | None) -> IchainError:
+    return cls(what, file=file, where=where, hint=hint, problems=problems)
 
 
 class SpecError(IchainError):

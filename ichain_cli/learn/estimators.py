@@ -7,12 +7,14 @@ decision tree per model. Classifiers are class-weighted, since activations are r
 
 from __future__ import annotations
 
+import functools
 import multiprocessing
 import os
 import re
+import threading
 import warnings
 from collections.abc import Callable, Iterator
-from concurrent.futures import Executor, ProcessPoolExecutor
+from concurrent.futures import Executor, Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from contextlib import contextmanager
 from contextvars import ContextVar
@@ -46,8 +48,15 @@ from sklearn.neural_network import MLPRegressor
 from sklearn.pipeline import Pipeline
 from sklearn.preprocessing import PolynomialFeatures, StandardScaler
 from sklearn.tree import DecisionTreeClassifier, DecisionTreeRegressor
+from threadpoolctl import threadpool_limits
 
-from ichain_cli.errors import EXIT_FAILED, IchainError, SpecError, did_you_mean, first_of
+from ichain_cli.errors import (
+    EXIT_FAILED,
+    IchainError,
+    SpecError,
+    did_you_mean,
+    first_of,
+)
 from ichain_cli.spec import CLASSIFIERS as CLASSIFIER_NAMES
 from ichain_cli.spec import ESTIMATORS as ESTIMATOR_NAMES
 from ichain_cli.spec import Pipeline as SpecPipeline
@@ -300,7 +309,7 @@ def _start_cross_validation(model: BaseEstimator, grid: dict[str, list[Any]], X:
     process. The returned function waits for the fits and makes the choice by its `score`."""
     splits = list(folds.split(X, y))
     candidates = list(ParameterGrid(grid))
-    pool = _LOCAL_POOL.get() if _FOLD_BACKEND.get() is None else None
+    pool = local_pool()
     if _is_plain_polynomial(model, grid):
         predictions = _polynomial_fold_predictions(model, candidates, X, y, splits)
         gather: Callable[[], list[Any]] = lambda: predictions  # noqa: E731
@@ -414,6 +423,11 @@ def _polynomial_fold_predictions(model: BaseEstimator, candidates: list[dict[str
 
 
 SLOW_FAMILIES = frozenset({"gradient_boosting", "mlp", "gaussian_process"})   # fits of 0.1 s and more: a task each
+
+
+def slow_family(estimator: str | list[str]) -> bool:
+    """Whether an estimator choice (one family, or a list for cross-validation to choose from) holds a slow one."""
+    return bool(set(_listed(estimator)) & SLOW_FAMILIES)
 _FOLD_BACKEND: ContextVar[str | None] = ContextVar("fold_backend", default=None)
 
 
@@ -442,6 +456,58 @@ class WorkerError(IchainError):
 
 
 _LOCAL_POOL: ContextVar[Executor | None] = ContextVar("local_pool", default=None)
+_LOCAL_WIDTH: ContextVar[int] = ContextVar("local_width", default=1)
+
+
+def local_pool() -> Executor | None:
+    """The worker processes of the enclosing `local_workers`, if any (none on a Dask cluster, `folds_as_tasks`)."""
+    return _LOCAL_POOL.get() if _FOLD_BACKEND.get() is None else None
+
+
+def _in_worker() -> None:
+    # a forked worker inherits the pool's handle: its own fits run in it, never sent on
+    _LOCAL_POOL.set(None)
+    # one thread per worker, the workers being the parallelism. Not inherited where the pool forked from another
+    # thread than the one that set the limit (OpenMP's thread count is per thread): HistGradientBoosting then
+    # ran two threads in each worker and the car game's folds took 10 s instead of 0.5
+    threadpool_limits(1)
+
+
+class Paced:
+    """Calls handed to the `local_workers` pool as few at a time as it has workers, from a thread of their own:
+    work submitted meanwhile (a slow family's folds, which the main process then waits for) queues behind
+    those few, not behind all of them. `outcomes[k]` is call k's; `stop` submits no more."""
+
+    def __init__(self, pool: Executor, calls: list[tuple[Callable[..., Any], tuple[Any, ...]]]) -> None:
+        self.outcomes: list[Future[Any]] = [Future() for _ in calls]
+        self._slots = threading.Semaphore(_LOCAL_WIDTH.get())
+        self._stopped = threading.Event()
+        threading.Thread(target=self._feed, args=(pool, calls), daemon=True, name="ichain-paced").start()
+
+    def _feed(self, pool: Executor, calls: list[tuple[Callable[..., Any], tuple[Any, ...]]]) -> None:
+        for outcome, (call, args) in zip(self.outcomes, calls):
+            self._slots.acquire()
+            if self._stopped.is_set():
+                outcome.cancel()
+                continue
+            try:
+                inner = pool.submit(call, *args)
+            except BaseException as err:    # a broken or closed pool: the waiter sees why
+                outcome.set_exception(err)
+                self._slots.release()
+                continue
+            inner.add_done_callback(functools.partial(self._settle, outcome))
+
+    def _settle(self, outcome: Future[Any], inner: Future[Any]) -> None:
+        self._slots.release()
+        err = inner.exception()
+        if err is not None:
+            outcome.set_exception(err)
+        else:
+            outcome.set_result(inner.result())
+
+    def stop(self) -> None:
+        self._stopped.set()
 
 
 @contextmanager
@@ -456,8 +522,9 @@ def local_workers(n: int) -> Iterator[None]:
     if n < 2 or "fork" not in multiprocessing.get_all_start_methods():
         yield
         return
-    with ProcessPoolExecutor(max_workers=n, mp_context=multiprocessing.get_context("fork")) as pool:
-        token = _LOCAL_POOL.set(pool)
+    with ProcessPoolExecutor(max_workers=n, mp_context=multiprocessing.get_context("fork"),
+                             initializer=_in_worker) as pool:
+        token, width = _LOCAL_POOL.set(pool), _LOCAL_WIDTH.set(n)
         try:
             yield
         except BrokenProcessPool as err:   # from a result, or from a submit once the pool is broken
@@ -466,6 +533,7 @@ def local_workers(n: int) -> Iterator[None]:
                               hint="run it again, or with --jobs 1 to fit in one process") from err
         finally:
             _LOCAL_POOL.reset(token)
+            _LOCAL_WIDTH.reset(width)
 
 
 def _neg_mse(y: np.ndarray, pred: np.ndarray) -> float:

@@ -16,11 +16,14 @@ from ichain_cli.errors import SpecError, StoreError
 from ichain_cli.learn.fast import compile_model
 from ichain_cli.learn.estimators import (
     MIN_SAMPLES,
+    Paced,
     balanced_accuracy,
     choose_regressor,
     fit_classifier,
+    local_pool,
     postprocess,
     regression_metrics,
+    slow_family,
 )
 from ichain_cli.learn.segment import COMMAND, Segments, TrainingSet, robot_edge
 from ichain_cli.logs.schemas import command_schema, schema_fingerprint, state_schema
@@ -253,6 +256,28 @@ class _Fitter:
             return edge.models.get(role) if edge else None
         return getattr(self.previous, table).get(key)
 
+    def reusable(self, table: str, key: str, role: str, ts: TrainingSet, choice: EstimatorChoice,
+                 fingerprints: dict[str, str], forward: ModelEntry | None = None) -> ModelEntry | None:
+        """The stored entry that can stand for this model unrefitted: same training data, same estimator
+        choice (for a numeric inverse, the same forward model `forward`), its file still in the store."""
+        if ts.n < MIN_SAMPLES:
+            return None
+        _, _, config_hash, numeric = self._hashes(role, choice, fingerprints, forward)
+        old = self._previous(table, key, role)
+        if old and old.data_hash == ts.digest() and old.config_hash == config_hash and self.exists(old):
+            return old
+        return None
+
+    @staticmethod
+    def _hashes(role: str, choice: EstimatorChoice, fingerprints: dict[str, str], forward: ModelEntry | None
+                ) -> tuple[str | list[str], dict[str, Any], str, bool]:
+        estimator, params, config_hash = _config(choice, role, fingerprints)
+        numeric = role == "inverse" and choice.inverse_method == "numeric" and forward is not None
+        if numeric:
+            # a numeric inverse is its forward model: it changes whenever that model does
+            config_hash = _sha([config_hash, forward.sha256])  # type: ignore[union-attr]
+        return estimator, params, config_hash, numeric
+
     def model(self, table: str, key: str, role: str, ts: TrainingSet, choice: EstimatorChoice,
               fingerprints: dict[str, str], forward: tuple[Any, ModelEntry] | None = None
               ) -> tuple[ModelEntry | None, Any, str | None]:
@@ -262,18 +287,14 @@ class _Fitter:
             self.progress(label)
         if ts.n < MIN_SAMPLES:
             return None, None, f"{ts.n} samples, need at least {MIN_SAMPLES}"
-        estimator, params, config_hash = _config(choice, role, fingerprints)
-        numeric = role == "inverse" and choice.inverse_method == "numeric" and forward is not None
-        if numeric:
-            # a numeric inverse is its forward model: it changes whenever that model does
-            config_hash = _sha([config_hash, forward[1].sha256])  # type: ignore[index]
-        data_hash = ts.digest()
-        old = self._previous(table, key, role)
-        if old and old.data_hash == data_hash and old.config_hash == config_hash and self.exists(old):
+        old = self.reusable(table, key, role, ts, choice, fingerprints, forward[1] if forward else None)
+        if old is not None:
             self.result.reused.append(label)
             return old, None, None
+        estimator, params, config_hash, numeric = self._hashes(role, choice, fingerprints,
+                                                               forward[1] if forward else None)
         try:
-            return self._fit(label, role, ts, numeric, estimator, params, data_hash, config_hash, forward)
+            return self._fit(label, role, ts, numeric, estimator, params, ts.digest(), config_hash, forward)
         except (ValueError, TypeError) as err:
             if not params:
                 raise
@@ -283,6 +304,19 @@ class _Fitter:
             raise SpecError(f"{estimator} for {label} cannot be fitted with params {params}: "
                             f"{type(err).__name__}: {err}".split("\n")[0],
                             file=self.p.source.name if self.p.source else self.p.name, where=where) from err
+
+    def run(self, unit: _Unit) -> dict[str, tuple[ModelEntry | None, str | None]]:
+        """Fit (or reuse) a unit's models in turn: per role, (entry, why it is missing)."""
+        out: dict[str, tuple[ModelEntry | None, str | None]] = {}
+        forward = unit.forward
+        for role, ts in unit.roles:
+            entry, model, why = self.model(unit.table, unit.key, role, ts, unit.choice, unit.fingerprints,
+                                           forward=forward if role == "inverse" else None)
+            if role == "forward" and entry is not None:
+                # reused: the model itself only where `learn` read it back for an inverse to be refitted
+                forward = (model if model is not None else unit.forward[0] if unit.forward else None, entry)
+            out[role] = (entry, why)
+        return out
 
     def _fit(self, label: str, role: str, ts: TrainingSet, numeric: bool, estimator: str | list[str],
              params: dict[str, Any], data_hash: str, config_hash: str, forward: tuple[Any, ModelEntry] | None
@@ -386,6 +420,49 @@ def effect_rmse(forward: Any, forward_entry: ModelEntry, X_inverse: np.ndarray, 
     return {name: float(v) for name, v in zip(forward_entry.outputs, rmse)}
 
 
+@dataclass
+class _Unit:
+    """Models fitted one after another in one process: an edge's forward model then its inverse (checked and
+    scored through that forward model), or one classifier, passive or joint model alone."""
+
+    table: str
+    key: str
+    roles: list[tuple[str, TrainingSet]]
+    choice: EstimatorChoice
+    fingerprints: dict[str, str]
+    forward: tuple[Any, ModelEntry] | None = None    # the forward model, reused from the store, for the inverse
+
+    def in_folds(self) -> bool:
+        """Whether a model of it may be of a slow family, whose cross-validation folds are tasks of their own."""
+        return any(slow_family(_config(self.choice, role, self.fingerprints)[0]) for role, _ in self.roles)
+
+
+def _fit_unit(p: Pipeline, previous: Manifest | None, refit: bool, present: frozenset[str], unit: _Unit
+              ) -> tuple[dict[str, tuple[ModelEntry | None, str | None]], LearnResult]:
+    """A unit fitted in a worker process of `local_workers`: what `_Fitter.run` gives, and the files it made.
+    Fitted and serialised there, from the same data and code, its files are those this process would write."""
+    fitter = _Fitter(p, previous, refit, lambda e: e.file in present, None, None)
+    return fitter.run(unit), fitter.result
+
+
+def _units(p: Pipeline, seg: Segments) -> list[_Unit]:
+    units: list[_Unit] = []
+    for name, data in seg.edges.items():
+        choice = p.edges[name].estimator if name in p.edges else EstimatorChoice()
+        fps = {data.source: fingerprint(p, data.source), data.target: fingerprint(p, data.target)}
+        units.append(_Unit("edges", name, [(r, ts) for r, ts in (("forward", data.forward), ("inverse", data.inverse))
+                                           if ts is not None], choice, fps))
+        units += [_Unit("edges", name, [(r, ts)], choice, fps)
+                  for r, ts in (("activation", data.activation), ("deactivation", data.deactivation)) if ts is not None]
+    units += [_Unit("passive", obj, [("passive", ts)], EstimatorChoice(), {obj: fingerprint(p, obj)})
+              for obj, ts in seg.passive.items()]
+    for key, ts in seg.joint.items():
+        parents, target = key.split("/")
+        units.append(_Unit("joint", key, [("joint", ts)], EstimatorChoice(),
+                           {o: fingerprint(p, o) for o in parents.split("+") + [target]}))
+    return units
+
+
 def learn(p: Pipeline, seg: Segments, *, previous: Manifest | None = None, refit: bool = False,
           exists: Callable[[ModelEntry], bool] = lambda e: False, load: Callable[[ModelEntry], Any] | None = None,
           logs: list[str] | None = None, progress: Callable[[str], None] | None = None) -> LearnResult:
@@ -394,43 +471,70 @@ def learn(p: Pipeline, seg: Segments, *, previous: Manifest | None = None, refit
     A model is reused when its training data, estimator choice, object schemas and library versions
     are unchanged and its file is still in the store (`exists`; `load` reads a reused model back):
     swap one game and only the edges that touch it are refit — the paper's transfer.
+
+    Inside `estimators.local_workers` the units (`_Unit`) are fitted in the worker processes side by side,
+    but those of a slow family, whose folds are the workers' tasks instead: the same store either way.
     """
-    f = _Fitter(p, previous, refit, exists if load else (lambda e: False), load, progress)
+    exists = exists if load else (lambda e: False)
+    f = _Fitter(p, previous, refit, exists, load, progress)
+    units = _units(p, seg)
+    for unit in units:
+        # an inverse refitted beside a reused forward model is fitted through that model, read from the store
+        roles = dict(unit.roles)
+        if load is not None and "forward" in roles and "inverse" in roles:
+            old = f.reusable(unit.table, unit.key, "forward", roles["forward"], unit.choice, unit.fingerprints)
+            if old is not None and f.reusable(unit.table, unit.key, "inverse", roles["inverse"], unit.choice,
+                                              unit.fingerprints, old) is None:
+                unit.forward = (load(old), old)
+    pool = local_pool()
+    pooled: list[int] = []
+    paced: Paced | None = None
+    if pool is not None:
+        old_entries = [] if previous is None or refit else [
+            *(m for e in previous.edges.values() for m in e.models.values()),
+            *previous.passive.values(), *previous.joint.values()]
+        present = frozenset(e.file for e in old_entries if exists(e))
+        pooled = [i for i, unit in enumerate(units) if not unit.in_folds()]
+        paced = Paced(pool, [(_fit_unit, (p, previous, refit, present, units[i])) for i in pooled])
+    done: dict[int, tuple[dict[str, tuple[ModelEntry | None, str | None]], LearnResult]] = {}
+    try:
+        for i, unit in enumerate(units):
+            if i not in pooled:
+                own = _Fitter(p, previous, refit, exists, load, progress)
+                done[i] = own.run(unit), own.result
+        for i, outcome in zip(pooled, paced.outcomes if paced else []):
+            done[i] = outcome.result()
+            for role, _ in units[i].roles:
+                if progress:
+                    progress(f"{units[i].key} {role}")
+    finally:
+        if paced is not None:
+            paced.stop()
+
     manifest = f.result.manifest
     manifest.logs = list(logs or [])
-    for name, data in seg.edges.items():
-        choice = p.edges[name].estimator if name in p.edges else EstimatorChoice()
-        fps = {data.source: fingerprint(p, data.source), data.target: fingerprint(p, data.target)}
-        entry = EdgeEntry(**{"from": data.source}, to=data.target, schema_fingerprints=fps)
-        fwd_entry, fwd_model, why = f.model("edges", name, "forward", data.forward, choice, fps)
-        for role, ts in (("forward", data.forward), ("inverse", data.inverse),
-                         ("activation", data.activation), ("deactivation", data.deactivation)):
-            if ts is None:
-                continue
-            if role == "forward":
-                model_entry = fwd_entry
-            else:
-                forward = None
-                if fwd_entry is not None:
-                    forward = (fwd_model if fwd_model is not None else f.load(fwd_entry), fwd_entry)  # type: ignore[misc]
-                model_entry, _, why = f.model("edges", name, role, ts, choice, fps, forward=forward)
-            if model_entry is None:
-                entry.missing[role] = why or "not fitted"
-            else:
-                entry.models[role] = model_entry
-        entry.reused = bool(entry.models) and all(f"{name} {r}" in f.result.reused for r in entry.models)
-        manifest.edges[name] = entry
-    for obj, ts in seg.passive.items():
-        fps = {obj: fingerprint(p, obj)}
-        model_entry, _, _ = f.model("passive", obj, "passive", ts, EstimatorChoice(), fps)
-        if model_entry is not None:
-            manifest.passive[obj] = model_entry
-    for key, ts in seg.joint.items():
-        parents, target = key.split("/")
-        fps = {o: fingerprint(p, o) for o in parents.split("+") + [target]}
-        model_entry, _, _ = f.model("joint", key, "joint", ts, EstimatorChoice(), fps)
-        if model_entry is not None:
-            manifest.joint[key] = model_entry
+    for i, unit in enumerate(units):
+        entries, part = done[i]
+        f.result.blobs.update(part.blobs)
+        f.result.fitted += part.fitted
+        f.result.reused += part.reused
+        if unit.table == "edges":
+            if unit.key not in manifest.edges:
+                data = seg.edges[unit.key]
+                manifest.edges[unit.key] = EdgeEntry(**{"from": data.source}, to=data.target,
+                                                     schema_fingerprints=unit.fingerprints)
+            edge = manifest.edges[unit.key]
+            for role, (entry, why) in entries.items():
+                if entry is None:
+                    edge.missing[role] = why or "not fitted"
+                else:
+                    edge.models[role] = entry
+        else:
+            entry, _ = entries[unit.roles[0][0]]
+            if entry is not None:
+                getattr(manifest, unit.table)[unit.key] = entry
+    for name, edge in manifest.edges.items():
+        edge.reused = bool(edge.models) and all(f"{name} {r}" in f.result.reused for r in edge.models)
     return f.result
 
 

@@ -141,3 +141,60 @@ def test_a_single_class_gives_a_constant_classifier():
     X = np.zeros((10, 2))
     fitted = fit_classifier("logistic", {}, X, np.zeros(10, dtype=bool))
     assert fitted.params == {"constant": False} and not fitted.model.predict(X).any()
+
+
+@pytest.fixture(scope="module")
+def dispenser_segments():
+    from ichain_cli.learn.segment import segment
+    from ichain_cli.logs.reader import iter_episodes
+    from ichain_cli.spec import load_pipeline
+    p = load_pipeline("water_dispenser")
+    # a press of each button (their edges choose between a polynomial and boosted trees: folds as tasks) and a
+    # carried cup (polynomials and classifiers only: whole units in the workers)
+    logs = [p.resolve(p.sample_logs[0]) / f"{kind}-000.mcap" for kind in ("carry_cup", "hold_power_button",
+                                                                          "press_dispense")]
+    return p, segment(p, iter_episodes(logs, p))
+
+
+def test_learning_in_worker_processes_writes_the_store_of_one_process(dispenser_segments):
+    """`learn` inside `local_workers` (ichain learn --jobs): units fitted and serialised in the workers, slow
+    families' folds sent there one by one; every file and entry as one process makes them, byte for byte."""
+    from ichain_cli.learn.estimators import local_workers
+    from ichain_cli.learn.fit import _units, learn
+    p, seg = dispenser_segments
+    units = _units(p, seg)
+    assert {u.key for u in units if u.in_folds()} == {"hand/power_button", "hand/dispense_button"}
+    assert len(units) > len([u for u in units if u.in_folds()]) > 0
+    alone = learn(p, seg)
+    with local_workers(2):
+        pooled = learn(p, seg)
+    assert pooled.blobs == alone.blobs
+    assert pooled.manifest.model_dump() == alone.manifest.model_dump()
+    assert pooled.fitted == alone.fitted and len(pooled.fitted) > 25
+
+
+def test_a_unit_refitted_in_a_worker_reuses_the_rest_and_its_errors_arrive_whole(dispenser_segments):
+    from ichain_cli.errors import SpecError
+    from ichain_cli.learn.estimators import local_workers
+    from ichain_cli.learn.fit import learn
+    from ichain_cli.spec import pipeline_from_dict
+    from ichain_cli.store.store import load_model
+    p, seg = dispenser_segments
+    first = learn(p, seg)
+    blobs = dict(first.blobs)
+
+    def changed(inverse: dict) -> object:
+        data = p.model_dump(by_alias=True)
+        edge = next(e for e in data["interactions"] if (e["from"], e["to"]) == ("hand", "cup"))
+        edge["estimator"] = {**(edge.get("estimator") or {}), **inverse}
+        return pipeline_from_dict(data, source=p.source)
+
+    with local_workers(2):
+        second = learn(changed({"inverse": "knn"}), seg, previous=first.manifest, exists=lambda e: True,
+                       load=lambda e: load_model(blobs[e.file], e.file))
+        assert second.fitted == ["hand/cup inverse"]
+        assert second.manifest.edges["hand/cup"].models["inverse"].estimator == "knn"
+        with pytest.raises(SpecError) as caught:
+            learn(changed({"inverse": "knn", "params": {"inverse": {"weights": "sometimes"}}}), seg)
+    assert caught.value.file == "water_dispenser.yaml" and caught.value.where.startswith("interactions[")
+    assert "knn for hand/cup inverse cannot be fitted with params {'weights': 'sometimes'}" in str(caught.value)
