@@ -6,8 +6,9 @@ fitted checks), which costs far more than the arithmetic of a scaler, polynomial
 linear map. `compile_model` reads the fitted attributes of the estimators ichain's `learn.estimators`
 builds — Pipeline, ColumnTransformer passthrough, StandardScaler, PolynomialFeatures, Ridge,
 LogisticRegression (binary), histogram gradient boosting (squared-error regression, binary
-classification, numeric features) per output, and TransformedTargetRegressor — into one function of
-the input array. Any other estimator (nearest neighbours, a network) gives None and is called through
+classification, numeric features) per output, a regression network (MLPRegressor) and
+TransformedTargetRegressor — into one function of the input array. Any other estimator (nearest
+neighbours, a Gaussian process) gives None and is called through
 scikit-learn as before; the results are the same to rounding (tests/learn/test_fast.py).
 """
 
@@ -19,10 +20,12 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from scipy.special import expit
 from sklearn.compose import ColumnTransformer, TransformedTargetRegressor
 from sklearn.ensemble import HistGradientBoostingClassifier, HistGradientBoostingRegressor
 from sklearn.linear_model import LogisticRegression, Ridge
 from sklearn.multioutput import MultiOutputRegressor
+from sklearn.neural_network import MLPRegressor
 from sklearn.pipeline import Pipeline
 from sklearn.preprocessing import FunctionTransformer, PolynomialFeatures, StandardScaler
 
@@ -88,6 +91,8 @@ def _compile(model: Any) -> Compiled | None:
             return 0.5 * (1.0 + np.tanh(0.5 * (X @ coef + intercept)))   # the logistic, without overflow
 
         return Compiled(lambda X: classes[(X @ coef + intercept > 0).astype(int)], proba)
+    if isinstance(model, MLPRegressor) and model.activation in _ACTIVATIONS:
+        return Compiled(_network(model))
     if isinstance(model, MultiOutputRegressor):
         parts = [_compile(m) for m in model.estimators_]
         if any(part is None for part in parts):
@@ -103,6 +108,43 @@ def _compile(model: Any) -> Compiled | None:
         classes = model.classes_
         return Compiled(lambda X: classes[(raw(X) > 0).astype(int)], lambda X: 0.5 * (1.0 + np.tanh(0.5 * raw(X))))
     return None
+
+
+def _relu(X: np.ndarray) -> None:
+    np.maximum(X, 0, out=X)
+
+
+def _tanh(X: np.ndarray) -> None:
+    np.tanh(X, out=X)
+
+
+def _logistic(X: np.ndarray) -> None:
+    expit(X, out=X)
+
+
+_ACTIVATIONS: dict[str, Callable[[np.ndarray], None]] = {"relu": _relu, "tanh": _tanh, "logistic": _logistic,
+                                                         "identity": lambda X: None}
+
+
+def _network(model: MLPRegressor) -> Transform:
+    """A fitted network's forward pass, the operations of scikit-learn's own in their order (the same
+    numbers to the bit): per layer X @ W + b in place, the hidden activation between layers, an identity
+    output; one output comes back flat."""
+    coefs = [np.asarray(c) for c in model.coefs_]
+    intercepts = [np.asarray(b) for b in model.intercepts_]
+    hidden, out = _ACTIVATIONS[model.activation], _ACTIVATIONS[model.out_activation_]
+
+    def forward(X: np.ndarray) -> np.ndarray:
+        a = X
+        for i, (w, b) in enumerate(zip(coefs, intercepts)):
+            a = a @ w
+            a += b
+            if i != len(coefs) - 1:
+                hidden(a)
+        out(a)
+        return a.ravel() if a.shape[1] == 1 else a
+
+    return forward
 
 
 def _boosted(model: Any) -> Transform | None:

@@ -109,6 +109,12 @@ def _action_range(action_types: list[Variable]) -> tuple[np.ndarray, np.ndarray]
             np.array([v.range[1] if v.range else 1.0 for v in action_types]))
 
 
+def _predictor(model: Any) -> Callable[[np.ndarray], np.ndarray]:
+    """The model's predict, in numpy where `fast` reads it: a numeric inverse asks it hundreds of times a row."""
+    fast = compile_model(model)
+    return fast.predict if fast is not None else model.predict
+
+
 def numeric_inverse(forward: Any, X: np.ndarray, action_types: list[Variable], *, candidates: int = 2048,
                     rounds: int = 4, seed: int = 0) -> np.ndarray:
     """Invert a forward model (s_j(t), a) -> s_j(t+1): for each (s_j(t), s_j(t+1)) the action a, within
@@ -119,6 +125,7 @@ def numeric_inverse(forward: Any, X: np.ndarray, action_types: list[Variable], *
     prediction per round.
     """
     rng = np.random.default_rng(seed)
+    forward_predict = _predictor(forward)
     lows, highs = _action_range(action_types)
     half = X.shape[1] // 2
     out = np.zeros((len(X), len(action_types)))
@@ -134,7 +141,7 @@ def numeric_inverse(forward: Any, X: np.ndarray, action_types: list[Variable], *
                                 lows, highs)
                 cands[0] = best
                 radius = radius / 4
-            preds = forward.predict(np.hstack([np.repeat(s_t[None, :], len(cands), 0), cands]))
+            preds = forward_predict(np.hstack([np.repeat(s_t[None, :], len(cands), 0), cands]))
             best = cands[int(np.argmin(np.sum(((preds - s_goal) / scale) ** 2, axis=1)))]
         out[k] = best
     return postprocess(out, action_types)
@@ -162,6 +169,7 @@ def robust_numeric_inverse(forward: Any, X: np.ndarray, action_types: list[Varia
     draws are fixed per call and antithetic (eps, -eps), so candidates are compared on the same draws.
     """
     rng = np.random.default_rng(seed)
+    forward_predict = _predictor(forward)
     d = len(action_types)
     lows, highs = _action_range(action_types)
     cov = np.asarray(action_noise, dtype=np.float64).reshape(d, d)
@@ -177,7 +185,7 @@ def robust_numeric_inverse(forward: Any, X: np.ndarray, action_types: list[Varia
         scale = np.maximum(np.abs(s_goal - s_t).mean(), 1e-9)
 
         def nominal(cands: np.ndarray) -> np.ndarray:
-            preds = forward.predict(np.hstack([np.repeat(s_t[None, :], len(cands), 0), cands]))
+            preds = forward_predict(np.hstack([np.repeat(s_t[None, :], len(cands), 0), cands]))
             return np.sum(((preds - s_goal) / scale) ** 2, axis=1)
 
         def expected(cands: np.ndarray) -> np.ndarray:

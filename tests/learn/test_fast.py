@@ -76,3 +76,18 @@ def test_boosted_trees_predict_as_scikit_learn():
     assert fast is not None and fast.proba is not None
     np.testing.assert_array_equal(fast.predict(probe), classifier.predict(probe))
     np.testing.assert_allclose(fast.proba(probe), classifier.predict_proba(probe)[:, 1], rtol=1e-9, atol=1e-12)
+
+
+@pytest.mark.parametrize("activation", ["relu", "tanh", "logistic"])
+@pytest.mark.parametrize("outputs", [1, 2])
+def test_networks_predict_as_scikit_learn_to_the_bit(activation, outputs):
+    from sklearn.neural_network import MLPRegressor
+    y = Y[:, 0] if outputs == 1 else Y
+    network = Pipeline([("scale", StandardScaler()), ("mlp", MLPRegressor(hidden_layer_sizes=(16, 8), activation=activation,
+                                                                          solver="lbfgs", max_iter=200, random_state=0))])
+    model = TransformedTargetRegressor(regressor=varying(network), transformer=StandardScaler()).fit(X, y)
+    fast = compile_model(model)
+    assert fast is not None
+    got, want = fast.predict(PROBE), model.predict(PROBE)
+    assert got.shape == want.shape
+    np.testing.assert_array_equal(got, want)    # a numeric inverse's choices follow these to the last bit
