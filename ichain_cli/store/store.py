@@ -72,30 +72,50 @@ MAX_FILE_BYTES = 1 << 30   # a model or array file larger than this is not one i
 def dump_model(model: Any) -> bytes:
     """A fitted estimator as skops bytes, the same bytes for the same fitted state (`_reproducible`); refuses
     types outside the allow-list (they could not be loaded)."""
-    data = _reproducible(sio.dumps(model))
-    foreign = set(sio.get_untrusted_types(data=data)) - ALLOWED_TYPES
+    data, signature = _reproducible(sio.dumps(model))
+    untrusted = _AUDITS.get(signature)
+    if untrusted is None:
+        untrusted = _AUDITS[signature] = frozenset(sio.get_untrusted_types(data=data))
+    foreign = untrusted - ALLOWED_TYPES
     if foreign:
         raise StoreError(f"estimator holds types outside ichain's allow-list: {sorted(foreign)}")
     return data
 
 
+# The types skops would not trust in a schema, by the schema's type signature (`_reproducible`): the audit builds
+# skops' whole node tree (0.12 s for a boosted forest of 600 trees), and its answer depends only on the types the
+# nodes name, so the models of one kind are audited once per process.
+_AUDITS: dict[frozenset[str], frozenset[str]] = {}
+
+# skops node kinds whose distrust is that of the type the node names (and its children's); a node of any other
+# kind (a function, a method, a partial) enters the signature whole, so that nothing it refers to is taken as read
+_TYPED_NODES = frozenset({"ObjectNode", "NdArrayNode", "JsonNode", "ListNode", "DictNode", "TupleNode", "TypeNode",
+                          "SliceNode", "RandomGeneratorNode", "RandomStateNode", "LossNode"})
+
+
 _FIXED_TIME = (1980, 1, 1, 0, 0, 0)   # the earliest a zip entry can say
 
 
-def _reproducible(data: bytes) -> bytes:
-    """skops bytes that depend only on the model: skops names each node by `id()` of its object (a memory
-    address, "__id__" in schema.json and each array's member name "<id>.npy") and stamps every zip entry
-    with the time of writing, so the same fit gave other bytes (and another content address) each run.
-    Here ids are renumbered 1, 2, ... in the order schema.json meets them — the same identities, so shared
-    objects stay shared on loading — and entries are written in name order with a fixed time."""
+def _reproducible(data: bytes) -> tuple[bytes, frozenset[str]]:
+    """skops bytes that depend only on the model, and the schema's type signature (every node kind and type it
+    names). skops names each node by `id()` of its object (a memory address, "__id__" in schema.json and each
+    array's member name "<id>.npy") and stamps every zip entry with the time of writing, so the same fit gave
+    other bytes (and another content address) each run. Here ids are renumbered 1, 2, ... in the order
+    schema.json meets them — the same identities, so shared objects stay shared on loading — and entries are
+    written in name order with a fixed time."""
     with zipfile.ZipFile(io.BytesIO(data)) as z:
         members = {info.filename: (z.read(info), info.compress_type) for info in z.infolist()}
     text, schema_compression = members.pop("schema.json")
     tree = json.loads(text)
     order: dict[int, int] = {}
+    signature: set[str] = set()
 
     def renumber(node: Any) -> Any:
         if isinstance(node, dict):
+            loader = node.get("__loader__")
+            if loader is not None:
+                signature.add(f"{loader} {node.get('__module__')}.{node.get('__class__')}" if loader in _TYPED_NODES
+                              else json.dumps(node, sort_keys=True))
             out = {}
             for key, value in node.items():
                 if key == "__id__" and isinstance(value, int):
@@ -117,7 +137,7 @@ def _reproducible(data: bytes) -> bytes:
             info = zipfile.ZipInfo(name, date_time=_FIXED_TIME)
             info.compress_type, info.create_system, info.external_attr = compression, 3, 0o644 << 16
             z.writestr(info, body)
-    return out.getvalue()
+    return out.getvalue(), frozenset(signature)
 
 
 def load_model(data: bytes, shown: str) -> Any:

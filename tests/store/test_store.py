@@ -210,6 +210,33 @@ def test_every_estimator_round_trips_within_the_allow_list(name):
         np.testing.assert_allclose(loaded.predict(X), model.predict(X))
 
 
+def test_a_type_outside_the_allow_list_is_refused_after_models_of_its_kind_were_passed():
+    """dump_model audits once per type signature: a model that names one more type (a class of another module,
+    a function) is audited afresh and refused."""
+    import operator
+
+    from sklearn.compose import TransformedTargetRegressor
+    from sklearn.preprocessing import StandardScaler
+
+    from ichain_cli.store.store import dump_model
+
+    class OwnScaler(StandardScaler):
+        pass
+
+    rng = np.random.default_rng(0)
+    X, y = rng.normal(size=(40, 2)), rng.normal(size=40)
+    plain = regressor("polynomial", {}, 2, 40)[0].fit(X, y)
+    dump_model(plain)
+    dump_model(regressor("polynomial", {}, 2, 40)[0].fit(X, 2 * y))     # the same kind: audited already
+    own = TransformedTargetRegressor(regressor=plain.regressor, transformer=OwnScaler()).fit(X, y)
+    with pytest.raises(StoreError, match="outside ichain's allow-list: .*OwnScaler"):
+        dump_model(own)
+    negated = TransformedTargetRegressor(regressor=plain.regressor, func=operator.neg, inverse_func=operator.neg,
+                                         check_inverse=False).fit(X, y)
+    with pytest.raises(StoreError, match="outside ichain's allow-list: \\['_operator.neg'\\]"):
+        dump_model(negated)
+
+
 @pytest.mark.parametrize("name", ["polynomial", "knn", "gradient_boosting", "gaussian_process", "decision_tree", "mlp"])
 def test_the_same_fit_gives_the_same_model_bytes_at_any_time(name, monkeypatch):
     """skops names nodes by id() and stamps zip entries with the time: dump_model's bytes depend on the model
