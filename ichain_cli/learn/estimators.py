@@ -36,7 +36,7 @@ from sklearn.exceptions import ConvergenceWarning
 from sklearn.gaussian_process import GaussianProcessClassifier, GaussianProcessRegressor
 from sklearn.gaussian_process.kernels import RBF, ConstantKernel, WhiteKernel
 from sklearn.linear_model import LogisticRegression, Ridge
-from sklearn.metrics import balanced_accuracy_score, mean_squared_error
+from sklearn.metrics import mean_squared_error
 from sklearn.model_selection import (
     KFold,
     ParameterGrid,
@@ -624,7 +624,7 @@ def fit_classifier(name: str, params: dict[str, Any], X: np.ndarray, y: np.ndarr
     with _quiet():
         if counts.min() >= 2:
             folds = StratifiedKFold(n_splits=int(min(5, counts.min())), shuffle=True, random_state=SEED)
-            best, raw = _cross_validate(model, grid, X, y, folds, balanced_accuracy_score, slow=name in SLOW_FAMILIES)
+            best, raw = _cross_validate(model, grid, X, y, folds, _balanced_accuracy, slow=name in SLOW_FAMILIES)
             model.set_params(**best)
             oof = raw.astype(bool)
         else:
@@ -633,13 +633,21 @@ def fit_classifier(name: str, params: dict[str, Any], X: np.ndarray, y: np.ndarr
     return FittedClassifier(model, {k.split("__")[-1]: v for k, v in best.items()}, oof)
 
 
+def _balanced_accuracy(y_true: np.ndarray, y_pred: np.ndarray) -> float:
+    """scikit-learn's balanced_accuracy_score of boolean labels, the same float (the mean of the recalls of the
+    classes y_true holds), without its validation: 1.5 ms of a 4 ms classifier fold."""
+    t, p = np.asarray(y_true, dtype=bool).ravel(), np.asarray(y_pred, dtype=bool).ravel()
+    recalls = [np.count_nonzero(p[t == c] == c) / n for c in (False, True) if (n := np.count_nonzero(t == c))]
+    return float(np.mean(recalls))
+
+
 def balanced_accuracy(y_true: np.ndarray, y_pred: np.ndarray) -> float | None:
     y_true, y_pred = np.asarray(y_true, dtype=bool).ravel(), np.asarray(y_pred, dtype=bool).ravel()
     if len(y_true) == 0:
         return None
     if y_true.all() or not y_true.any():
         return float(np.mean(y_true == y_pred))
-    return float(balanced_accuracy_score(y_true, y_pred))
+    return _balanced_accuracy(y_true, y_pred)
 
 
 def regression_metrics(Y: np.ndarray, pred: np.ndarray, names: list[str]) -> dict[str, Any]:

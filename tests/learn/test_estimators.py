@@ -165,3 +165,15 @@ def test_a_dead_worker_is_a_worker_error_at_a_result_and_at_a_submit(monkeypatch
             with pytest.raises(BrokenProcessPool):
                 estimators._LOCAL_POOL.get().submit(dying_fit.die).result()
             estimators.fit_classifier("logistic", {}, X, X[:, 0] > 0)    # its folds sent to the broken pool
+
+
+def test_balanced_accuracy_is_scikit_learns_to_the_bit():
+    """The classifiers' cross-validation chooses by it: the first of equal scores wins, so equal must stay equal."""
+    from sklearn.metrics import balanced_accuracy_score
+    rng = np.random.default_rng(5)
+    for _ in range(300):
+        n = int(rng.integers(2, 200))
+        truth, guess = rng.random(n) < rng.random(), rng.random(n) < rng.random()
+        if truth.any() and not truth.all():
+            assert estimators._balanced_accuracy(truth, guess) == balanced_accuracy_score(truth, guess)
+    assert estimators.balanced_accuracy(np.array([True, True]), np.array([True, False])) == 0.5
