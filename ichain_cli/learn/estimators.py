@@ -12,6 +12,7 @@ import multiprocessing
 import os
 import re
 import threading
+import time
 import warnings
 from collections.abc import Callable, Iterator
 from concurrent.futures import Executor, Future, ProcessPoolExecutor
@@ -471,6 +472,16 @@ def _in_worker() -> None:
     # thread than the one that set the limit (OpenMP's thread count is per thread): HistGradientBoosting then
     # ran two threads in each worker and the car game's folds took 10 s instead of 0.5
     threadpool_limits(1)
+    # a worker outlives a killed `ichain learn` (kill -9: no shutdown): each holds the other's end of the task
+    # queue open, so neither sees it close; it leaves once its parent has gone
+    parent = os.getppid()
+
+    def leave_with_parent() -> None:
+        while os.getppid() == parent:
+            time.sleep(0.5)
+        os._exit(1)
+
+    threading.Thread(target=leave_with_parent, daemon=True, name="ichain-orphan-watch").start()
 
 
 class Paced:

@@ -413,6 +413,25 @@ def test_a_learn_killed_at_any_moment_leaves_the_old_store_or_the_new(tmp_path):
         st = open_store(store)
         st.verify()
         assert st.manifest.checksum in (old, new), delay
+        assert _left_behind(store) == [], f"worker processes outlived ichain learn killed at {delay} s"
+
+
+def _left_behind(store, patience: float = 5.0) -> list[str]:
+    """The processes (forked workers) whose command line names `store`, once they had `patience` s to leave."""
+    import time
+    from pathlib import Path
+    deadline = time.monotonic() + patience
+    while True:
+        found = []
+        for proc in Path("/proc").glob("[0-9]*"):
+            try:
+                if str(store).encode() in (proc / "cmdline").read_bytes():
+                    found.append(proc.name)
+            except OSError:
+                continue
+        if not found or time.monotonic() > deadline:
+            return found
+        time.sleep(0.2)
 
 
 @pytest.mark.slow
