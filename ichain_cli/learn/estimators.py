@@ -456,11 +456,80 @@ class WorkerError(IchainError):
     exit_code = EXIT_FAILED
 
 
-_LOCAL_POOL: ContextVar[Executor | None] = ContextVar("local_pool", default=None)
-_LOCAL_WIDTH: ContextVar[int] = ContextVar("local_width", default=1)
+class Workers:
+    """The worker processes of `local_workers` and what runs on them: `submit` hands a call over at once (the
+    folds of a slow family, which this process then waits for); `fill` hands calls over from a thread of its
+    own whenever fewer calls than workers are running, so that they take up the time the workers would
+    otherwise idle (while this process makes a final fit, or between two models' folds) and never hold up the
+    folds by more than the calls already running."""
+
+    def __init__(self, pool: Executor, width: int) -> None:
+        self.pool, self.width = pool, width
+        self._running = 0
+        self._change = threading.Condition()
+
+    def submit(self, call: Callable[..., Any], *args: Any) -> Future[Any]:
+        with self._change:
+            self._running += 1
+        try:
+            future = self.pool.submit(call, *args)
+        except BaseException:
+            self._finished(None)
+            raise
+        future.add_done_callback(self._finished)
+        return future
+
+    def _finished(self, _: Future[Any] | None) -> None:
+        with self._change:
+            self._running -= 1
+            self._change.notify_all()
+
+    def fill(self, calls: list[tuple[Callable[..., Any], tuple[Any, ...]]]) -> Filling:
+        filling = Filling([Future() for _ in calls], self._change)
+        threading.Thread(target=self._feed, args=(calls, filling), daemon=True, name="ichain-fill").start()
+        return filling
+
+    def _feed(self, calls: list[tuple[Callable[..., Any], tuple[Any, ...]]], filling: Filling) -> None:
+        for outcome, (call, args) in zip(filling.outcomes, calls):
+            with self._change:
+                self._change.wait_for(lambda: filling.stopped or self._running < self.width)
+                if filling.stopped:
+                    outcome.cancel()
+                    continue
+            try:
+                inner = self.submit(call, *args)
+            except BaseException as err:    # a broken or closed pool: the waiter sees why
+                outcome.set_exception(err)
+                continue
+            inner.add_done_callback(functools.partial(_settle, outcome))
 
 
-def local_pool() -> Executor | None:
+@dataclass
+class Filling:
+    """The calls of one `Workers.fill`: call k's outcome at `outcomes[k]`; `stop` hands no more of them over."""
+
+    outcomes: list[Future[Any]]
+    _change: threading.Condition
+    stopped: bool = False
+
+    def stop(self) -> None:
+        with self._change:
+            self.stopped = True
+            self._change.notify_all()
+
+
+def _settle(outcome: Future[Any], inner: Future[Any]) -> None:
+    err = inner.exception()
+    if err is not None:
+        outcome.set_exception(err)
+    else:
+        outcome.set_result(inner.result())
+
+
+_LOCAL_POOL: ContextVar[Workers | None] = ContextVar("local_pool", default=None)
+
+
+def local_pool() -> Workers | None:
     """The worker processes of the enclosing `local_workers`, if any (none on a Dask cluster, `folds_as_tasks`)."""
     return _LOCAL_POOL.get() if _FOLD_BACKEND.get() is None else None
 
@@ -484,43 +553,6 @@ def _in_worker() -> None:
     threading.Thread(target=leave_with_parent, daemon=True, name="ichain-orphan-watch").start()
 
 
-class Paced:
-    """Calls handed to the `local_workers` pool as few at a time as it has workers, from a thread of their own:
-    work submitted meanwhile (a slow family's folds, which the main process then waits for) queues behind
-    those few, not behind all of them. `outcomes[k]` is call k's; `stop` submits no more."""
-
-    def __init__(self, pool: Executor, calls: list[tuple[Callable[..., Any], tuple[Any, ...]]]) -> None:
-        self.outcomes: list[Future[Any]] = [Future() for _ in calls]
-        self._slots = threading.Semaphore(_LOCAL_WIDTH.get())
-        self._stopped = threading.Event()
-        threading.Thread(target=self._feed, args=(pool, calls), daemon=True, name="ichain-paced").start()
-
-    def _feed(self, pool: Executor, calls: list[tuple[Callable[..., Any], tuple[Any, ...]]]) -> None:
-        for outcome, (call, args) in zip(self.outcomes, calls):
-            self._slots.acquire()
-            if self._stopped.is_set():
-                outcome.cancel()
-                continue
-            try:
-                inner = pool.submit(call, *args)
-            except BaseException as err:    # a broken or closed pool: the waiter sees why
-                outcome.set_exception(err)
-                self._slots.release()
-                continue
-            inner.add_done_callback(functools.partial(self._settle, outcome))
-
-    def _settle(self, outcome: Future[Any], inner: Future[Any]) -> None:
-        self._slots.release()
-        err = inner.exception()
-        if err is not None:
-            outcome.set_exception(err)
-        else:
-            outcome.set_result(inner.result())
-
-    def stop(self) -> None:
-        self._stopped.set()
-
-
 @contextmanager
 def local_workers(n: int) -> Iterator[None]:
     """Within it, the cross-validation fits of every family not solved in closed form (all but the plain
@@ -535,7 +567,7 @@ def local_workers(n: int) -> Iterator[None]:
         return
     with ProcessPoolExecutor(max_workers=n, mp_context=multiprocessing.get_context("fork"),
                              initializer=_in_worker) as pool:
-        token, width = _LOCAL_POOL.set(pool), _LOCAL_WIDTH.set(n)
+        token = _LOCAL_POOL.set(Workers(pool, n))
         try:
             yield
         except BrokenProcessPool as err:   # from a result, or from a submit once the pool is broken
@@ -544,7 +576,6 @@ def local_workers(n: int) -> Iterator[None]:
                               hint="run it again, or with --jobs 1 to fit in one process") from err
         finally:
             _LOCAL_POOL.reset(token)
-            _LOCAL_WIDTH.reset(width)
 
 
 def _neg_mse(y: np.ndarray, pred: np.ndarray) -> float:

@@ -16,7 +16,6 @@ from ichain_cli.errors import SpecError, StoreError
 from ichain_cli.learn.fast import compile_model
 from ichain_cli.learn.estimators import (
     MIN_SAMPLES,
-    Paced,
     balanced_accuracy,
     choose_regressor,
     fit_classifier,
@@ -496,28 +495,28 @@ def learn(p: Pipeline, seg: Segments, *, previous: Manifest | None = None, refit
                 unit.forward = (load(old), old)
     pool = local_pool()
     pooled: list[int] = []
-    paced: Paced | None = None
+    filling = None
     if pool is not None:
         old_entries = [] if previous is None or refit else [
             *(m for e in previous.edges.values() for m in e.models.values()),
             *previous.passive.values(), *previous.joint.values()]
         present = frozenset(e.file for e in old_entries if exists(e))
         pooled = [i for i, unit in enumerate(units) if not unit.in_folds()]
-        paced = Paced(pool, [(_fit_unit, (p, previous, refit, present, units[i])) for i in pooled])
+        filling = pool.fill([(_fit_unit, (p, previous, refit, present, units[i])) for i in pooled])
     done: dict[int, tuple[dict[str, tuple[ModelEntry | None, str | None]], LearnResult]] = {}
     try:
         for i, unit in enumerate(units):
             if i not in pooled:
                 own = _Fitter(p, previous, refit, exists, load, progress)
                 done[i] = own.run(unit), own.result
-        for i, outcome in zip(pooled, paced.outcomes if paced else []):
+        for i, outcome in zip(pooled, filling.outcomes if filling else []):
             done[i] = outcome.result()
             for role, _ in units[i].roles:
                 if progress:
                     progress(f"{units[i].key} {role}")
     finally:
-        if paced is not None:
-            paced.stop()
+        if filling is not None:
+            filling.stop()
 
     manifest = f.result.manifest
     manifest.logs = list(logs or [])

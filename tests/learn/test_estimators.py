@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 
@@ -177,3 +179,28 @@ def test_balanced_accuracy_is_scikit_learns_to_the_bit():
         if truth.any() and not truth.all():
             assert estimators._balanced_accuracy(truth, guess) == balanced_accuracy_score(truth, guess)
     assert estimators.balanced_accuracy(np.array([True, True]), np.array([True, False])) == 0.5
+
+
+def _started_after_nap(nap: float) -> float:
+    start = time.monotonic()
+    time.sleep(nap)
+    return start
+
+
+def test_filled_calls_leave_the_workers_to_submitted_folds():
+    """`Workers.fill` hands calls over only while fewer than the workers are busy: a fold submitted meanwhile
+    starts before every call but those already running (FIFO would have put it after all six)."""
+    with estimators.local_workers(2):
+        workers = estimators.local_pool()
+        filling = workers.fill([(_started_after_nap, (0.5,))] * 6)
+        time.sleep(0.1)
+        fold = workers.submit(_started_after_nap, 0.0)
+        starts = [outcome.result() for outcome in filling.outcomes]
+        assert sorted(starts).index(starts[0]) == 0
+        assert sum(start < fold.result() for start in starts) == 2
+        busy = [workers.submit(_started_after_nap, 0.3) for _ in range(2)]
+        later = workers.fill([(_started_after_nap, (0.0,))] * 3)
+        later.stop()   # while both workers are busy: none of it was handed over
+        [f.result() for f in busy]
+        assert all(outcome.cancelled() for outcome in later.outcomes)
+        assert [o.result() > 0 for o in workers.fill([(_started_after_nap, (0.0,))] * 2).outcomes] == [True, True]
