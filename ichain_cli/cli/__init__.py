@@ -62,9 +62,9 @@ _COMMANDS: dict[str, tuple[str, str, bool, bool]] = {
 }
 
 
-def build_app(only: str | None = None) -> typer.Typer:
-    """The `ichain` app with every command, or with command `only` alone (what `main` runs: the others'
-    modules are not imported). A name that is no command gets every command, for typer's "No such command"."""
+def build_app(only: list[str] | None = None) -> typer.Typer:
+    """The `ichain` app with every command, or with the commands `only` names (what `main` runs: the others'
+    modules are not imported)."""
     app = typer.Typer(
         name="ichain",
         rich_markup_mode="markdown",
@@ -77,7 +77,7 @@ def build_app(only: str | None = None) -> typer.Typer:
     )
     app.callback()(_root)
     for name, (module, attribute, group, args_help) in _COMMANDS.items():
-        if only in _COMMANDS and name != only:
+        if only is not None and name not in only:
             continue
         target = getattr(importlib.import_module(module), attribute)
         if group:
@@ -105,8 +105,10 @@ def main() -> None:
     if "--debug" in args[1:]:          # --debug anywhere on the line, not only before the command
         args = ["--debug", *(a for a in args if a != "--debug")]
     command = next((a for a in args if not a.startswith("-")), None)
+    # one command's modules; none for --version; all for the list of commands or typer's "No such command"
+    only = [command] if command in _COMMANDS else [] if command is None and "--version" in args else None
     try:
-        build_app(command)(args=args)
+        build_app(only)(args=args)
     except SystemExit as done:
         # typer's own errors (an option out of range, an unknown one) end before handles_errors sees the
         # command; under --json they too leave their one JSON object on stdout

@@ -124,6 +124,20 @@ def test_a_command_imports_only_its_own_modules():
     assert done.stdout.strip().splitlines()[-1] == "[]"
 
 
+def test_the_version_needs_no_command_module():
+    import subprocess
+    import sys
+
+    probe = ("import sys; sys.argv = ['ichain', '--version']; from ichain_cli.cli import main\n"
+             "try:\n    main()\nexcept SystemExit:\n    pass\n"
+             "print(sorted(m for m in sys.modules if m.startswith(('ichain_cli.learn', 'sklearn', 'ichain_cli.cli.'))"
+             " and m != 'ichain_cli.cli.common'))")
+    done = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    from ichain_cli import __version__
+    assert done.stdout.splitlines() == [f"ichain {__version__}", "[]"]
+
+
 def test_a_mistyped_command_is_told_the_closest_one():
     result = run("lern", "car_game")
     assert result.exit_code == 2 and "Did you mean 'learn'?" in result.stderr
