@@ -1,6 +1,6 @@
 """`ichain learn` on the sample logs, as a user runs it (its own process, imports included): one process
-(`--jobs 1`, the baseline) against the default (a forked worker process per core for the folds of the
-families that are not solved in closed form), best of --repeat, both measured in this run, with the issue
+(`--jobs 1`, the baseline) against the default (a forked worker process per core: whole units of models, and
+the folds of the slow families, fitted there), best of --repeat, both measured in this run, with the issue
 #20 targets (car_game <= 5 s, water_dispenser <= 6 s) and a check that both stores are the same, byte for
 byte.
 

@@ -112,7 +112,7 @@ def fit_store(spec: Pipeline, logs: list[str] | None, store: Path, *, refit: boo
               recover: bool = False, cluster: str | None = None, jobs: int = 1
               ) -> tuple[Store, LearnResult, list[Path]]:
     """Read, segment, fit (reusing what the store already holds) and save: the work of `ichain learn`, in this
-    process (with `jobs` worker processes for the cross-validation fits, `estimators.local_workers`) or on a
+    process (with `jobs` worker processes to fit in, `estimators.local_workers`) or on a
     Dask cluster (`learn.distributed`): the same store either way. The store is held for the whole of it: a
     second learner on the same store waits."""
     check_estimator_params(spec)   # before the store is touched or any log read
@@ -158,9 +158,9 @@ def learn(
                                      "processes here, tcp://HOST:PORT uses a running `dask scheduler` (its workers "
                                      "must see the logs and the store at the same paths). The same store as without."),
     jobs: int = typer.Option(None, "--jobs", "-j", min=1,
-                             help="Worker processes, forked from this one, for the cross-validation fits of every "
-                                  "estimator family but the polynomial one (solved in closed form here). Default: "
-                                  "one per core; 1: everything in this process. The same store either way."),
+                             help="Worker processes, forked from this one, to fit the models in (whole models, "
+                                  "and the cross-validation folds of boosted trees, networks and Gaussian processes). "
+                                  "Default: one per core; 1: everything in this process. The same store either way."),
     json_out: bool = JsonOption,
 ) -> None:
     """Segment the logs by interaction and fit every edge's models into a model store.

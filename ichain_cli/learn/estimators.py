@@ -555,13 +555,13 @@ def _in_worker() -> None:
 
 @contextmanager
 def local_workers(n: int) -> Iterator[None]:
-    """Within it, the cross-validation fits of every family not solved in closed form (all but the plain
-    polynomial) run in `n` worker processes forked from this one (`ichain learn --jobs`), many at once (a
-    logistic grid's 30 fits of 10 ms each gain too, where a Dask task's cost would not pay): forked, so they
-    start with this process's imports (a fresh interpreter spends seconds importing scikit-learn, more than
-    the fits it would take over) and its one-thread limit on BLAS and OpenMP. Every fit is the one this
-    process would make, so the store is the same. With n < 2, or where processes cannot be forked,
-    everything stays in this process. A worker that dies is a `WorkerError`."""
+    """Within it, `local_pool()` is a `Workers` of `n` processes forked from this one (`ichain learn --jobs`):
+    `fit.learn` fits its units there, and the cross-validation fits of every family not solved in closed form
+    (all but the plain polynomial) go there, many at once (a logistic grid's 30 fits of 10 ms each gain too,
+    where a Dask task's cost would not pay). Forked, so they start with this process's imports (a fresh
+    interpreter spends seconds importing scikit-learn, more than the fits it would take over). Every fit is
+    the one this process would make, so the store is the same. With n < 2, or where processes cannot be
+    forked, everything stays in this process. A worker that dies is a `WorkerError`."""
     if n < 2 or "fork" not in multiprocessing.get_all_start_methods():
         yield
         return
