@@ -617,8 +617,9 @@ def _start_regressor(name: str, params: dict[str, Any], X: np.ndarray, Y: np.nda
                      own: int = 0) -> Callable[[], _Validated]:
     """`fit_regressor` begun: the cross-validation started (inside `local_workers`, a slow family's folds sent
     to the workers), so that several families' folds run at once; what it returns waits for them. The final
-    fit is made here, not in a worker: a model that came back from another process holds other objects'
-    identities (strings shared or not), so its skops file, and the store, would differ in bytes."""
+    fit is made in this process, the one that serialises the model, never in a fold's worker: a model that
+    came back from another process holds other objects' identities (strings shared or not), so its skops
+    file, and the store, would differ in bytes."""
     model, grid = regressor(name, params, X.shape[1], len(X), own)
     folds = KFold(n_splits=min(5, len(X)), shuffle=True, random_state=SEED)
     choose = _start_cross_validation(model, grid, X, Y, folds, slow=name in SLOW_FAMILIES)
@@ -677,7 +678,7 @@ def fit_classifier(name: str, params: dict[str, Any], X: np.ndarray, y: np.ndarr
 
 def _balanced_accuracy(y_true: np.ndarray, y_pred: np.ndarray) -> float:
     """scikit-learn's balanced_accuracy_score of boolean labels, the same float (the mean of the recalls of the
-    classes y_true holds), without its validation: 1.5 ms of a 4 ms classifier fold."""
+    classes y_true holds), without its validation (0.8 ms a call, 30 calls a classifier's grid)."""
     t, p = np.asarray(y_true, dtype=bool).ravel(), np.asarray(y_pred, dtype=bool).ravel()
     recalls = [np.count_nonzero(p[t == c] == c) / n for c in (False, True) if (n := np.count_nonzero(t == c))]
     return float(np.mean(recalls))

@@ -250,9 +250,8 @@ def _config(choice: EstimatorChoice, role: str, fingerprints: dict[str, str]) ->
 
 class _Fitter:
     def __init__(self, p: Pipeline, previous: Manifest | None, refit: bool, exists: Callable[[ModelEntry], bool],
-                 load: Callable[[ModelEntry], Any] | None, progress: Callable[[str], None] | None) -> None:
-        self.p, self.previous, self.refit, self.progress = p, previous, refit, progress
-        self.exists, self.load = exists, load
+                 progress: Callable[[str], None] | None) -> None:
+        self.p, self.previous, self.refit, self.progress, self.exists = p, previous, refit, progress, exists
         self.result = LearnResult(Manifest(pipeline=p.name, versions=library_versions()))
 
     def _previous(self, table: str, key: str, role: str) -> ModelEntry | None:
@@ -269,7 +268,7 @@ class _Fitter:
         choice (for a numeric inverse, the same forward model `forward`), its file still in the store."""
         if ts.n < MIN_SAMPLES:
             return None
-        _, _, config_hash, numeric = self._hashes(role, choice, fingerprints, forward)
+        config_hash = self._hashes(role, choice, fingerprints, forward)[2]
         old = self._previous(table, key, role)
         if old and old.data_hash == ts.digest() and old.config_hash == config_hash and self.exists(old):
             return old
@@ -448,7 +447,7 @@ def _fit_unit(p: Pipeline, previous: Manifest | None, refit: bool, present: froz
               ) -> tuple[dict[str, tuple[ModelEntry | None, str | None]], LearnResult]:
     """A unit fitted in a worker process of `local_workers`: what `_Fitter.run` gives, and the files it made.
     Fitted and serialised there, from the same data and code, its files are those this process would write."""
-    fitter = _Fitter(p, previous, refit, lambda e: e.file in present, None, None)
+    fitter = _Fitter(p, previous, refit, lambda e: e.file in present, None)
     return fitter.run(unit), fitter.result
 
 
@@ -483,7 +482,7 @@ def learn(p: Pipeline, seg: Segments, *, previous: Manifest | None = None, refit
     but those of a slow family, whose folds are the workers' tasks instead: the same store either way.
     """
     exists = exists if load else (lambda e: False)
-    f = _Fitter(p, previous, refit, exists, load, progress)
+    f = _Fitter(p, previous, refit, exists, progress)
     units = _units(p, seg)
     for unit in units:
         # an inverse refitted beside a reused forward model is fitted through that model, read from the store
@@ -507,7 +506,7 @@ def learn(p: Pipeline, seg: Segments, *, previous: Manifest | None = None, refit
     try:
         for i, unit in enumerate(units):
             if i not in pooled:
-                own = _Fitter(p, previous, refit, exists, load, progress)
+                own = _Fitter(p, previous, refit, exists, progress)
                 done[i] = own.run(unit), own.result
         for i, outcome in zip(pooled, filling.outcomes if filling else []):
             done[i] = outcome.result()

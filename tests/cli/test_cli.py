@@ -109,33 +109,28 @@ def test_debug_shows_the_traceback():
     assert result.exit_code == 2 and "Traceback" in result.stderr
 
 
+def _run_and_list_modules(argv: list[str], watched: str) -> list[str]:
+    """`ichain ARGV` in a process of its own, as a user runs it: its output lines, then the modules it had
+    imported among those `watched` (a Python expression true of a module's name `m`)."""
+    import subprocess
+    import sys
+
+    probe = (f"import sys; sys.argv = ['ichain', *{argv!r}]; from ichain_cli.cli import main\n"
+             "try:\n    main()\nexcept SystemExit:\n    pass\n"
+             f"print(sorted(m for m in sys.modules if {watched}))")
+    done = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    return done.stdout.strip().splitlines()
+
+
 def test_a_command_imports_only_its_own_modules():
-    """`ichain learn` starts without the simulators, planners, executor or Rerun: its own process, as a user runs it."""
-    import subprocess
-    import sys
-
-    probe = ("import sys; sys.argv = ['ichain', 'learn', '--help']; from ichain_cli.cli import main\n"
-             "try:\n    main()\nexcept SystemExit:\n    pass\n"
-             "print(sorted(m for m in sys.modules if m.split('.')[0] in ('gymnasium', 'rerun') or m in "
-             "('ichain_cli.execute', 'ichain_cli.plan.follow', 'ichain_cli.cli.demo', 'ichain_cli.sim')))")
-    done = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=120)
-    assert done.returncode == 0, done.stderr
-    assert "Usage: " in done.stdout and "--store" in done.stdout
-    assert done.stdout.strip().splitlines()[-1] == "[]"
-
-
-def test_the_version_needs_no_command_module():
-    import subprocess
-    import sys
-
-    probe = ("import sys; sys.argv = ['ichain', '--version']; from ichain_cli.cli import main\n"
-             "try:\n    main()\nexcept SystemExit:\n    pass\n"
-             "print(sorted(m for m in sys.modules if m.startswith(('ichain_cli.learn', 'sklearn', 'ichain_cli.cli.'))"
-             " and m != 'ichain_cli.cli.common'))")
-    done = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=120)
-    assert done.returncode == 0, done.stderr
+    """`ichain learn` starts without the simulators, planners, executor or Rerun; --version with no command."""
+    lines = _run_and_list_modules(["learn", "--help"], "m.split('.')[0] in ('gymnasium', 'rerun') or m in "
+                                  "('ichain_cli.execute', 'ichain_cli.plan.follow', 'ichain_cli.cli.demo', 'ichain_cli.sim')")
+    assert "--store" in "\n".join(lines) and lines[-1] == "[]"
     from ichain_cli import __version__
-    assert done.stdout.splitlines() == [f"ichain {__version__}", "[]"]
+    assert _run_and_list_modules(["--version"], "m.startswith(('ichain_cli.learn', 'sklearn', 'ichain_cli.cli.')) "
+                                 "and m != 'ichain_cli.cli.common'") == [f"ichain {__version__}", "[]"]
 
 
 def test_a_mistyped_command_is_told_the_closest_one():
