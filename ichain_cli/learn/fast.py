@@ -34,10 +34,13 @@ Transform = Callable[[np.ndarray], np.ndarray]
 
 @dataclass(frozen=True)
 class Compiled:
-    """`predict(X)` as the model's own; for a binary classifier also `proba(X)`, P(classes_[1]) per row."""
+    """`predict(X)` as the model's own; for a binary classifier also `proba(X)`, P(classes_[1]) per row.
+    `batched`: as quick as scikit-learn on thousands of rows too — not so where boosted trees are involved
+    (numpy walks every tree level by level for every row; scikit-learn's Cython follows each row's path)."""
 
     predict: Transform
     proba: Transform | None = None
+    batched: bool = True
 
 
 _CACHE: weakref.WeakKeyDictionary[Any, Compiled | None] = weakref.WeakKeyDictionary()
@@ -72,14 +75,14 @@ def _compile(model: Any) -> Compiled | None:
             y = back(y.reshape(len(X), -1))
             return y[:, 0] if one_dimensional else y
 
-        return Compiled(predict)
+        return Compiled(predict, batched=inner.batched)
     if isinstance(model, Pipeline):
         before = _chain([_transform(step) for _, step in model.steps[:-1]])
         final = _compile(model.steps[-1][1])
         if before is None or final is None:
             return None
         return Compiled(lambda X: final.predict(before(X)),
-                        (lambda X: final.proba(before(X))) if final.proba is not None else None)
+                        (lambda X: final.proba(before(X))) if final.proba is not None else None, final.batched)
     if isinstance(model, Ridge):
         coef, intercept = np.asarray(model.coef_, dtype=float), np.asarray(model.intercept_, dtype=float)
         return Compiled(lambda X: X @ coef.T + intercept)
@@ -97,16 +100,18 @@ def _compile(model: Any) -> Compiled | None:
         parts = [_compile(m) for m in model.estimators_]
         if any(part is None for part in parts):
             return None
-        return Compiled(lambda X: np.column_stack([part.predict(X) for part in parts]))
+        return Compiled(lambda X: np.column_stack([part.predict(X) for part in parts]),  # type: ignore[union-attr]
+                        batched=all(part.batched for part in parts))  # type: ignore[union-attr]
     if isinstance(model, HistGradientBoostingRegressor) and type(model._loss).__name__ == "HalfSquaredError":
         raw = _boosted(model)
-        return Compiled(raw) if raw is not None else None
+        return Compiled(raw, batched=False) if raw is not None else None
     if isinstance(model, HistGradientBoostingClassifier) and type(model._loss).__name__ == "HalfBinomialLoss":
         raw = _boosted(model)
         if raw is None:
             return None
         classes = model.classes_
-        return Compiled(lambda X: classes[(raw(X) > 0).astype(int)], lambda X: 0.5 * (1.0 + np.tanh(0.5 * raw(X))))
+        return Compiled(lambda X: classes[(raw(X) > 0).astype(int)], lambda X: 0.5 * (1.0 + np.tanh(0.5 * raw(X))),
+                        batched=False)
     return None
 
 

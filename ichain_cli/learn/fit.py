@@ -109,9 +109,10 @@ def _action_range(action_types: list[Variable]) -> tuple[np.ndarray, np.ndarray]
 
 
 def _predictor(model: Any) -> Callable[[np.ndarray], np.ndarray]:
-    """The model's predict, in numpy where `fast` reads it: a numeric inverse asks it hundreds of times a row."""
+    """The model's predict for a numeric inverse's batches of candidates, hundreds of them a row: in numpy where
+    `fast` reads the model and is as quick on batches (a network, a polynomial), else scikit-learn's."""
     fast = compile_model(model)
-    return fast.predict if fast is not None else model.predict
+    return fast.predict if fast is not None and fast.batched else model.predict
 
 
 def numeric_inverse(forward: Any, X: np.ndarray, action_types: list[Variable], *, candidates: int = 2048,

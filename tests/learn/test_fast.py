@@ -40,7 +40,7 @@ def test_regressors_predict_as_scikit_learn(degree, outputs):
         fast = compile_model(model)
         assert fast is not None
         got, want = fast.predict(PROBE), model.predict(PROBE)
-        assert got.shape == want.shape
+        assert got.shape == want.shape and fast.batched
         np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-9)
 
 
@@ -71,6 +71,9 @@ def test_boosted_trees_predict_as_scikit_learn():
     probe = np.vstack([PROBE, X[:20]])
     probe[0, 1] = np.nan   # a missing value goes where the tree sends missing ones
     np.testing.assert_allclose(fast.predict(probe), boosted.predict(probe), rtol=1e-9, atol=1e-9)
+    # a numeric inverse's batches of 2048 candidates go to scikit-learn's Cython instead (6 s against 41 s for
+    # a learn-time check through a forest of 400 trees)
+    assert not fast.batched
     classifier = HistGradientBoostingClassifier(max_iter=40, class_weight="balanced").fit(X, LABEL)
     fast = compile_model(classifier)
     assert fast is not None and fast.proba is not None
@@ -89,5 +92,5 @@ def test_networks_predict_as_scikit_learn_to_the_bit(activation, outputs):
     fast = compile_model(model)
     assert fast is not None
     got, want = fast.predict(PROBE), model.predict(PROBE)
-    assert got.shape == want.shape
+    assert got.shape == want.shape and fast.batched
     np.testing.assert_array_equal(got, want)    # a numeric inverse's choices follow these to the last bit
